@@ -1,0 +1,3 @@
+from jaxpole.cli import main
+
+raise SystemExit(main())

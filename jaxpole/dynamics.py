@@ -1,0 +1,213 @@
+"""Equations of motion of the cart-pole (Eq. 4) with cart friction (Eq. 5), and energies.
+
+State ``[x, x_dot, theta, theta_dot]``: cart position [m] and velocity [m/s], pole angle
+[rad] (0 upright, pi hanging) and angular velocity [rad/s]. Force ``F`` [N] acts on the
+cart. Eq. (4), with the friction force ``F_f`` of Eq. (5) opposing the cart's motion:
+
+    [[M+m,        ml cos(th)], [[x_dd ],    [[F - F_f + ml th_d^2 sin(th)],
+     [ml cos(th), J+ml^2    ]]  [th_dd]] =   [mgl sin(th)                ]]
+
+Friction modes (a static string argument ``friction``):
+
+* ``"none"``: ``F_f = 0`` (frictionless; energy and momentum are conserved at F = 0).
+* ``"smooth"``: ``F_f = k x_d + F_c tanh(x_d / v_s)``; differentiable everywhere, for
+  gradients through the simulator. ``v_s`` (``smoothing`` [m/s], default 0.01) sets how
+  sharp the Coulomb term is; the smaller, the stiffer the ODE (explicit RK4 is stable
+  for roughly ``dt < 2.8 v_s (M+m) / F_c``, about 0.016 s at the defaults; use sub-steps).
+* ``"exact"``: stick-slip of Eq. (5). A cart at rest (``x_d == 0``) stays at rest while
+  the friction needed to hold it, ``|F_hold| <= F_c``; otherwise it slides with
+  ``F_f = k x_d + F_c sign(x_d)`` (or ``F_c sign(F_hold)`` as it breaks away). Because
+  the pole is coupled to the cart, ``F_hold = F + ml th_d^2 sin(th) - ml cos(th) th_dd0``
+  with ``th_dd0 = mgl sin(th)/(J+ml^2)`` the pole's acceleration on a fixed cart; with the
+  pole at rest and hanging this is just ``F``. The integrators (``jaxpole.integrate``)
+  complete the model: a step in which the cart's velocity would change sign ends with the
+  cart at rest, so friction alone never reverses it. Gradients of this mode are those of
+  a piecewise-smooth function (zero through the stick test).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxpole.params import CartPoleParams
+
+FRICTION_MODES = ("none", "smooth", "exact")
+DEFAULT_SMOOTHING = 0.01  # [m/s], velocity scale of the smooth Coulomb term
+
+
+def check_friction_mode(friction: str) -> str:
+    if friction not in FRICTION_MODES:
+        raise ValueError(
+            f"friction must be one of {FRICTION_MODES}, got {friction!r}"
+        )
+    return friction
+
+
+def check_state(state) -> jax.Array:
+    state = jnp.asarray(state)
+    if not jnp.issubdtype(state.dtype, jnp.floating):
+        state = state.astype(jnp.result_type(float))
+    if state.shape[-1:] != (4,):
+        raise ValueError(
+            "state must have shape (..., 4) = [x, x_dot, theta, theta_dot], "
+            f"got shape {state.shape}"
+        )
+    return state
+
+
+def _unbatched(params: CartPoleParams, state: jax.Array) -> None:
+    if state.ndim != 1:
+        raise ValueError(
+            f"expected one state of shape (4,), got {state.shape}; "
+            "batch with jax.vmap at the call site"
+        )
+
+
+def friction_force(
+    params: CartPoleParams,
+    x_dot,
+    *,
+    friction: str = "smooth",
+    smoothing: float = DEFAULT_SMOOTHING,
+):
+    """Sliding cart friction ``k x_d + F_c sgn(x_d)`` [N] (Eq. 5, second branch).
+
+    ``"smooth"`` replaces sgn by ``tanh(x_d / smoothing)``; ``"exact"`` uses sign (0 at
+    rest: the stick branch is handled by `derivative`); ``"none"`` returns 0.
+    """
+    check_friction_mode(friction)
+    if friction == "none":
+        return jnp.zeros_like(x_dot)
+    k, fc = params.viscous_friction, params.coulomb_friction
+    if friction == "smooth":
+        return k * x_dot + fc * jnp.tanh(x_dot / smoothing)
+    return k * x_dot + fc * jnp.sign(x_dot)
+
+
+def _solve(params, cos_t, rhs_x, rhs_t):
+    """Solve the 2x2 system of Eq. (4) in closed form."""
+    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
+    a, b, d = M + m, m * l * cos_t, J + m * l**2
+    det = a * d - b * b
+    return (d * rhs_x - b * rhs_t) / det, (a * rhs_t - b * rhs_x) / det
+
+
+def accelerations(
+    params: CartPoleParams,
+    state,
+    force,
+    *,
+    friction: str = "smooth",
+    smoothing: float = DEFAULT_SMOOTHING,
+):
+    """``(x_dd, th_dd)`` [m/s^2, rad/s^2] of Eq. (4) with friction (see module doc).
+
+    Args:
+      params: one plant (scalar leaves).
+      state: ``(4,)``; force: scalar [N], the force on the cart before friction.
+      friction: static, one of ``"none"``, ``"smooth"``, ``"exact"``.
+    """
+    check_friction_mode(friction)
+    x, x_dot, th, th_dot = state[0], state[1], state[2], state[3]
+    m, l, g = params.pole_mass, params.pole_com, params.gravity
+    sin_t, cos_t = jnp.sin(th), jnp.cos(th)
+    ml = m * l
+    drive = force + ml * th_dot**2 * sin_t  # cart row of Eq. (4), friction aside
+    gravity_torque = ml * g * sin_t
+    if friction != "exact":
+        f_f = friction_force(params, x_dot, friction=friction, smoothing=smoothing)
+        return _solve(params, cos_t, drive - f_f, gravity_torque)
+
+    fc, k = params.coulomb_friction, params.viscous_friction
+    # Friction needed to hold the cart still (x_dd = 0), from both rows of Eq. (4).
+    th_dd_fixed = gravity_torque / (params.pole_inertia + ml * l)
+    f_hold = drive - ml * cos_t * th_dd_fixed
+    at_rest = x_dot == 0.0
+    sticks = at_rest & (jnp.abs(f_hold) <= fc)
+    direction = jnp.where(at_rest, jnp.sign(f_hold), jnp.sign(x_dot))
+    f_slide = k * x_dot + fc * direction
+    x_dd, th_dd = _solve(params, cos_t, drive - f_slide, gravity_torque)
+    x_dd = jnp.where(sticks, 0.0, x_dd)
+    th_dd = jnp.where(sticks, th_dd_fixed, th_dd)
+    del x
+    return x_dd, th_dd
+
+
+def derivative(
+    params: CartPoleParams,
+    state,
+    force,
+    *,
+    friction: str = "smooth",
+    smoothing: float = DEFAULT_SMOOTHING,
+) -> jax.Array:
+    """Continuous-time state derivative of Eq. (4) with cart friction (Eq. 5).
+
+    Args:
+      params: one plant (`CartPoleParams` with scalar leaves).
+      state: ``[x, x_dot, theta, theta_dot]``, shape ``(4,)``.
+      force: scalar force on the cart [N] (the rollout applies the force bound).
+      friction: static; ``"none"``, ``"smooth"`` (default, differentiable) or
+        ``"exact"`` (stick-slip). See the module docstring.
+      smoothing: velocity scale [m/s] of the smooth Coulomb term.
+    Returns:
+      ``[x_dot, x_dd, theta_dot, theta_dd]``, shape ``(4,)``.
+    Pure, jittable, differentiable in every argument; batch with ``jax.vmap``.
+    """
+    state = check_state(state)
+    _unbatched(params, state)
+    x_dd, th_dd = accelerations(params, state, force, friction=friction, smoothing=smoothing)
+    return jnp.stack([state[1], x_dd, state[3], th_dd])
+
+
+def pseudo_inertia(params: CartPoleParams, theta):
+    """Delta of Eq. (27): ``J + ml^2 - (ml cos th)^2 / (M+m)`` [kg m^2]."""
+    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
+    return J + m * l**2 - (m * l * jnp.cos(theta)) ** 2 / (M + m)
+
+
+def pseudo_energy(params: CartPoleParams, state) -> jax.Array:
+    """Pseudo-energy of Eq. (28): ``E_p = Delta th_d^2 / 2 + mgl (cos th - 1)`` [J].
+
+    ``-2 mgl`` hanging at rest, 0 upright at rest. Along the frictionless dynamics
+    ``dE_p/dt = -ml F th_d cos(th) / (M+m)`` (Eq. 29), F the net force on the cart.
+    """
+    th, th_dot = state[..., 2], state[..., 3]
+    m, l, g = params.pole_mass, params.pole_com, params.gravity
+    return 0.5 * pseudo_inertia(params, th) * th_dot**2 + m * g * l * (jnp.cos(th) - 1.0)
+
+
+def kinetic_energy(params: CartPoleParams, state) -> jax.Array:
+    """T of Eq. (3) [J]."""
+    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
+    x_dot, th, th_dot = state[..., 1], state[..., 2], state[..., 3]
+    return (
+        0.5 * (M + m) * x_dot**2
+        + 0.5 * (J + m * l**2) * th_dot**2
+        + m * l * x_dot * th_dot * jnp.cos(th)
+    )
+
+
+def potential_energy(params: CartPoleParams, state) -> jax.Array:
+    """V of Eq. (2): ``mgl cos th`` [J] (zero at the pivot's height)."""
+    return params.pole_mass * params.gravity * params.pole_com * jnp.cos(state[..., 2])
+
+
+def total_energy(params: CartPoleParams, state) -> jax.Array:
+    """Total mechanical energy ``T + V`` [J] (Eqs. 2-3); conserved without F and friction."""
+    return kinetic_energy(params, state) + potential_energy(params, state)
+
+
+def horizontal_momentum(params: CartPoleParams, state) -> jax.Array:
+    """Generalised momentum conjugate to x: ``(M+m) x_d + ml th_d cos th`` [kg m/s].
+
+    Conserved when no external horizontal force acts (F = 0, no friction).
+    """
+    M, m, l = params.cart_mass, params.pole_mass, params.pole_com
+    return (M + m) * state[..., 1] + m * l * state[..., 3] * jnp.cos(state[..., 2])
+
+
+def wrap_angle(theta):
+    """Wrap an angle [rad] to ``[-pi, pi)``."""
+    return (theta + jnp.pi) % (2.0 * jnp.pi) - jnp.pi

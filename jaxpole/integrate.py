@@ -1,0 +1,93 @@
+"""Time integration of the cart-pole with a zero-order-hold force.
+
+Three explicit schemes (static choice ``method``): ``"euler"`` (order 1),
+``"semi_implicit"`` (symplectic Euler: velocities first, then positions with the new
+velocities; order 1, bounded energy error) and ``"rk4"`` (classical Runge-Kutta, order 4,
+default). The force is held constant over the step ``dt`` [s], which is split into
+``substeps`` equal sub-steps (static).
+
+With ``friction="exact"`` each sub-step ends with the stick-slip projection: if the
+cart's velocity changed sign within the sub-step, it ends at rest (``x_dot = 0``), so
+friction alone never reverses a moving cart; the stick test of
+`jaxpole.dynamics.accelerations` then decides whether it breaks away next sub-step.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxpole.dynamics import DEFAULT_SMOOTHING, check_friction_mode, check_state, derivative
+from jaxpole.params import CartPoleParams
+
+METHODS = ("euler", "semi_implicit", "rk4")
+
+
+def check_method(method: str) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    return method
+
+
+def check_substeps(substeps) -> int:
+    if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
+        raise ValueError(f"substeps must be a static int >= 1, got {substeps!r}")
+    return substeps
+
+
+def _one_substep(params, state, force, h, method, friction, smoothing):
+    def f(s):
+        return derivative(params, s, force, friction=friction, smoothing=smoothing)
+
+    if method == "euler":
+        new = state + h * f(state)
+    elif method == "semi_implicit":
+        d = f(state)
+        v = state[jnp.array([1, 3])] + h * d[jnp.array([1, 3])]
+        q = state[jnp.array([0, 2])] + h * v
+        new = jnp.stack([q[0], v[0], q[1], v[1]])
+    else:
+        k1 = f(state)
+        k2 = f(state + 0.5 * h * k1)
+        k3 = f(state + 0.5 * h * k2)
+        k4 = f(state + h * k3)
+        new = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    if friction == "exact":
+        reversed_ = state[1] * new[1] < 0.0
+        new = new.at[1].set(jnp.where(reversed_, 0.0, new[1]))
+    return new
+
+
+def step(
+    params: CartPoleParams,
+    state,
+    force,
+    dt,
+    *,
+    method: str = "rk4",
+    substeps: int = 1,
+    friction: str = "exact",
+    smoothing: float = DEFAULT_SMOOTHING,
+) -> jax.Array:
+    """Advance one plant by ``dt`` [s] under a constant (zero-order-hold) force [N].
+
+    Args:
+      params: one plant; state: ``(4,)``; force: scalar [N], applied as given (clip it
+        to ``params.force_limit`` before, as `jaxpole.simulate` does); dt: step [s],
+        traced (sweepable).
+      method, substeps, friction: static (see module and `jaxpole.dynamics`).
+    Returns:
+      The state after ``dt``, shape ``(4,)``. Jittable, vmappable, differentiable.
+    """
+    check_method(method)
+    check_substeps(substeps)
+    check_friction_mode(friction)
+    state = check_state(state)
+    h = jnp.asarray(dt, dtype=state.dtype) / substeps
+    if substeps == 1:
+        return _one_substep(params, state, force, h, method, friction, smoothing)
+
+    def body(_, s):
+        return _one_substep(params, s, force, h, method, friction, smoothing)
+
+    return jax.lax.fori_loop(0, substeps, body, state)

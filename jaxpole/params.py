@@ -1,0 +1,330 @@
+"""Physical parameters of the cart-pole, their validation and their randomisation.
+
+`CartPoleParams` is a pytree of *primary* constants in SI units (Table 1 and Table 3 of
+the paper). Nothing derived is stored: `xi(params)` derives ``[M+m, ml, J+ml^2]`` when
+needed, so changing one field can never leave a stale derived one behind. A batch of
+plants is the same type whose leaves carry a leading axis; `sample_params` makes one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+# Field name -> (nominal value, constraint). Nominal values from Table 3 and Sec. 4.2.1.
+_FIELDS: dict[str, tuple[float | None, str]] = {
+    "cart_mass": (1.06, "positive"),
+    "pole_mass": (0.12, "positive"),
+    "pole_com": (0.22, "positive"),
+    "pole_inertia": (None, "positive"),  # None: uniform pole of length 2l, m l^2 / 3
+    "gravity": (9.81, "positive"),
+    "coulomb_friction": (2.04, "nonnegative"),
+    "viscous_friction": (4.26, "nonnegative"),
+    "rail_half_length": (0.2, "positive"),
+    "force_limit": (6.0, "positive"),
+}
+FIELD_NAMES: tuple[str, ...] = tuple(_FIELDS)
+
+_ALLOWED = {"positive": "a finite value > 0", "nonnegative": "a finite value >= 0"}
+
+
+def uniform_pole_inertia(pole_mass, pole_com):
+    """Inertia about the centre of mass of a uniform rod of length 2l: m (2l)^2 / 12.
+
+    Args:
+      pole_mass: m [kg], any shape.
+      pole_com: l [m], pivot to centre of mass, broadcastable with ``pole_mass``.
+    Returns:
+      J [kg m^2] = m l^2 / 3.
+    """
+    return pole_mass * pole_com**2 / 3.0
+
+
+def _is_concrete(value: Any) -> bool:
+    return not isinstance(value, jax.core.Tracer)
+
+
+@jax.tree_util.register_pytree_node_class
+class CartPoleParams:
+    """Primary physical constants of one cart-pole (or a batch, with a leading axis).
+
+    All fields are SI: masses [kg], lengths [m], inertia [kg m^2], gravity [m/s^2],
+    Coulomb friction [N], viscous friction [N s/m], force limit [N].
+
+    Fields:
+      cart_mass: M, mass of the cart (Table 1).
+      pole_mass: m, mass of the pole.
+      pole_com: l, distance from the pivot to the pole's centre of mass.
+      pole_inertia: J, moment of inertia of the pole about its centre of mass. Default
+        (None): a uniform pole of length 2l, ``J = m l^2 / 3``.
+      gravity: g.
+      coulomb_friction: F_c of Eq. (5).
+      viscous_friction: k of Eq. (5).
+      rail_half_length: L, half length of the slider; episodes fail at ``|x| > L``.
+      force_limit: the actuator bound; applied force is clipped to ``[-f, f]``.
+
+    Concrete values are validated on construction (`validate`); traced values (inside
+    jit/vmap) are not, use `is_valid` there. Every leaf is differentiable.
+    """
+
+    __slots__ = FIELD_NAMES
+
+    def __init__(
+        self,
+        cart_mass=1.06,
+        pole_mass=0.12,
+        pole_com=0.22,
+        pole_inertia=None,
+        gravity=9.81,
+        coulomb_friction=2.04,
+        viscous_friction=4.26,
+        rail_half_length=0.2,
+        force_limit=6.0,
+    ):
+        if pole_inertia is None:
+            pole_inertia = uniform_pole_inertia(pole_mass, pole_com)
+        values = dict(
+            cart_mass=cart_mass,
+            pole_mass=pole_mass,
+            pole_com=pole_com,
+            pole_inertia=pole_inertia,
+            gravity=gravity,
+            coulomb_friction=coulomb_friction,
+            viscous_friction=viscous_friction,
+            rail_half_length=rail_half_length,
+            force_limit=force_limit,
+        )
+        for name, value in values.items():
+            object.__setattr__(self, name, value)
+        if all(_is_concrete(v) for v in values.values()):
+            self.validate()
+
+    def __setattr__(self, name, value):
+        raise dataclasses.FrozenInstanceError(
+            f"CartPoleParams is immutable; use params.replace({name}=...)"
+        )
+
+    # -- pytree protocol (unflatten bypasses __init__, so no validation of tracers) --
+    def tree_flatten(self):
+        return tuple(getattr(self, n) for n in FIELD_NAMES), None
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        obj = object.__new__(cls)
+        for name, value in zip(FIELD_NAMES, children, strict=True):
+            object.__setattr__(obj, name, value)
+        return obj
+
+    def replace(self, **changes) -> CartPoleParams:
+        """A copy with some fields changed (``pole_inertia`` is *not* recomputed)."""
+        unknown = set(changes) - set(FIELD_NAMES)
+        if unknown:
+            raise TypeError(
+                f"CartPoleParams has no field(s) {sorted(unknown)}; "
+                f"fields are {list(FIELD_NAMES)}"
+            )
+        values = {n: getattr(self, n) for n in FIELD_NAMES}
+        values.update(changes)
+        return CartPoleParams(**values)
+
+    def asdict(self) -> dict[str, Any]:
+        return {n: getattr(self, n) for n in FIELD_NAMES}
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        """Leading batch shape shared by the leaves (``()`` for one plant)."""
+        return jnp.broadcast_shapes(*(jnp.shape(getattr(self, n)) for n in FIELD_NAMES))
+
+    def __repr__(self):
+        def fmt(v):
+            if np.ndim(v) == 0 and _is_concrete(v):
+                return f"{float(v):.6g}"
+            return f"<{type(v).__name__} shape={tuple(jnp.shape(v))}>"
+
+        inner = ", ".join(f"{n}={fmt(getattr(self, n))}" for n in FIELD_NAMES)
+        return f"CartPoleParams({inner})"
+
+    def validate(self) -> CartPoleParams:
+        """Raise ``ValueError`` naming the field, the value and what is allowed.
+
+        Works on concrete values only (a batch is checked element by element).
+        """
+        for name, (_, rule) in _FIELDS.items():
+            value = np.asarray(getattr(self, name), dtype=float)
+            ok = np.isfinite(value) & ((value > 0) if rule == "positive" else (value >= 0))
+            if not np.all(ok):
+                bad_index = np.unravel_index(np.argmin(ok), value.shape) if value.ndim else ()
+                bad = value[bad_index] if value.ndim else value
+                where = f" at batch index {tuple(int(i) for i in bad_index)}" if value.ndim else ""
+                raise ValueError(
+                    f"CartPoleParams.{name} = {float(bad)!r}{where} is invalid: "
+                    f"{name} must be {_ALLOWED[rule]}"
+                )
+        return self
+
+
+def is_valid(params: CartPoleParams) -> jax.Array:
+    """Traceable validity check: bool array of the batch shape (True = physical)."""
+    ok = jnp.asarray(True)
+    for name, (_, rule) in _FIELDS.items():
+        v = jnp.asarray(getattr(params, name))
+        good = jnp.isfinite(v) & ((v > 0) if rule == "positive" else (v >= 0))
+        ok = ok & good
+    return ok
+
+
+def xi(params: CartPoleParams) -> jax.Array:
+    """The identifiable inertial parameters ``xi = [M+m, ml, J+ml^2]`` (Sec. 2.3).
+
+    Returns an array of shape ``batch_shape + (3,)`` in [kg, kg m, kg m^2].
+    """
+    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
+    return jnp.stack(jnp.broadcast_arrays(M + m, m * l, J + m * l**2), axis=-1)
+
+
+def nominal() -> CartPoleParams:
+    """The paper's nominal plant (Table 3, uniform pole, g = 9.81)."""
+    return CartPoleParams()
+
+
+# ---------------------------------------------------------------------------------
+# Randomisation (domain randomisation of Sec. 4.3, ranges of Table 3)
+# ---------------------------------------------------------------------------------
+
+
+@jax.tree_util.register_pytree_node_class
+class ParamRanges:
+    """Uniform ranges for some parameter fields, as data.
+
+    ``bounds`` maps a field name of `CartPoleParams` to ``(low, high)``; fields not named
+    are taken from the ``base`` plant given to `sample_params`. When ``pole_inertia`` is
+    not randomised and ``uniform_inertia`` is True (default), J follows the sampled m and
+    l as a uniform pole (``m l^2 / 3``), as the paper assumes.
+
+    The bounds are pytree leaves (so one jit serves different ranges); the set of names
+    and ``uniform_inertia`` are static.
+    """
+
+    def __init__(self, bounds: Mapping[str, tuple[Any, Any]], uniform_inertia: bool = True):
+        bounds = {k: (lo, hi) for k, (lo, hi) in dict(bounds).items()}
+        unknown = set(bounds) - set(FIELD_NAMES)
+        if unknown:
+            raise ValueError(
+                f"ParamRanges: unknown field(s) {sorted(unknown)}; "
+                f"allowed fields are {list(FIELD_NAMES)}"
+            )
+        self.bounds = dict(sorted(bounds.items()))
+        self.uniform_inertia = bool(uniform_inertia)
+        leaves = [v for pair in self.bounds.values() for v in pair]
+        if all(_is_concrete(v) for v in leaves):
+            self.validate()
+
+    def tree_flatten(self):
+        names = tuple(self.bounds)
+        children = tuple(self.bounds[n] for n in names)
+        return children, (names, self.uniform_inertia)
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        names, uniform = aux
+        obj = object.__new__(cls)
+        obj.bounds = dict(zip(names, children, strict=True))
+        obj.uniform_inertia = uniform
+        return obj
+
+    def validate(self) -> ParamRanges:
+        """Raise ``ValueError`` if a range has low > high or leaves the physical set."""
+        for name, (lo, hi) in self.bounds.items():
+            lo_f, hi_f = float(lo), float(hi)
+            if not (np.isfinite(lo_f) and np.isfinite(hi_f)):
+                raise ValueError(f"ParamRanges[{name!r}] = ({lo_f}, {hi_f}) must be finite")
+            if lo_f > hi_f:
+                raise ValueError(
+                    f"ParamRanges[{name!r}] = ({lo_f}, {hi_f}) has low > high; "
+                    "a range must satisfy low <= high"
+                )
+            rule = _FIELDS[name][1]
+            if (rule == "positive" and lo_f <= 0) or (rule == "nonnegative" and lo_f < 0):
+                raise ValueError(
+                    f"ParamRanges[{name!r}] = ({lo_f}, {hi_f}) admits unphysical values: "
+                    f"{name} must be {_ALLOWED[rule]}, so low must be too"
+                )
+        return self
+
+    @classmethod
+    def around(cls, center: CartPoleParams | None = None, uniform_inertia: bool = True,
+               **half_widths: float) -> ParamRanges:
+        """Ranges ``center.f +- half_width`` for each named field (Sec. 4.3)."""
+        center = center if center is not None else CartPoleParams()
+        bounds = {}
+        for name, width in half_widths.items():
+            if name not in FIELD_NAMES:
+                raise ValueError(
+                    f"ParamRanges.around: unknown field {name!r}; allowed: {list(FIELD_NAMES)}"
+                )
+            c = float(getattr(center, name))
+            bounds[name] = (c - width, c + width)
+        return cls(bounds, uniform_inertia=uniform_inertia)
+
+    def __repr__(self):
+        inner = ", ".join(f"{k}=({float(a):.4g}, {float(b):.4g})" for k, (a, b) in self.bounds.items())
+        return f"ParamRanges({inner}, uniform_inertia={self.uniform_inertia})"
+
+
+def table3_ranges() -> ParamRanges:
+    """The randomisation ranges of Table 3 (M, m, l, F_c, k; uniform pole inertia)."""
+    return ParamRanges.around(
+        CartPoleParams(),
+        cart_mass=0.2,
+        pole_mass=0.03,
+        pole_com=0.04,
+        coulomb_friction=0.6,
+        viscous_friction=1.0,
+    )
+
+
+def sample_params(
+    key: jax.Array,
+    ranges: ParamRanges | None = None,
+    n: int | None = None,
+    base: CartPoleParams | None = None,
+) -> CartPoleParams:
+    """Sample plants uniformly from ``ranges`` (default Table 3).
+
+    Args:
+      key: PRNG key.
+      ranges: `ParamRanges`; fields it does not name come from ``base``.
+      n: number of plants (static). None gives one plant (scalar leaves).
+      base: plant supplying the fields that are not randomised (default nominal).
+    Returns:
+      `CartPoleParams` with leaves of shape ``(n,)`` (or scalars when ``n`` is None).
+    Jittable (``n`` static); the same key gives the same plants bit for bit.
+    """
+    ranges = ranges if ranges is not None else table3_ranges()
+    base = base if base is not None else CartPoleParams()
+    if n is not None and (not isinstance(n, int | np.integer) or n <= 0):
+        raise ValueError(f"sample_params: n must be a positive int or None, got {n!r}")
+    shape = () if n is None else (int(n),)
+    values = {}
+    keys = jax.random.split(key, len(FIELD_NAMES))
+    for k, name in zip(keys, FIELD_NAMES, strict=True):
+        if name in ranges.bounds:
+            lo, hi = ranges.bounds[name]
+            values[name] = jax.random.uniform(k, shape, minval=lo, maxval=hi)
+        else:
+            values[name] = jnp.broadcast_to(jnp.asarray(getattr(base, name), float), shape)
+    if "pole_inertia" not in ranges.bounds and ranges.uniform_inertia:
+        values["pole_inertia"] = uniform_pole_inertia(values["pole_mass"], values["pole_com"])
+    return CartPoleParams.tree_unflatten(None, [values[n_] for n_ in FIELD_NAMES])
+
+
+def stack_params(plants: list[CartPoleParams]) -> CartPoleParams:
+    """Stack single plants into a batch with a leading axis."""
+    if not plants:
+        raise ValueError("stack_params: need at least one plant")
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *plants)

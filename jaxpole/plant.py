@@ -1,0 +1,66 @@
+"""What a real rig adds to the ideal model: sensor noise, quantisation, actuator delay.
+
+`Realism` is a pytree: the noise levels and quantisation steps are traced leaves (so one
+jit serves a sweep of them), the actuator delay in control steps is static.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+
+@struct.dataclass
+class Realism:
+    """Measurement and actuation imperfections.
+
+    Attributes:
+      noise_std: ``(4,)`` standard deviations of zero-mean Gaussian noise added to the
+        measured ``[x, x_dot, theta, theta_dot]`` (the paper's variance 0.01 is std 0.1).
+      quantisation: ``(4,)`` quantisation steps of the measurement (0 = none), e.g. the
+        encoder resolutions [m, m/s, rad, rad/s]. Applied before the noise.
+      delay_steps: static int, the commanded force reaches the plant this many control
+        steps late (0 = none); the plant sees 0 N until then.
+    """
+
+    noise_std: jax.Array = struct.field(default_factory=lambda: jnp.zeros(4))
+    quantisation: jax.Array = struct.field(default_factory=lambda: jnp.zeros(4))
+    delay_steps: int = struct.field(pytree_node=False, default=0)
+
+    def __post_init__(self):
+        for name in ("noise_std", "quantisation"):
+            value = getattr(self, name)
+            if isinstance(value, jax.core.Tracer) or type(value) is object:
+                continue
+            arr = np.asarray(value, dtype=float)
+            if arr.shape[-1:] != (4,) and arr.shape != ():
+                raise ValueError(f"Realism.{name} must have shape (4,), got {arr.shape}")
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+                raise ValueError(
+                    f"Realism.{name} = {arr.tolist()} is invalid: must be finite and >= 0"
+                )
+        if not isinstance(self.delay_steps, int) or self.delay_steps < 0:
+            raise ValueError(
+                f"Realism.delay_steps must be an int >= 0, got {self.delay_steps!r}"
+            )
+
+
+def paper_sensor_noise(variance: float = 0.01) -> Realism:
+    """Zero-mean Gaussian noise of the given variance on every state (Sec. 4.3)."""
+    return Realism(noise_std=jnp.full(4, float(np.sqrt(variance))))
+
+
+def quantise(value, step):
+    """Round ``value`` to a multiple of ``step`` (``step == 0``: unchanged)."""
+    safe = jnp.where(step > 0, step, 1.0)
+    return jnp.where(step > 0, jnp.round(value / safe) * safe, value)
+
+
+def measure(realism: Realism | None, state: jax.Array, key: jax.Array) -> jax.Array:
+    """The measured state the controller sees: quantised, then noisy. Shape ``(4,)``."""
+    if realism is None:
+        return state
+    obs = quantise(state, realism.quantisation)
+    return obs + realism.noise_std * jax.random.normal(key, state.shape, state.dtype)

@@ -1,0 +1,26 @@
+"""Shared fixtures. Numerics tests opt into float64 with the ``x64`` fixture."""
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared")
+
+
+@pytest.fixture
+def x64():
+    """Run the test in float64 (restored afterwards)."""
+    with jax.enable_x64(True):
+        yield
+
+
+@pytest.fixture(scope="session")
+def shared_data_dir():
+    """``../shared/data`` beside the checkout (skips the test when absent)."""
+    path = os.path.abspath(os.path.join(SHARED, "data"))
+    if not os.path.isdir(path):
+        pytest.skip(f"shared data not found at {path}")
+    return path
