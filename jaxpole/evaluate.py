@@ -1,0 +1,286 @@
+"""Batched evaluation: any controller on a batch of plants, one jitted call, per-episode
+metrics.
+
+Success (defined here once, for every controller alike)
+------------------------------------------------------
+An episode starts from the hanging pole (``[0, 0, pi, 0]`` unless ``states0`` says
+otherwise) and lasts ``duration`` (20 s). It is a **success** when
+
+1. the pole is upright, ``abs(wrap(theta)) < SUCCESS_ANGLE`` (0.1 rad), at every step
+   of the final ``HOLD_TIME`` (5 s) of the episode (states at ``t >= duration - 5 s``),
+2. the cart stays on the rail, ``abs(x) <= L`` (``params.rail_half_length``), at every
+   step of the episode, and
+3. the state stays finite.
+
+The force is always within its bound: the rollout clips the commanded force to
+``[-force_limit, force_limit]`` before applying it (actuator saturation). Commanding
+beyond the bound is therefore *allowed*; it is not a failure, and the time spent
+commanding beyond it is reported as ``saturation_time``.
+
+Failure codes (``EpisodeMetrics.failure``, names in `FAILURE_NAMES`), first match wins:
+4 non-finite state or command; 1 rail hit (``abs(x) > L`` at some step); 0 success;
+2 fell after reaching upright (the pole was within ``SUCCESS_ANGLE`` at some step but
+not throughout the final ``HOLD_TIME``); 3 never reached upright.
+
+Everything numeric runs inside one ``jax.jit`` (cached on the controller's structure
+and the static settings), built on `jaxpole.simulate.simulate_batch`; ``shard=True``
+spreads the batch over all local devices (`jaxpole.parallel.shard_batch`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxpole.controllers.base import Controller
+from jaxpole.dynamics import wrap_angle
+from jaxpole.params import CartPoleParams
+from jaxpole.plant import Realism
+from jaxpole.simulate import Rollout, simulate_batch
+
+SUCCESS_ANGLE = 0.1  # [rad], upright tolerance on the wrapped angle
+HOLD_TIME = 5.0  # [s], the pole must stay upright for this final stretch
+DURATION = 20.0  # [s], default episode length
+
+SUCCESS, RAIL_HIT, FELL, NEVER_UPRIGHT, NONFINITE = 0, 1, 2, 3, 4
+FAILURE_NAMES: tuple[str, ...] = (
+    "success",
+    "rail_hit",
+    "fell_after_upright",
+    "never_upright",
+    "nonfinite",
+)
+
+
+@struct.dataclass
+class EpisodeMetrics:
+    """Per-episode metrics, every field of shape ``(B,)``.
+
+    Attributes:
+      success: bool, see the module docstring.
+      time_to_upright: [s] first time the pole is within ``SUCCESS_ANGLE`` of upright
+        (``inf`` if never).
+      max_abs_x: [m] largest ``abs(x)`` over the episode.
+      final_angle_error: [rad] ``abs(wrap(theta))`` at the end of the episode.
+      effort: [N^2 s] control effort ``integral F^2 dt`` of the *applied* (bounded)
+        force, ``dt * sum(F_i^2)`` under the zero-order hold.
+      saturation_time: [s] time during which the commanded force exceeded the bound,
+        ``dt * #{i : abs(u_i) > force_limit}``.
+      failure: int32 code, index into `FAILURE_NAMES` (0 = success).
+    """
+
+    success: jax.Array
+    time_to_upright: jax.Array
+    max_abs_x: jax.Array
+    final_angle_error: jax.Array
+    effort: jax.Array
+    saturation_time: jax.Array
+    failure: jax.Array
+
+
+def hanging_states(batch: int, dtype=None) -> jax.Array:
+    """``(batch, 4)`` initial states ``[0, 0, pi, 0]`` (hanging at rest)."""
+    s = jnp.array([0.0, 0.0, jnp.pi, 0.0], dtype=dtype)
+    return jnp.broadcast_to(s, (batch, 4))
+
+
+def episode_metrics(rollout: Rollout, params: CartPoleParams, dt: float
+                    ) -> EpisodeMetrics:
+    """Metrics of one rollout (unbatched: ``states`` ``(N+1, 4)``); vmap for a batch.
+
+    ``dt`` [s] is the simulation step; the hold window is the last
+    ``ceil(HOLD_TIME / dt - 1e-9)`` steps plus the final state.
+    """
+    states = rollout.states
+    n = states.shape[0] - 1
+    err = jnp.abs(wrap_angle(states[:, 2]))
+    upright = err < SUCCESS_ANGLE
+    hold_steps = min(n, int(math.ceil(HOLD_TIME / dt - 1e-9)))
+    held = jnp.all(upright[n - hold_steps:])
+    reached = jnp.any(upright)
+    first = jnp.argmax(upright)
+    t_up = jnp.where(reached, first * dt, jnp.inf)
+    rail = jnp.any(rollout.rail_hit)
+    nonfinite = jnp.any(rollout.nonfinite)
+    success = held & ~rail & ~nonfinite
+    failure = jnp.where(
+        nonfinite,
+        NONFINITE,
+        jnp.where(
+            rail,
+            RAIL_HIT,
+            jnp.where(held, SUCCESS, jnp.where(reached, FELL, NEVER_UPRIGHT)),
+        ),
+    ).astype(jnp.int32)
+    saturated = jnp.abs(rollout.commanded) > params.force_limit
+    return EpisodeMetrics(
+        success=success,
+        time_to_upright=t_up.astype(states.dtype),
+        max_abs_x=jnp.max(jnp.abs(states[:, 0])),
+        final_angle_error=err[-1],
+        effort=dt * jnp.sum(rollout.forces**2),
+        saturation_time=dt * jnp.sum(saturated).astype(states.dtype),
+        failure=failure,
+    )
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=(
+        "n_steps", "dt", "method", "substeps", "friction", "batched_controller",
+    ),
+)
+def _evaluate_jit(controller, params, keys, states0, realism, *, n_steps, dt, method,
+                  substeps, friction, batched_controller):
+    rollouts = simulate_batch(
+        params, controller, states0, keys, batched_controller=batched_controller,
+        n_steps=n_steps, dt=dt, method=method, substeps=substeps, friction=friction,
+        realism=realism,
+    )
+    return jax.vmap(lambda r, p: episode_metrics(r, p, dt))(rollouts, params)
+
+
+def _batch_size(params: CartPoleParams) -> int:
+    shape = params.batch_shape
+    if len(shape) != 1:
+        raise ValueError(
+            "evaluate: params must be a batch with one leading axis (B,), got batch "
+            f"shape {tuple(shape)}; stack plants with jaxpole.params.stack_params or "
+            "sample them with sample_params(key, n=B)"
+        )
+    return int(shape[0])
+
+
+def evaluate(
+    controller: Controller,
+    params: CartPoleParams,
+    key: jax.Array,
+    *,
+    states0=None,
+    duration: float = DURATION,
+    dt: float = 0.01,
+    realism: Realism | None = None,
+    batched_controller: bool = False,
+    method: str = "rk4",
+    substeps: int = 1,
+    friction: str = "exact",
+    shard: bool = False,
+) -> EpisodeMetrics:
+    """Run ``controller`` on every plant of ``params`` and score each episode.
+
+    Args:
+      controller: any `Controller`; with ``batched_controller=True`` its data carry the
+        batch axis (one controller per plant, e.g. built from each plant's parameters).
+      params: `CartPoleParams` batch, leaves of shape ``(B,)`` (a plant with shape-()
+        leaves is not accepted; stack it).
+      key: PRNG key, split into one key per episode (sensor noise, stochastic
+        controllers). Same key, same metrics, bit for bit.
+      states0: ``(B, 4)`` or ``(4,)`` initial states; default hanging ``[0, 0, pi, 0]``.
+      duration: episode length [s] (static; ``round(duration/dt)`` steps, >= HOLD_TIME).
+      dt: simulation step [s] (static Python float; the controller's ``period`` must be
+        a whole multiple).
+      realism: optional `jaxpole.plant.Realism` (sensor noise, quantisation, delay).
+      method, substeps, friction: integrator settings (static), default RK4 with the
+        exact stick-slip friction of Eq. (5).
+      shard: place the batch on all local devices (B divisible by the device count)
+        so the one jitted call uses every CPU core.
+    Returns:
+      `EpisodeMetrics` with ``(B,)`` fields. One jit, compiled once per controller
+      structure, batch size and static settings.
+    """
+    if not isinstance(controller, Controller):
+        raise TypeError(
+            f"evaluate: controller must be a jaxpole Controller, got {type(controller)}"
+        )
+    if not isinstance(params, CartPoleParams):
+        raise TypeError(
+            f"evaluate: params must be CartPoleParams, got {type(params)}"
+        )
+    batch = _batch_size(params)
+    try:
+        dt = float(dt)
+        duration = float(duration)
+    except (TypeError, jax.errors.ConcretizationTypeError) as err:
+        raise ValueError("evaluate: dt and duration must be concrete floats") from err
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"evaluate: dt = {dt!r} must be a finite step > 0 s")
+    if not (np.isfinite(duration) and duration >= HOLD_TIME):
+        raise ValueError(
+            f"evaluate: duration = {duration!r} s must be finite and >= HOLD_TIME = "
+            f"{HOLD_TIME} s (the success window)"
+        )
+    n_steps = int(round(duration / dt))
+    if not math.isclose(n_steps * dt, duration, rel_tol=1e-6):
+        raise ValueError(
+            f"evaluate: duration = {duration} s is not a whole number of dt = {dt} s"
+        )
+    if states0 is None:
+        states0 = hanging_states(batch)
+    states0 = jnp.asarray(states0, dtype=float)
+    if states0.shape == (4,):
+        states0 = jnp.broadcast_to(states0, (batch, 4))
+    if states0.shape != (batch, 4):
+        raise ValueError(
+            f"evaluate: states0 must have shape ({batch}, 4) or (4,), got "
+            f"{states0.shape}"
+        )
+    if realism is not None and not isinstance(realism, Realism):
+        raise TypeError(f"evaluate: realism must be a Realism or None, got {realism!r}")
+    if batched_controller:
+        leaves = jax.tree_util.tree_leaves(controller.data)
+        bad = [jnp.shape(x) for x in leaves
+               if jnp.ndim(x) < 1 or jnp.shape(x)[0] != batch]
+        if bad:
+            raise ValueError(
+                "evaluate: batched_controller=True needs every leaf of "
+                f"controller.data to have leading axis {batch}; got leaves of "
+                f"shape {bad[:3]}"
+            )
+    keys = jax.random.split(key, batch)
+    if shard:
+        from jaxpole.parallel import shard_batch
+
+        params, states0, keys = shard_batch((params, states0, keys))
+        if batched_controller:
+            controller = shard_batch(controller)
+    return _evaluate_jit(
+        controller, params, keys, states0, realism, n_steps=n_steps, dt=dt,
+        method=method, substeps=substeps, friction=friction,
+        batched_controller=batched_controller,
+    )
+
+
+def summarize(metrics: EpisodeMetrics) -> dict:
+    """Host-side summary of a batch of `EpisodeMetrics` (plain Python numbers).
+
+    Returns a dict with ``n``, ``success_rate``, ``failure_counts`` (name -> count),
+    and for each of ``time_to_upright`` (finite values only; ``n_reached`` counts
+    them), ``max_abs_x``, ``final_angle_error``, ``effort``, ``saturation_time``: a dict
+    of ``mean``, ``p05``, ``p50``, ``p95``, ``max`` (NaN when empty).
+    """
+    m = jax.tree_util.tree_map(np.asarray, metrics)
+    n = int(m.success.shape[0])
+    out: dict = {"n": n, "success_rate": float(np.mean(m.success)) if n else math.nan}
+    out["failure_counts"] = {
+        name: int(np.sum(m.failure == i)) for i, name in enumerate(FAILURE_NAMES)
+    }
+
+    def stats(v):
+        v = np.asarray(v, dtype=float)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return {k: math.nan for k in ("mean", "p05", "p50", "p95", "max")}
+        p05, p50, p95 = np.percentile(v, [5, 50, 95])
+        return {"mean": float(v.mean()), "p05": float(p05), "p50": float(p50),
+                "p95": float(p95), "max": float(v.max())}
+
+    out["n_reached"] = int(np.sum(np.isfinite(m.time_to_upright)))
+    for field in ("time_to_upright", "max_abs_x", "final_angle_error", "effort",
+                  "saturation_time"):
+        out[field] = stats(getattr(m, field))
+    return out

@@ -1,0 +1,156 @@
+"""Tests of batched evaluation and the success definition (jaxpole.evaluate)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxpole.controllers.base import make_constant, make_linear_feedback
+from jaxpole.evaluate import (
+    FAILURE_NAMES,
+    HOLD_TIME,
+    EpisodeMetrics,
+    episode_metrics,
+    evaluate,
+    summarize,
+)
+from jaxpole.params import CartPoleParams, sample_params, stack_params
+from jaxpole.plant import paper_sensor_noise
+from jaxpole.simulate import Rollout, simulate
+
+K_PAPER = jnp.array([-4.4721, -6.3036, -49.6229, -10.8670])
+KEY = jax.random.PRNGKey(3)
+
+
+def _rollout(theta, x=None, cmd=None, nonfinite=None, L=0.2):
+    theta = np.asarray(theta, float)
+    n = theta.shape[0] - 1
+    x = np.zeros(n + 1) if x is None else np.asarray(x, float)
+    states = np.stack([x, np.zeros(n + 1), theta, np.zeros(n + 1)], axis=1)
+    cmd = np.zeros(n) if cmd is None else np.asarray(cmd, float)
+    nf = np.zeros(n + 1, bool) if nonfinite is None else np.asarray(nonfinite)
+    return Rollout(states=jnp.asarray(states), observations=jnp.asarray(states[:-1]),
+                   commanded=jnp.asarray(cmd), forces=jnp.clip(jnp.asarray(cmd), -6, 6),
+                   rail_hit=jnp.asarray(np.abs(x) > L), nonfinite=jnp.asarray(nf))
+
+
+P1 = CartPoleParams()
+DT = 0.5  # hand examples: 20 s = 40 steps, hold window = last 10 steps + final state
+
+
+def test_metrics_hand_examples():
+    n = 40
+    # hanging for 5 s, then upright (at 2 pi - 0.05: wrapped) to the end: success
+    theta = np.where(np.arange(n + 1) * DT < 5.0, np.pi, 2 * np.pi - 0.05)
+    cmd = np.where(np.arange(n) < 4, 8.0, 1.0)  # 4 steps beyond the 6 N bound
+    m = episode_metrics(_rollout(theta, cmd=cmd), P1, DT)
+    assert bool(m.success) and int(m.failure) == 0
+    assert float(m.time_to_upright) == 5.0
+    assert float(m.saturation_time) == pytest.approx(4 * DT)
+    # effort of the applied force: 4 steps at 6 N (clipped), 36 at 1 N
+    assert float(m.effort) == pytest.approx(DT * (4 * 36 + 36 * 1))
+    assert float(m.final_angle_error) == pytest.approx(0.05, rel=1e-5)
+
+    # up at 5 s, falls at 17 s (inside the final 5 s): fell after upright
+    theta2 = theta.copy()
+    theta2[34:] = 0.5
+    m = episode_metrics(_rollout(theta2), P1, DT)
+    assert int(m.failure) == 2 and not bool(m.success)
+    # one step outside the tolerance exactly at the start of the window -> fails
+    theta3 = theta.copy()
+    theta3[n - int(HOLD_TIME / DT)] = 0.1001
+    assert int(episode_metrics(_rollout(theta3), P1, DT).failure) == 2
+    theta3[n - int(HOLD_TIME / DT)] = 0.0999
+    assert int(episode_metrics(_rollout(theta3), P1, DT).failure) == 0
+    # never upright
+    m = episode_metrics(_rollout(np.full(n + 1, 3.0)), P1, DT)
+    assert int(m.failure) == 3 and float(m.time_to_upright) == np.inf
+    # rail hit beats success
+    x = np.zeros(n + 1)
+    x[3] = 0.21
+    m = episode_metrics(_rollout(theta, x=x), P1, DT)
+    assert int(m.failure) == 1 and float(m.max_abs_x) == pytest.approx(0.21)
+    # non-finite beats everything
+    nf = np.zeros(n + 1, bool)
+    nf[20:] = True
+    assert int(episode_metrics(_rollout(theta, x=x, nonfinite=nf), P1, DT).failure) == 4
+
+
+def test_evaluate_matches_a_loop_of_simulate():
+    params = sample_params(jax.random.PRNGKey(0), n=3)
+    states0 = jnp.array([[0.0, 0.0, 0.05, 0.0], [0.01, 0.1, -0.08, 0.3],
+                         [0.0, 0.0, np.pi, 0.0]])
+    c = make_linear_feedback(K_PAPER)
+    # without friction compensation the cart sticks (Coulomb 2 N), so frictionless
+    m = evaluate(c, params, KEY, states0=states0, duration=6.0, friction="none")
+    keys = jax.random.split(KEY, 3)
+    for i in range(3):
+        p = jax.tree_util.tree_map(lambda v, i=i: v[i], params)
+        r = simulate(p, c, states0[i], keys[i], n_steps=600, dt=0.01, friction="none")
+        one = episode_metrics(r, p, 0.01)
+        for f in ("success", "max_abs_x", "effort", "failure", "final_angle_error"):
+            np.testing.assert_allclose(getattr(m, f)[i], getattr(one, f), rtol=1e-6)
+    # LQR from a small tilt balances; from hanging the linear law cannot swing up
+    assert m.success.tolist()[:2] == [True, True]
+    assert int(m.failure[2]) != 0
+
+
+def test_passive_hanging_never_upright_and_shapes():
+    params = stack_params([CartPoleParams(), CartPoleParams(pole_mass=0.1)])
+    m = evaluate(make_constant(0.0), params, KEY, duration=5.0)
+    assert isinstance(m, EpisodeMetrics)
+    for f in m.__dataclass_fields__:
+        assert getattr(m, f).shape == (2,), f
+    assert m.failure.tolist() == [3, 3]
+    np.testing.assert_array_equal(m.max_abs_x, 0.0)
+    np.testing.assert_array_equal(m.effort, 0.0)
+    s = summarize(m)
+    assert s["n"] == 2 and s["success_rate"] == 0.0
+    assert s["failure_counts"]["never_upright"] == 2
+    assert set(s["failure_counts"]) == set(FAILURE_NAMES)
+    assert np.isnan(s["time_to_upright"]["mean"]) and s["n_reached"] == 0
+
+
+def test_same_key_same_result_with_noise_and_sharding():
+    params = sample_params(jax.random.PRNGKey(1), n=4)
+    states0 = jnp.array([0.0, 0.0, 0.05, 0.0])
+    c = make_linear_feedback(K_PAPER)
+    kw = dict(states0=states0, duration=5.0, realism=paper_sensor_noise())
+    a = evaluate(c, params, KEY, **kw)
+    b = evaluate(c, params, KEY, **kw)
+    d = evaluate(c, params, KEY, shard=True, **kw)
+    e = evaluate(c, params, jax.random.PRNGKey(4), **kw)
+    np.testing.assert_array_equal(a.effort, b.effort)
+    np.testing.assert_allclose(a.effort, d.effort, rtol=1e-5)
+    assert not np.array_equal(a.effort, e.effort)
+
+
+def test_batched_controller():
+    params = sample_params(jax.random.PRNGKey(2), n=2)
+    gains = jnp.stack([K_PAPER, 0.0 * K_PAPER])
+    c = make_linear_feedback(gains)
+    m = evaluate(c, params, KEY, states0=jnp.array([0.0, 0.0, 0.05, 0.0]),
+                 duration=5.0, batched_controller=True, friction="none")
+    assert m.success.tolist() == [True, False]
+    with pytest.raises(ValueError, match="leading axis 2"):
+        evaluate(make_linear_feedback(K_PAPER), params, KEY, duration=5.0,
+                 batched_controller=True)
+
+
+def test_bad_inputs():
+    c = make_constant(0.0)
+    batch = sample_params(KEY, n=2)
+    with pytest.raises(ValueError, match="params must be a batch"):
+        evaluate(c, CartPoleParams(), KEY)
+    with pytest.raises(ValueError, match="states0"):
+        evaluate(c, batch, KEY, states0=jnp.zeros((3, 4)))
+    with pytest.raises(ValueError, match="duration"):
+        evaluate(c, batch, KEY, duration=4.0)
+    with pytest.raises(ValueError, match="whole number"):
+        evaluate(c, batch, KEY, duration=5.005, dt=0.01)
+    with pytest.raises(ValueError, match="dt"):
+        evaluate(c, batch, KEY, dt=-0.01)
+    with pytest.raises(TypeError, match="controller"):
+        evaluate(lambda o: 0.0, batch, KEY)
+    with pytest.raises(ValueError, match="divisible"):
+        evaluate(c, sample_params(KEY, n=3), KEY, duration=5.0, shard=True)
