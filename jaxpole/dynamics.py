@@ -20,8 +20,10 @@ Friction modes (a static string argument ``friction``):
   the pole is coupled to the cart, ``F_hold = F + ml th_d^2 sin(th) - ml cos(th) th_dd0``
   with ``th_dd0 = mgl sin(th)/(J+ml^2)`` the pole's acceleration on a fixed cart; with the
   pole at rest and hanging this is just ``F``. The integrators (``jaxpole.integrate``)
-  complete the model: a step in which the cart's velocity would change sign ends with the
-  cart at rest, so friction alone never reverses it. Gradients of this mode are those of
+  complete the model: they freeze the Coulomb direction over each sub-step (so every
+  Runge-Kutta stage sees the same smooth ODE), and a sub-step in which the cart's
+  velocity would change sign ends with the cart at rest where it stopped, so friction
+  alone never reverses it. Gradients of this mode are those of
   a piecewise-smooth function (zero through the stick test).
 """
 
@@ -38,9 +40,7 @@ DEFAULT_SMOOTHING = 0.01  # [m/s], velocity scale of the smooth Coulomb term
 
 def check_friction_mode(friction: str) -> str:
     if friction not in FRICTION_MODES:
-        raise ValueError(
-            f"friction must be one of {FRICTION_MODES}, got {friction!r}"
-        )
+        raise ValueError(f"friction must be one of {FRICTION_MODES}, got {friction!r}")
     return friction
 
 
@@ -87,10 +87,39 @@ def friction_force(
 
 def _solve(params, cos_t, rhs_x, rhs_t):
     """Solve the 2x2 system of Eq. (4) in closed form."""
-    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
+    M, m, l, J = (
+        params.cart_mass,
+        params.pole_mass,
+        params.pole_com,
+        params.pole_inertia,
+    )
     a, b, d = M + m, m * l * cos_t, J + m * l**2
     det = a * d - b * b
     return (d * rhs_x - b * rhs_t) / det, (a * rhs_t - b * rhs_x) / det
+
+
+def _holding_force(params, sin_t, cos_t, drive, gravity_torque):
+    """Friction needed to hold the cart still (x_dd = 0), from both rows of Eq. (4)."""
+    ml = params.pole_mass * params.pole_com
+    th_dd_fixed = gravity_torque / (params.pole_inertia + ml * params.pole_com)
+    return drive - ml * cos_t * th_dd_fixed, th_dd_fixed
+
+
+def coulomb_direction(params: CartPoleParams, state, force) -> jax.Array:
+    """Direction of the cart's sliding under exact stick-slip friction: -1, 0 or +1.
+
+    ``sign(x_dot)`` when moving; at rest, 0 while the cart sticks
+    (``|F_hold| <= F_c``) and ``sign(F_hold)`` as it breaks away.
+    """
+    th, th_dot = state[2], state[3]
+    sin_t, cos_t = jnp.sin(th), jnp.cos(th)
+    ml = params.pole_mass * params.pole_com
+    drive = force + ml * th_dot**2 * sin_t
+    f_hold, _ = _holding_force(params, sin_t, cos_t, drive, ml * params.gravity * sin_t)
+    at_rest_dir = jnp.where(
+        jnp.abs(f_hold) <= params.coulomb_friction, 0.0, jnp.sign(f_hold)
+    )
+    return jnp.where(state[1] == 0.0, at_rest_dir, jnp.sign(state[1]))
 
 
 def accelerations(
@@ -100,6 +129,7 @@ def accelerations(
     *,
     friction: str = "smooth",
     smoothing: float = DEFAULT_SMOOTHING,
+    direction=None,
 ):
     """``(x_dd, th_dd)`` [m/s^2, rad/s^2] of Eq. (4) with friction (see module doc).
 
@@ -107,31 +137,27 @@ def accelerations(
       params: one plant (scalar leaves).
       state: ``(4,)``; force: scalar [N], the force on the cart before friction.
       friction: static, one of ``"none"``, ``"smooth"``, ``"exact"``.
+      direction: ``"exact"`` only: a fixed Coulomb direction (-1, 0 = stuck, +1), as the
+        integrators freeze it over a step; None evaluates `coulomb_direction` here.
     """
     check_friction_mode(friction)
-    x, x_dot, th, th_dot = state[0], state[1], state[2], state[3]
+    th, th_dot = state[2], state[3]
     m, l, g = params.pole_mass, params.pole_com, params.gravity
     sin_t, cos_t = jnp.sin(th), jnp.cos(th)
     ml = m * l
     drive = force + ml * th_dot**2 * sin_t  # cart row of Eq. (4), friction aside
     gravity_torque = ml * g * sin_t
     if friction != "exact":
-        f_f = friction_force(params, x_dot, friction=friction, smoothing=smoothing)
+        f_f = friction_force(params, state[1], friction=friction, smoothing=smoothing)
         return _solve(params, cos_t, drive - f_f, gravity_torque)
 
-    fc, k = params.coulomb_friction, params.viscous_friction
-    # Friction needed to hold the cart still (x_dd = 0), from both rows of Eq. (4).
-    th_dd_fixed = gravity_torque / (params.pole_inertia + ml * l)
-    f_hold = drive - ml * cos_t * th_dd_fixed
-    at_rest = x_dot == 0.0
-    sticks = at_rest & (jnp.abs(f_hold) <= fc)
-    direction = jnp.where(at_rest, jnp.sign(f_hold), jnp.sign(x_dot))
-    f_slide = k * x_dot + fc * direction
+    if direction is None:
+        direction = coulomb_direction(params, state, force)
+    _, th_dd_fixed = _holding_force(params, sin_t, cos_t, drive, gravity_torque)
+    f_slide = params.viscous_friction * state[1] + params.coulomb_friction * direction
     x_dd, th_dd = _solve(params, cos_t, drive - f_slide, gravity_torque)
-    x_dd = jnp.where(sticks, 0.0, x_dd)
-    th_dd = jnp.where(sticks, th_dd_fixed, th_dd)
-    del x
-    return x_dd, th_dd
+    sticks = direction == 0.0
+    return jnp.where(sticks, 0.0, x_dd), jnp.where(sticks, th_dd_fixed, th_dd)
 
 
 def derivative(
@@ -141,6 +167,7 @@ def derivative(
     *,
     friction: str = "smooth",
     smoothing: float = DEFAULT_SMOOTHING,
+    direction=None,
 ) -> jax.Array:
     """Continuous-time state derivative of Eq. (4) with cart friction (Eq. 5).
 
@@ -151,19 +178,32 @@ def derivative(
       friction: static; ``"none"``, ``"smooth"`` (default, differentiable) or
         ``"exact"`` (stick-slip). See the module docstring.
       smoothing: velocity scale [m/s] of the smooth Coulomb term.
+      direction: ``"exact"`` only, a frozen Coulomb direction (see `accelerations`).
     Returns:
       ``[x_dot, x_dd, theta_dot, theta_dd]``, shape ``(4,)``.
     Pure, jittable, differentiable in every argument; batch with ``jax.vmap``.
     """
     state = check_state(state)
     _unbatched(params, state)
-    x_dd, th_dd = accelerations(params, state, force, friction=friction, smoothing=smoothing)
+    x_dd, th_dd = accelerations(
+        params,
+        state,
+        force,
+        friction=friction,
+        smoothing=smoothing,
+        direction=direction,
+    )
     return jnp.stack([state[1], x_dd, state[3], th_dd])
 
 
 def pseudo_inertia(params: CartPoleParams, theta):
     """Delta of Eq. (27): ``J + ml^2 - (ml cos th)^2 / (M+m)`` [kg m^2]."""
-    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
+    M, m, l, J = (
+        params.cart_mass,
+        params.pole_mass,
+        params.pole_com,
+        params.pole_inertia,
+    )
     return J + m * l**2 - (m * l * jnp.cos(theta)) ** 2 / (M + m)
 
 
@@ -175,12 +215,19 @@ def pseudo_energy(params: CartPoleParams, state) -> jax.Array:
     """
     th, th_dot = state[..., 2], state[..., 3]
     m, l, g = params.pole_mass, params.pole_com, params.gravity
-    return 0.5 * pseudo_inertia(params, th) * th_dot**2 + m * g * l * (jnp.cos(th) - 1.0)
+    return 0.5 * pseudo_inertia(params, th) * th_dot**2 + m * g * l * (
+        jnp.cos(th) - 1.0
+    )
 
 
 def kinetic_energy(params: CartPoleParams, state) -> jax.Array:
     """T of Eq. (3) [J]."""
-    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
+    M, m, l, J = (
+        params.cart_mass,
+        params.pole_mass,
+        params.pole_com,
+        params.pole_inertia,
+    )
     x_dot, th, th_dot = state[..., 1], state[..., 2], state[..., 3]
     return (
         0.5 * (M + m) * x_dot**2

@@ -6,10 +6,12 @@ velocities; order 1, bounded energy error) and ``"rk4"`` (classical Runge-Kutta,
 default). The force is held constant over the step ``dt`` [s], which is split into
 ``substeps`` equal sub-steps (static).
 
-With ``friction="exact"`` each sub-step ends with the stick-slip projection: if the
-cart's velocity changed sign within the sub-step, it ends at rest (``x_dot = 0``), so
-friction alone never reverses a moving cart; the stick test of
-`jaxpole.dynamics.accelerations` then decides whether it breaks away next sub-step.
+With ``friction="exact"`` the Coulomb direction is frozen over each sub-step
+(`jaxpole.dynamics.coulomb_direction`: the sign of the velocity, or at rest 0 while the
+cart sticks and the break-away direction otherwise), so every stage integrates one smooth
+ODE; if the velocity then changed sign within the sub-step, the cart ends it at rest
+where it stopped (linear interpolation of the velocity), so friction alone never reverses
+a moving cart. The next sub-step's stick test decides whether it breaks away.
 """
 
 from __future__ import annotations
@@ -17,7 +19,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxpole.dynamics import DEFAULT_SMOOTHING, check_friction_mode, check_state, derivative
+from jaxpole.dynamics import (
+    DEFAULT_SMOOTHING,
+    check_friction_mode,
+    check_state,
+    coulomb_direction,
+    derivative,
+)
 from jaxpole.params import CartPoleParams
 
 METHODS = ("euler", "semi_implicit", "rk4")
@@ -36,8 +44,17 @@ def check_substeps(substeps) -> int:
 
 
 def _one_substep(params, state, force, h, method, friction, smoothing):
+    direction = coulomb_direction(params, state, force) if friction == "exact" else None
+
     def f(s):
-        return derivative(params, s, force, friction=friction, smoothing=smoothing)
+        return derivative(
+            params,
+            s,
+            force,
+            friction=friction,
+            smoothing=smoothing,
+            direction=direction,
+        )
 
     if method == "euler":
         new = state + h * f(state)
@@ -53,9 +70,27 @@ def _one_substep(params, state, force, h, method, friction, smoothing):
         k4 = f(state + h * k3)
         new = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     if friction == "exact":
-        reversed_ = state[1] * new[1] < 0.0
-        new = new.at[1].set(jnp.where(reversed_, 0.0, new[1]))
+        new = _stop_on_reversal(state, new, h, direction)
     return new
+
+
+def _stop_on_reversal(old, new, h, direction):
+    """End a sub-step at rest if the cart's velocity changed sign within it.
+
+    The stop time is found by linear interpolation of the velocity,
+    ``tau = h v0 / (v0 - v1)``, and the cart ends where it stopped,
+    ``x0 + v0 tau / 2``, so its position is monotone as well.
+    """
+    v0, v1 = old[1], new[1]
+    reversed_ = direction * v1 < 0.0
+    tau = h * v0 / jnp.where(reversed_, v0 - v1, 1.0)
+    x_stop = old[0] + 0.5 * v0 * tau
+    return (
+        new.at[0]
+        .set(jnp.where(reversed_, x_stop, new[0]))
+        .at[1]
+        .set(jnp.where(reversed_, 0.0, v1))
+    )
 
 
 def step(

@@ -140,6 +140,15 @@ class CartPoleParams:
         """Leading batch shape shared by the leaves (``()`` for one plant)."""
         return jnp.broadcast_shapes(*(jnp.shape(getattr(self, n)) for n in FIELD_NAMES))
 
+    def broadcast(self, shape: int | tuple[int, ...]) -> CartPoleParams:
+        """Every leaf broadcast to ``shape`` (e.g. ``(B,)``): a batch from one plant."""
+        shape = (shape,) if isinstance(shape, int) else tuple(shape)
+        leaves = [
+            jnp.broadcast_to(jnp.asarray(getattr(self, n), float), shape)
+            for n in FIELD_NAMES
+        ]
+        return CartPoleParams.tree_unflatten(None, leaves)
+
     def __repr__(self):
         def fmt(v):
             if np.ndim(v) == 0 and _is_concrete(v):
@@ -156,11 +165,19 @@ class CartPoleParams:
         """
         for name, (_, rule) in _FIELDS.items():
             value = np.asarray(getattr(self, name), dtype=float)
-            ok = np.isfinite(value) & ((value > 0) if rule == "positive" else (value >= 0))
+            ok = np.isfinite(value) & (
+                (value > 0) if rule == "positive" else (value >= 0)
+            )
             if not np.all(ok):
-                bad_index = np.unravel_index(np.argmin(ok), value.shape) if value.ndim else ()
+                bad_index = (
+                    np.unravel_index(np.argmin(ok), value.shape) if value.ndim else ()
+                )
                 bad = value[bad_index] if value.ndim else value
-                where = f" at batch index {tuple(int(i) for i in bad_index)}" if value.ndim else ""
+                where = (
+                    f" at batch index {tuple(int(i) for i in bad_index)}"
+                    if value.ndim
+                    else ""
+                )
                 raise ValueError(
                     f"CartPoleParams.{name} = {float(bad)!r}{where} is invalid: "
                     f"{name} must be {_ALLOWED[rule]}"
@@ -183,7 +200,12 @@ def xi(params: CartPoleParams) -> jax.Array:
 
     Returns an array of shape ``batch_shape + (3,)`` in [kg, kg m, kg m^2].
     """
-    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
+    M, m, l, J = (
+        params.cart_mass,
+        params.pole_mass,
+        params.pole_com,
+        params.pole_inertia,
+    )
     return jnp.stack(jnp.broadcast_arrays(M + m, m * l, J + m * l**2), axis=-1)
 
 
@@ -210,7 +232,9 @@ class ParamRanges:
     and ``uniform_inertia`` are static.
     """
 
-    def __init__(self, bounds: Mapping[str, tuple[Any, Any]], uniform_inertia: bool = True):
+    def __init__(
+        self, bounds: Mapping[str, tuple[Any, Any]], uniform_inertia: bool = True
+    ):
         bounds = {k: (lo, hi) for k, (lo, hi) in dict(bounds).items()}
         unknown = set(bounds) - set(FIELD_NAMES)
         if unknown:
@@ -242,14 +266,18 @@ class ParamRanges:
         for name, (lo, hi) in self.bounds.items():
             lo_f, hi_f = float(lo), float(hi)
             if not (np.isfinite(lo_f) and np.isfinite(hi_f)):
-                raise ValueError(f"ParamRanges[{name!r}] = ({lo_f}, {hi_f}) must be finite")
+                raise ValueError(
+                    f"ParamRanges[{name!r}] = ({lo_f}, {hi_f}) must be finite"
+                )
             if lo_f > hi_f:
                 raise ValueError(
                     f"ParamRanges[{name!r}] = ({lo_f}, {hi_f}) has low > high; "
                     "a range must satisfy low <= high"
                 )
             rule = _FIELDS[name][1]
-            if (rule == "positive" and lo_f <= 0) or (rule == "nonnegative" and lo_f < 0):
+            if (rule == "positive" and lo_f <= 0) or (
+                rule == "nonnegative" and lo_f < 0
+            ):
                 raise ValueError(
                     f"ParamRanges[{name!r}] = ({lo_f}, {hi_f}) admits unphysical values: "
                     f"{name} must be {_ALLOWED[rule]}, so low must be too"
@@ -257,8 +285,12 @@ class ParamRanges:
         return self
 
     @classmethod
-    def around(cls, center: CartPoleParams | None = None, uniform_inertia: bool = True,
-               **half_widths: float) -> ParamRanges:
+    def around(
+        cls,
+        center: CartPoleParams | None = None,
+        uniform_inertia: bool = True,
+        **half_widths: float,
+    ) -> ParamRanges:
         """Ranges ``center.f +- half_width`` for each named field (Sec. 4.3)."""
         center = center if center is not None else CartPoleParams()
         bounds = {}
@@ -272,7 +304,9 @@ class ParamRanges:
         return cls(bounds, uniform_inertia=uniform_inertia)
 
     def __repr__(self):
-        inner = ", ".join(f"{k}=({float(a):.4g}, {float(b):.4g})" for k, (a, b) in self.bounds.items())
+        inner = ", ".join(
+            f"{k}=({float(a):.4g}, {float(b):.4g})" for k, (a, b) in self.bounds.items()
+        )
         return f"ParamRanges({inner}, uniform_inertia={self.uniform_inertia})"
 
 
@@ -317,9 +351,13 @@ def sample_params(
             lo, hi = ranges.bounds[name]
             values[name] = jax.random.uniform(k, shape, minval=lo, maxval=hi)
         else:
-            values[name] = jnp.broadcast_to(jnp.asarray(getattr(base, name), float), shape)
+            values[name] = jnp.broadcast_to(
+                jnp.asarray(getattr(base, name), float), shape
+            )
     if "pole_inertia" not in ranges.bounds and ranges.uniform_inertia:
-        values["pole_inertia"] = uniform_pole_inertia(values["pole_mass"], values["pole_com"])
+        values["pole_inertia"] = uniform_pole_inertia(
+            values["pole_mass"], values["pole_com"]
+        )
     return CartPoleParams.tree_unflatten(None, [values[n_] for n_ in FIELD_NAMES])
 
 

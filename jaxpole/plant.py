@@ -36,7 +36,9 @@ class Realism:
                 continue
             arr = np.asarray(value, dtype=float)
             if arr.shape[-1:] != (4,) and arr.shape != ():
-                raise ValueError(f"Realism.{name} must have shape (4,), got {arr.shape}")
+                raise ValueError(
+                    f"Realism.{name} must have shape (4,), got {arr.shape}"
+                )
             if not np.all(np.isfinite(arr)) or np.any(arr < 0):
                 raise ValueError(
                     f"Realism.{name} = {arr.tolist()} is invalid: must be finite and >= 0"

@@ -143,8 +143,16 @@ def simulate(
             applied, queue = queue[0], jnp.concatenate([queue[1:], bounded[None]])
         else:
             applied = bounded
-        new = step(params, state, applied, dt, method=method, substeps=substeps,
-                   friction=friction, smoothing=smoothing)
+        new = step(
+            params,
+            state,
+            applied,
+            dt,
+            method=method,
+            substeps=substeps,
+            friction=friction,
+            smoothing=smoothing,
+        )
         dead = dead | ~jnp.all(jnp.isfinite(new)) | ~jnp.isfinite(cmd)
         new = jnp.where(dead, state, new)
         out = (new, obs, cmd, jnp.where(dead, 0.0, applied), dead)
@@ -160,8 +168,14 @@ def simulate(
     states = jnp.concatenate([state0[None], states])
     nonfinite = jnp.concatenate([dead0[None], dead])
     rail_hit = jnp.abs(states[:, 0]) > half_rail
-    return Rollout(states=states, observations=obs, commanded=cmds, forces=forces,
-                   rail_hit=rail_hit, nonfinite=nonfinite)
+    return Rollout(
+        states=states,
+        observations=obs,
+        commanded=cmds,
+        forces=forces,
+        rail_hit=rail_hit,
+        nonfinite=nonfinite,
+    )
 
 
 def simulate_batch(
@@ -180,6 +194,7 @@ def simulate_batch(
     arguments are those of `simulate`. Wrap in ``jax.jit`` (or use
     ``jaxpole.parallel.shard_batch`` first to spread B over all CPU devices).
     """
+
     def one(p, c, s, k):
         return simulate(p, c, s, k, **kwargs)
 

@@ -51,7 +51,9 @@ class Controller:
         """``init(key) -> ctrl_state``."""
         return self.init_fn(self.data, key)
 
-    def act(self, ctrl_state: Any, obs: jax.Array, key: jax.Array) -> tuple[jax.Array, Any]:
+    def act(
+        self, ctrl_state: Any, obs: jax.Array, key: jax.Array
+    ) -> tuple[jax.Array, Any]:
         """``act(ctrl_state, obs, key) -> (force, ctrl_state)``."""
         return self.act_fn(self.data, ctrl_state, obs, key)
 
@@ -74,7 +76,9 @@ def make_controller(
         del key
         return jnp.asarray(act(d, obs)), ctrl_state
 
-    return Controller(data=data, init_fn=_no_state, act_fn=act_fn, period=period, name=name)
+    return Controller(
+        data=data, init_fn=_no_state, act_fn=act_fn, period=period, name=name
+    )
 
 
 def _constant(data, obs):

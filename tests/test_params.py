@@ -1,0 +1,163 @@
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxpole.params import (
+    FIELD_NAMES,
+    CartPoleParams,
+    ParamRanges,
+    is_valid,
+    sample_params,
+    stack_params,
+    table3_ranges,
+    xi,
+)
+
+
+def test_nominal_values_and_derived_xi():
+    p = CartPoleParams()
+    assert (p.cart_mass, p.pole_mass, p.pole_com) == (1.06, 0.12, 0.22)
+    # uniform pole of length 2l = 0.44 m: J = m (2l)^2 / 12 = 0.12 * 0.1936 / 12
+    assert p.pole_inertia == pytest.approx(0.12 * 0.44**2 / 12)
+    # DESIGN.md: xi = [1.18, 0.0264, 0.007744] for the nominal plant
+    np.testing.assert_allclose(xi(p), [1.18, 0.0264, 0.007744], rtol=1e-6)
+
+
+def test_inertia_default_follows_the_given_pole():
+    p = CartPoleParams(pole_mass=0.3, pole_com=0.5)
+    assert p.pole_inertia == pytest.approx(0.3 * 1.0**2 / 12)
+    assert CartPoleParams(pole_inertia=0.01).pole_inertia == 0.01
+
+
+def test_no_derived_field_is_stored():
+    assert set(FIELD_NAMES) == {
+        "cart_mass",
+        "pole_mass",
+        "pole_com",
+        "pole_inertia",
+        "gravity",
+        "coulomb_friction",
+        "viscous_friction",
+        "rail_half_length",
+        "force_limit",
+    }
+
+
+def test_immutable_and_replace():
+    p = CartPoleParams()
+    with pytest.raises(dataclasses.FrozenInstanceError, match="replace"):
+        p.cart_mass = 2.0
+    q = p.replace(cart_mass=2.0)
+    assert q.cart_mass == 2.0 and p.cart_mass == 1.06
+    with pytest.raises(TypeError, match="no field"):
+        p.replace(total_mass=1.0)
+
+
+@pytest.mark.parametrize(
+    "field,value,allowed",
+    [
+        ("cart_mass", 0.0, "> 0"),
+        ("cart_mass", -1.0, "> 0"),
+        ("pole_mass", -0.1, "> 0"),
+        ("pole_com", 0.0, "> 0"),
+        ("pole_inertia", -1e-3, "> 0"),
+        ("gravity", 0.0, "> 0"),
+        ("rail_half_length", -0.2, "> 0"),
+        ("coulomb_friction", -0.5, ">= 0"),
+        ("viscous_friction", -1.0, ">= 0"),
+        ("force_limit", 0.0, "> 0"),
+        ("force_limit", -6.0, "> 0"),
+        ("cart_mass", float("nan"), "finite"),
+        ("viscous_friction", float("inf"), "finite"),
+    ],
+)
+def test_invalid_parameters_are_rejected_with_a_clear_message(field, value, allowed):
+    with pytest.raises(ValueError) as err:
+        CartPoleParams(**{field: value})
+    msg = str(err.value)
+    assert field in msg and allowed in msg and repr(float(value)) in msg
+
+
+def test_invalid_element_of_a_batch_names_its_index():
+    masses = jnp.array([1.0, 1.1, -0.5, 1.2])
+    with pytest.raises(ValueError, match=r"cart_mass = -0.5 at batch index \(2,\)"):
+        CartPoleParams(cart_mass=masses)
+
+
+def test_traced_values_are_not_validated_but_is_valid_reports_them():
+    @jax.jit
+    def f(m):
+        p = CartPoleParams(cart_mass=m)
+        return is_valid(p)
+
+    assert bool(f(1.0)) and not bool(f(-1.0))
+    # a batch built without validation (as inside jit) with one bad element
+    leaves = [jnp.full(3, v) for v in CartPoleParams().asdict().values()]
+    leaves[FIELD_NAMES.index("coulomb_friction")] = jnp.array([1.0, -1.0, jnp.nan])
+    batch = CartPoleParams.tree_unflatten(None, leaves)
+    np.testing.assert_array_equal(jax.vmap(is_valid)(batch), [True, False, False])
+
+
+def test_pytree_round_trip_and_batch():
+    p = CartPoleParams()
+    leaves, tree = jax.tree_util.tree_flatten(p)
+    assert len(leaves) == len(FIELD_NAMES)
+    q = jax.tree_util.tree_unflatten(tree, leaves)
+    assert q.asdict() == p.asdict()
+    batch = stack_params([p, p.replace(cart_mass=2.0)])
+    assert batch.batch_shape == (2,)
+    np.testing.assert_allclose(jax.vmap(xi)(batch)[:, 0], [1.18, 2.12], rtol=1e-6)
+
+
+def test_sample_params_respects_table3_and_uniform_inertia():
+    ps = sample_params(jax.random.key(0), table3_ranges(), n=4096)
+    bounds = table3_ranges().bounds
+    for name, (lo, hi) in bounds.items():
+        v = np.asarray(getattr(ps, name))
+        assert v.shape == (4096,)
+        assert v.min() >= lo - 1e-6 and v.max() <= hi + 1e-6
+        # uniform: mean near the centre, spread near (hi - lo)/sqrt(12)
+        assert abs(v.mean() - (lo + hi) / 2) < 0.05 * (hi - lo)
+        assert abs(v.std() - (hi - lo) / np.sqrt(12)) < 0.05 * (hi - lo)
+    np.testing.assert_allclose(
+        ps.pole_inertia, ps.pole_mass * ps.pole_com**2 / 3, rtol=1e-6
+    )
+    np.testing.assert_allclose(ps.gravity, 9.81)
+    np.testing.assert_allclose(ps.force_limit, 6.0)
+
+
+def test_sample_params_same_key_same_bits_and_jittable():
+    a = sample_params(jax.random.key(3), n=16)
+    b = jax.jit(lambda k: sample_params(k, n=16))(jax.random.key(3))
+    c = sample_params(jax.random.key(4), n=16)
+    for name in FIELD_NAMES:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert not np.array_equal(a.cart_mass, c.cart_mass)
+    one = sample_params(jax.random.key(0))
+    assert one.batch_shape == ()
+
+
+def test_ranges_validation():
+    with pytest.raises(ValueError, match="low > high"):
+        ParamRanges({"cart_mass": (1.2, 1.0)})
+    with pytest.raises(ValueError, match="unphysical"):
+        ParamRanges({"pole_mass": (-0.1, 0.2)})
+    with pytest.raises(ValueError, match="unknown field"):
+        ParamRanges({"mass": (1.0, 2.0)})
+    with pytest.raises(ValueError, match="unphysical"):
+        ParamRanges.around(coulomb_friction=3.0)  # 2.04 - 3 < 0
+    with pytest.raises(ValueError, match="positive int"):
+        sample_params(jax.random.key(0), n=0)
+
+
+def test_ranges_are_traced_data():
+    def mean_mass(lo):
+        r = ParamRanges({"cart_mass": (lo, lo + 0.1)})
+        return sample_params(jax.random.key(0), r, n=64).cart_mass.mean()
+
+    f = jax.jit(mean_mass)
+    assert float(f(1.0)) == pytest.approx(1.05, abs=0.02)
+    assert float(f(2.0)) == pytest.approx(2.05, abs=0.02)
