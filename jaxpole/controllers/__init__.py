@@ -6,5 +6,47 @@ from jaxpole.controllers.base import (
     make_controller,
     make_linear_feedback,
 )
+from jaxpole.controllers.friction import (
+    friction_feedforward,
+    make_friction_compensation,
+)
+from jaxpole.controllers.lqr import (
+    PAPER_Q,
+    PAPER_R,
+    linearize,
+    lqr_gain,
+    lqr_gain_jax,
+    make_lqr,
+    solve_care,
+)
+from jaxpole.controllers.model_based import make_model_based, model_based_from_params
+from jaxpole.controllers.swing_up import (
+    barrier,
+    make_swing_up,
+    pseudo_energy_xi,
+    swing_up_force,
+)
+from jaxpole.controllers.switching import make_switching
 
-__all__ = ["Controller", "make_constant", "make_controller", "make_linear_feedback"]
+__all__ = [
+    "Controller",
+    "PAPER_Q",
+    "PAPER_R",
+    "barrier",
+    "friction_feedforward",
+    "linearize",
+    "lqr_gain",
+    "lqr_gain_jax",
+    "make_constant",
+    "make_controller",
+    "make_friction_compensation",
+    "make_linear_feedback",
+    "make_lqr",
+    "make_model_based",
+    "make_swing_up",
+    "make_switching",
+    "model_based_from_params",
+    "pseudo_energy_xi",
+    "solve_care",
+    "swing_up_force",
+]
