@@ -26,7 +26,8 @@ class Rollout:
     Attributes:
       states: ``(N+1, 4)`` true states, ``states[0]`` the initial one. After a
         non-finite step the last finite state is repeated (the element is frozen).
-      observations: ``(N, 4)`` what the controller measured at each step.
+      observations: ``(N, 4)`` what the controller measured at each step (None when
+        not recorded).
       commanded: ``(N,)`` force the controller asked for [N].
       forces: ``(N,)`` force applied to the plant [N]: bounded to
         ``[-force_limit, force_limit]`` and delayed as `Realism` says.
@@ -36,7 +37,7 @@ class Rollout:
     """
 
     states: jax.Array
-    observations: jax.Array
+    observations: jax.Array | None
     commanded: jax.Array
     forces: jax.Array
     rail_hit: jax.Array
@@ -81,6 +82,7 @@ def simulate(
     friction: str = "exact",
     smoothing: float = DEFAULT_SMOOTHING,
     realism: Realism | None = None,
+    record_observations: bool = True,
 ) -> Rollout:
     """Run ``controller`` on one plant for ``n_steps`` steps of ``dt`` [s].
 
@@ -95,6 +97,8 @@ def simulate(
       n_steps, method, substeps, friction: static. dt: step [s] (a Python float when the
         controller has a ``period``).
       realism: optional `Realism` (sensor noise, quantisation, actuator delay).
+      record_observations: static; False leaves ``Rollout.observations`` None (saves
+        memory and time in large batches).
     Returns:
       `Rollout`. Elements whose state goes non-finite are flagged and frozen, never
       propagated as NaN. Jittable and vmappable; differentiable with
@@ -119,14 +123,14 @@ def simulate(
     delay = realism.delay_steps if realism is not None else 0
     k_init, k_run = jax.random.split(key)
     ctrl_state = controller.init(k_init)
-    keys = jax.random.split(k_run, n_steps)
     limit = params.force_limit
     half_rail = params.rail_half_length
 
     def body(carry, inputs):
         state, cstate, held, queue, dead = carry
-        i, k = inputs
-        k_obs, k_act = jax.random.split(k)
+        i = inputs
+        # per-step keys derived in the loop, so XLA drops them when nothing uses them
+        k_obs, k_act = jax.random.split(jax.random.fold_in(k_run, i))
         obs = measure(realism, state, k_obs)
         if decimation == 1:
             cmd, cstate = controller.act(cstate, obs, k_act)
@@ -155,7 +159,8 @@ def simulate(
         )
         dead = dead | ~jnp.all(jnp.isfinite(new)) | ~jnp.isfinite(cmd)
         new = jnp.where(dead, state, new)
-        out = (new, obs, cmd, jnp.where(dead, 0.0, applied), dead)
+        out = (new, obs if record_observations else None, cmd,
+               jnp.where(dead, 0.0, applied), dead)
         return (new, cstate, cmd, queue, dead), out
 
     dtype = state0.dtype
@@ -163,7 +168,7 @@ def simulate(
     dead0 = ~jnp.all(jnp.isfinite(state0))
     carry0 = (state0, ctrl_state, jnp.zeros((), dtype), queue, dead0)
     _, (states, obs, cmds, forces, dead) = jax.lax.scan(
-        body, carry0, (jnp.arange(n_steps), keys)
+        body, carry0, jnp.arange(n_steps)
     )
     states = jnp.concatenate([state0[None], states])
     nonfinite = jnp.concatenate([dead0[None], dead])
