@@ -1,0 +1,298 @@
+"""The RL view of the cart-pole: observations, rewards (Eq. 40, 41), termination,
+resets.
+
+A functional, gymnax-like environment (Sec. 4.2.1, 4.3, 5.3.1 of the paper):
+
+    obs, state = reset(key, env_params)
+    obs, state, reward, terminated, truncated, info = step(key, state, action, p)
+
+written for one environment; vmap over keys/states for N parallel ones. `EnvParams` is
+a pytree: ranges, noise levels, step and penalties are traced leaves; the task, the
+episode length, the sub-step count, the noise space and the crash-penalty rule are
+static.
+
+* Observation ``[x, x_dot, sin(theta), cos(theta), theta_dot]`` plus zero-mean Gaussian
+  sensor noise (Sec. 4.3, variance 0.01 by default). ``noise_space="observation"``
+  (default) adds ``noise_std`` (5,) to the five features; ``noise_space="state"`` adds
+  ``noise_std[[0, 1, 2, 4]]`` to ``[x, x_dot, theta, theta_dot]`` *before* sin/cos,
+  which is what a controller fed by `jaxpole.plant.measure` sees.
+* Action: force [N], clipped to ``[-force_limit, force_limit]`` (6 N), held for
+  ``dt = 0.02`` s, integrated by `jaxpole.integrate.step` (RK4, ``substeps``, exact
+  stick-slip friction).
+* Rewards on the state after the step, angle wrapped to (-pi, pi]:
+  swing-up Eq. (40) ``-0.1 (10 th^2 + x^2 + 0.05 th_d^2) - 1000 eta_1``,
+  ``eta_1 = |x| > L``; balance Eq. (41)
+  ``-0.1 (5 th^2 + x^2 + 0.05 th_d^2) - 200 eta_2``,
+  ``eta_2 = |th| > 0.35`` (the balance task also terminates at ``|x| > L``, with the
+  same
+  -200; the paper is silent on the rail there).
+* Crash rule (static ``crash_penalty``): ``"paper"`` is the penalty above, once.
+  ``"remaining"`` adds the worst-case return of the rest of the episode, ``-0.1 w pi^2``
+  per remaining step (``w`` = 10 or 5), so that ending an episode early is never cheaper
+  than hanging for the rest of it (with Eq. 40 alone, crashing at once, -1000, beats
+  hanging for 10 s, about -4935).
+* Episodes end at termination (rail, or angle for balance: no bootstrapping) or after
+  ``max_steps`` (truncation: bootstrap). On either, the environment resets itself; the
+  observation of the final state is in ``info["final_obs"]``.
+* Each reset draws a plant from ``ranges`` (Table 3) and an initial state uniformly from
+  the ranges of Sec. 5.3.1 (swing-up: hanging pole, x0 in (-0.03, 0.03), v0 in
+  (-0.2, 0.2); balance also theta0 in (-0.17, 0.17), theta_dot0 in (-4, 4)).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxpole.dynamics import wrap_angle
+from jaxpole.integrate import step as integrate_step
+from jaxpole.params import CartPoleParams, ParamRanges, sample_params, table3_ranges
+
+TASKS = ("swingup", "balance")
+CRASH_PENALTIES = ("paper", "remaining")
+NOISE_SPACES = ("observation", "state")
+OBS_SIZE = 5
+# Eq. (40)/(41): (angle weight, terminal penalty)
+_REWARD = {"swingup": (10.0, 1000.0), "balance": (5.0, 200.0)}
+
+
+@struct.dataclass
+class EnvParams:
+    """Settings of the environment (a pytree; see the module docstring).
+
+    Attributes:
+      ranges: `ParamRanges` sampled at every reset (Table 3 by default).
+      base: the plant supplying the fields not randomised (rail L, force bound).
+      noise_std: ``(5,)`` sensor-noise standard deviations (default sqrt(0.01) = 0.1).
+      x0, v0, theta0, theta_dot0: ``(2,)`` uniform initial-state ranges [m, m/s, rad,
+        rad/s]; theta measured from upright (pi = hanging).
+      dt: control step h [s] (0.02).
+      theta_limit: balance termination angle [rad] (0.35).
+      task, max_steps, substeps, noise_space, crash_penalty, randomise: static.
+    """
+
+    ranges: ParamRanges
+    base: CartPoleParams
+    noise_std: jax.Array
+    x0: jax.Array
+    v0: jax.Array
+    theta0: jax.Array
+    theta_dot0: jax.Array
+    dt: jax.Array
+    theta_limit: jax.Array
+    task: str = struct.field(pytree_node=False, default="swingup")
+    max_steps: int = struct.field(pytree_node=False, default=500)
+    substeps: int = struct.field(pytree_node=False, default=2)
+    noise_space: str = struct.field(pytree_node=False, default="observation")
+    crash_penalty: str = struct.field(pytree_node=False, default="paper")
+    randomise: bool = struct.field(pytree_node=False, default=True)
+
+
+@struct.dataclass
+class EnvState:
+    """One environment: true plant state, its plant, time step and running return."""
+
+    state: jax.Array  # (4,) [x, x_dot, theta, theta_dot]
+    plant: CartPoleParams
+    t: jax.Array  # int32 steps taken in the episode
+    ep_return: jax.Array  # return so far [reward units]
+
+
+def make_env_params(
+    task: str = "swingup",
+    *,
+    noise_variance=0.01,
+    ranges: ParamRanges | None = None,
+    base: CartPoleParams | None = None,
+    episode_seconds: float = 10.0,
+    dt: float = 0.02,
+    substeps: int = 2,
+    noise_space: str = "observation",
+    crash_penalty: str = "paper",
+    randomise: bool = True,
+    theta0=None,
+    theta_dot0=None,
+) -> EnvParams:
+    """Build `EnvParams` for the ``"swingup"`` or ``"balance"`` agent (Sec. 4.2.2).
+
+    ``noise_variance`` is a scalar or ``(5,)`` (per observation component). Raises
+    ``ValueError`` on unknown names or invalid values, before any tracing.
+    """
+    if task not in TASKS:
+        raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+    if noise_space not in NOISE_SPACES:
+        raise ValueError(
+            f"noise_space must be one of {NOISE_SPACES}, got {noise_space!r}"
+        )
+    if crash_penalty not in CRASH_PENALTIES:
+        raise ValueError(
+            f"crash_penalty must be one of {CRASH_PENALTIES}, got {crash_penalty!r}"
+        )
+    var = np.broadcast_to(np.asarray(noise_variance, dtype=float), (OBS_SIZE,))
+    if not np.all(np.isfinite(var)) or np.any(var < 0):
+        raise ValueError(
+            f"noise_variance = {var.tolist()} is invalid: must be finite and >= 0"
+        )
+    if not (dt > 0 and np.isfinite(dt)):
+        raise ValueError(f"dt must be a finite value > 0 [s], got {dt!r}")
+    max_steps = int(round(episode_seconds / dt))
+    if max_steps < 1:
+        raise ValueError(
+            f"episode_seconds = {episode_seconds!r} gives {max_steps} steps of {dt} s; "
+            "need at least 1"
+        )
+    if theta0 is None:
+        theta0 = (np.pi, np.pi) if task == "swingup" else (-0.17, 0.17)
+    if theta_dot0 is None:
+        theta_dot0 = (0.0, 0.0) if task == "swingup" else (-4.0, 4.0)
+    f32 = lambda v: jnp.asarray(v, dtype=jnp.float32)  # noqa: E731
+    return EnvParams(
+        ranges=ranges if ranges is not None else table3_ranges(),
+        base=base if base is not None else CartPoleParams(),
+        noise_std=f32(np.sqrt(var)),
+        x0=f32((-0.03, 0.03)),
+        v0=f32((-0.2, 0.2)),
+        theta0=f32(theta0),
+        theta_dot0=f32(theta_dot0),
+        dt=f32(dt),
+        theta_limit=f32(0.35),
+        task=task,
+        max_steps=max_steps,
+        substeps=int(substeps),
+        noise_space=noise_space,
+        crash_penalty=crash_penalty,
+        randomise=bool(randomise),
+    )
+
+
+def features(state: jax.Array) -> jax.Array:
+    """``[x, x_dot, theta, theta_dot]`` -> ``[x, x_dot, sin th, cos th, th_dot]``."""
+    return jnp.stack(
+        [
+            state[..., 0],
+            state[..., 1],
+            jnp.sin(state[..., 2]),
+            jnp.cos(state[..., 2]),
+            state[..., 3],
+        ],
+        axis=-1,
+    )
+
+
+def observe(key: jax.Array, state: jax.Array, p: EnvParams) -> jax.Array:
+    """Noisy observation ``(5,)`` of the true state ``(4,)``."""
+    if p.noise_space == "state":
+        std4 = p.noise_std[jnp.array([0, 1, 2, 4])]
+        return features(state + std4 * jax.random.normal(key, (4,), state.dtype))
+    return features(state) + p.noise_std * jax.random.normal(
+        key, (OBS_SIZE,), state.dtype
+    )
+
+
+def _uniform(key, bounds):
+    return jax.random.uniform(key, (), minval=bounds[0], maxval=bounds[1])
+
+
+def reset(key: jax.Array, p: EnvParams) -> tuple[jax.Array, EnvState]:
+    """New episode: a plant from ``p.ranges`` and an initial state (Sec. 5.3.1)."""
+    kp, kx, kv, kt, kw, ko = jax.random.split(key, 6)
+    if p.randomise:
+        plant = sample_params(kp, p.ranges, None, p.base)
+    else:
+        plant = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float32), p.base)
+    s0 = jnp.stack(
+        [
+            _uniform(kx, p.x0),
+            _uniform(kv, p.v0),
+            _uniform(kt, p.theta0),
+            _uniform(kw, p.theta_dot0),
+        ]
+    )
+    st = EnvState(
+        state=s0,
+        plant=plant,
+        t=jnp.zeros((), jnp.int32),
+        ep_return=jnp.zeros((), s0.dtype),
+    )
+    return observe(ko, s0, p), st
+
+
+def reward_and_termination(state: jax.Array, t_next, p: EnvParams):
+    """Reward of Eq. (40)/(41) on the post-step ``state`` and the termination flag.
+
+    ``t_next`` is the episode step count after this step (for ``"remaining"``).
+    """
+    w, penalty = _REWARD[p.task]
+    x, th, thd = state[0], wrap_angle(state[2]), state[3]
+    limit = p.base.rail_half_length
+    shaped = -0.1 * (w * th**2 + x**2 + 0.05 * thd**2)
+    terminated = jnp.abs(x) > limit
+    if p.task == "balance":
+        terminated = terminated | (jnp.abs(th) > p.theta_limit)
+    cost = penalty
+    if p.crash_penalty == "remaining":
+        cost = penalty + 0.1 * w * np.pi**2 * (p.max_steps - t_next)
+    return shaped - jnp.where(terminated, cost, 0.0), terminated
+
+
+def step(key: jax.Array, st: EnvState, action, p: EnvParams):
+    """Advance one environment by ``p.dt`` with force ``action`` [N] (clipped).
+
+    Returns ``(obs, state, reward, terminated, truncated, info)``; after an episode ends
+    (either flag) ``obs``/``state`` are those of the automatically reset episode, and
+    ``info`` holds ``final_obs`` (observation of the last state, to bootstrap from on
+    truncation), ``episode_return``, ``episode_length``, ``success`` (episode ran to
+    the time limit and, for swing-up, ended with ``|theta| < 0.1`` rad) and
+    ``final_state``. Non-finite states terminate (``info["nonfinite"]``).
+    """
+    k_obs, k_reset = jax.random.split(key)
+    limit = st.plant.force_limit
+    force = jnp.clip(jnp.asarray(action, st.state.dtype).reshape(()), -limit, limit)
+    new = integrate_step(
+        st.plant,
+        st.state,
+        force,
+        p.dt,
+        method="rk4",
+        substeps=p.substeps,
+        friction="exact",
+    )
+    nonfinite = ~jnp.all(jnp.isfinite(new))
+    new = jnp.where(nonfinite, st.state, new)
+    t_next = st.t + 1
+    reward, terminated = reward_and_termination(new, t_next, p)
+    terminated = terminated | nonfinite
+    truncated = (t_next >= p.max_steps) & ~terminated
+    done = terminated | truncated
+    final_obs = observe(k_obs, new, p)
+    ep_return = st.ep_return + reward
+    upright = jnp.abs(wrap_angle(new[2])) < 0.1
+    success = truncated & (upright if p.task == "swingup" else True)
+    obs_reset, st_reset = reset(k_reset, p)
+    cont = EnvState(state=new, plant=st.plant, t=t_next, ep_return=ep_return)
+    out_state = jax.tree_util.tree_map(
+        lambda a, b: jnp.where(done, a, b), st_reset, cont
+    )
+    obs = jnp.where(done, obs_reset, final_obs)
+    info = dict(
+        final_obs=final_obs,
+        episode_return=ep_return,
+        episode_length=t_next,
+        success=success,
+        final_state=new,
+        nonfinite=nonfinite,
+    )
+    return obs, out_state, reward, terminated, truncated, info
+
+
+def make_env(p: EnvParams):
+    """``(reset, step)`` closed over ``p`` and vmapped over a leading env axis N.
+
+    ``reset(keys (N,)) -> (obs (N,5), state)``;
+    ``step(keys (N,), state, actions (N,)) -> ...`` with ``(N,)`` flags.
+    """
+    v_reset = jax.vmap(reset, in_axes=(0, None))
+    v_step = jax.vmap(step, in_axes=(0, 0, 0, None))
+    return (lambda keys: v_reset(keys, p)), (lambda keys, s, a: v_step(keys, s, a, p))

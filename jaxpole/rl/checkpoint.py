@@ -1,0 +1,140 @@
+"""Checkpoints of the whole training state (orbax) and policy export (npz + json).
+
+`save_checkpoint` writes the complete `TrainState` (actor, critic, targets, optimiser
+states, the replay buffer, the environments, the noise state, the PRNG key, counters)
+plus the `TrainConfig` as JSON, under ``directory/<iteration>``. Orbax writes into a
+temporary directory and renames it when complete, so a process killed mid-save leaves
+at most an unfinished temporary directory that `restore_checkpoint` ignores: the last
+complete checkpoint is never replaced by a partial one. ``max_to_keep`` (default 2)
+bounds the disk use (the 1e6-entry buffer is about 52 MB).
+
+`restore_checkpoint` needs the trainer (for the structure, shapes and dtypes) and
+raises ``FileNotFoundError`` when there is no complete checkpoint and ``ValueError``
+when one is corrupt or belongs to another configuration.
+
+`export_policy` / `load_actor` save and read an actor alone (a few hundred kB): the
+flattened parameters in ``<name>.npz`` and the architecture in ``<name>.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+from flax import traverse_util
+
+from jaxpole.rl.config import TrainConfig
+
+
+def _to_saveable(ts):
+    return ts.replace(key=jax.random.key_data(ts.key))
+
+
+def _from_saveable(ts):
+    return ts.replace(key=jax.random.wrap_key_data(ts.key))
+
+
+def _manager(directory, max_to_keep=2, create=True):
+    opts = ocp.CheckpointManagerOptions(
+        max_to_keep=max_to_keep, create=create, enable_async_checkpointing=False
+    )
+    return ocp.CheckpointManager(
+        os.path.abspath(directory), options=opts, item_names=("state", "config")
+    )
+
+
+def save_checkpoint(directory: str, ts, config: TrainConfig, *, max_to_keep: int = 2):
+    """Save ``ts`` (a `TrainState`, possibly batched over seeds) at its iteration."""
+    step = int(np.max(jax.device_get(ts.iteration)))
+    with _manager(directory, max_to_keep) as mgr:
+        mgr.save(
+            step,
+            args=ocp.args.Composite(
+                state=ocp.args.StandardSave(_to_saveable(ts)),
+                config=ocp.args.JsonSave(config.to_dict()),
+            ),
+        )
+        mgr.wait_until_finished()
+    return step
+
+
+def latest_step(directory: str) -> int | None:
+    if not os.path.isdir(directory):
+        return None
+    with _manager(directory, create=False) as mgr:
+        return mgr.latest_step()
+
+
+def restore_checkpoint(
+    directory: str, like, config: TrainConfig | None = None, step: int | None = None
+):
+    """Restore a `TrainState` shaped like ``like`` (a state or its ``eval_shape``).
+
+    Raises ``FileNotFoundError`` (no complete checkpoint in ``directory``) or
+    ``ValueError`` (corrupt, or saved with a different configuration).
+    """
+    if not os.path.isdir(directory):
+        raise FileNotFoundError(f"no checkpoint directory at {directory!r}")
+    with _manager(directory, create=False) as mgr:
+        step = mgr.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no complete checkpoint in {directory!r}")
+        abstract = jax.tree_util.tree_map(
+            lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)),
+            _to_saveable(jax.eval_shape(lambda t: t, like)),
+        )
+        try:
+            out = mgr.restore(
+                step,
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(abstract),
+                    config=ocp.args.JsonRestore(),
+                ),
+            )
+        except Exception as err:  # orbax raises many kinds; report them uniformly
+            raise ValueError(
+                f"checkpoint {directory!r} step {step} is corrupt or does not match "
+                f"this training state: {type(err).__name__}: {err}"
+            ) from err
+    if config is not None and out["config"] != json.loads(config.to_json()):
+        saved = out["config"]
+        diff = sorted(k for k in saved if saved.get(k) != config.to_dict().get(k))
+        raise ValueError(
+            f"checkpoint {directory!r} step {step} was written with a different "
+            f"configuration (fields {diff} differ); resume with the same config"
+        )
+    return _from_saveable(out["state"])
+
+
+def export_policy(path_prefix: str, actor_params, meta: dict) -> None:
+    """Write ``<path_prefix>.npz`` (actor weights) and ``<path_prefix>.json`` (meta:
+    hidden, layer_norm, obs_scale, task, force_limit, ...)."""
+    flat = traverse_util.flatten_dict(jax.device_get(actor_params), sep="/")
+    d = os.path.dirname(path_prefix)
+    if d:
+        os.makedirs(d, exist_ok=True)
+    tmp = path_prefix + ".tmp.npz"
+    np.savez(tmp, **{k: np.asarray(v) for k, v in flat.items()})
+    os.replace(tmp, path_prefix + ".npz")
+    with open(path_prefix + ".json.tmp", "w") as f:
+        json.dump(meta, f, indent=2, sort_keys=True)
+    os.replace(path_prefix + ".json.tmp", path_prefix + ".json")
+
+
+def load_actor(path_prefix: str):
+    """``(actor_params, meta)`` from `export_policy` files; clear errors if absent."""
+    for ext in (".npz", ".json"):
+        if not os.path.isfile(path_prefix + ext):
+            raise FileNotFoundError(f"policy file {path_prefix + ext!r} not found")
+    try:
+        with np.load(path_prefix + ".npz") as z:
+            flat = {k: jnp.asarray(z[k]) for k in z.files}
+        with open(path_prefix + ".json") as f:
+            meta = json.load(f)
+    except Exception as err:
+        raise ValueError(f"policy {path_prefix!r} is corrupt: {err}") from err
+    return traverse_util.unflatten_dict(flat, sep="/"), meta

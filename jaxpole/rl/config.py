@@ -1,0 +1,214 @@
+"""Training configuration: one frozen dataclass, validated before anything is traced.
+
+`TrainConfig` holds the paper's Table 2 values as defaults (buffer 1e6, batch 128,
+gamma 0.95, tau 1e-3, epsilon 1 -> 0.01 with decay 0.005) and the options that make
+DDPG more robust (all off by default): ``twin_critic`` (clipped double Q, Fujimoto et
+al.), ``layer_norm`` critics/actors, ``target_noise`` (target-policy smoothing),
+``per_env_noise``, ``updates_per_step`` above 1 (higher update-to-data ratio), and the
+environment's ``crash_penalty="remaining"``. `paper_config` and `stable_config` give the
+two configurations trained and reported side by side.
+
+Sizes and loop lengths are static (they shape the jitted program); rates, gamma and tau
+are plain floats baked into the trace. ``config.validate()`` runs in ``__post_init__``
+and raises ``ValueError`` naming the field, the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from typing import Any
+
+from jaxpole.env import CRASH_PENALTIES, NOISE_SPACES, TASKS
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    task: str = "swingup"
+    # parallelism and length
+    num_envs: int = 256
+    iterations: int = 2000  # collection steps per environment
+    chunk_iterations: int = 100  # iterations per jitted chunk (progress/checkpoint)
+    updates_per_step: int = 1  # gradient updates per collection step
+    warmup_steps: int = 10_000  # transitions in the buffer before updates start
+    # DDPG (Table 2)
+    buffer_size: int = 1_000_000
+    batch_size: int = 128
+    gamma: float = 0.95
+    tau: float = 1e-3
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    max_grad_norm: float = 10.0
+    reward_scale: float = 0.01  # rewards are multiplied by this for the critic
+    hidden: tuple[int, ...] = (128, 200)
+    # exploration (Table 2, noise.py)
+    noise: str = "ou"
+    noise_sigma: float = 0.3  # in normalised action units (x 6 N)
+    ou_theta: float = 0.15
+    eps_start: float = 1.0
+    eps_end: float = 0.01
+    eps_decay: float = 0.005
+    decay_every: int = 500  # env steps (all envs) per decay tick
+    per_env_noise: bool = False
+    # stabilisers
+    twin_critic: bool = False
+    layer_norm: bool = False
+    target_noise: float = 0.0  # std of target-policy smoothing (normalised units)
+    target_noise_clip: float = 0.5
+    # environment
+    noise_variance: float | tuple[float, ...] = 0.01
+    noise_space: str = "observation"
+    crash_penalty: str = "paper"
+    episode_seconds: float = 10.0
+    dt: float = 0.02
+    substeps: int = 2
+
+    def __post_init__(self):
+        if isinstance(self.hidden, list):
+            object.__setattr__(self, "hidden", tuple(self.hidden))
+        if isinstance(self.noise_variance, list):
+            object.__setattr__(self, "noise_variance", tuple(self.noise_variance))
+        self.validate()
+
+    def validate(self) -> TrainConfig:
+        def bad(name, allowed):
+            raise ValueError(
+                f"TrainConfig.{name} = {getattr(self, name)!r} is invalid: {allowed}"
+            )
+
+        choices = dict(
+            task=TASKS,
+            noise=("ou", "gaussian"),
+            noise_space=NOISE_SPACES,
+            crash_penalty=CRASH_PENALTIES,
+        )
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                bad(name, f"must be one of {allowed}")
+        for name in (
+            "num_envs",
+            "iterations",
+            "chunk_iterations",
+            "updates_per_step",
+            "buffer_size",
+            "batch_size",
+            "decay_every",
+            "substeps",
+        ):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+                bad(name, "must be a positive int")
+        v = self.warmup_steps
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            bad("warmup_steps", "must be an int >= 0")
+        if not self.hidden or any(
+            (not isinstance(h, int)) or h <= 0 for h in self.hidden
+        ):
+            bad("hidden", "must be a non-empty tuple of positive ints")
+
+        def real(name):
+            v = getattr(self, name)
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or not math.isfinite(v)
+            ):
+                bad(name, "must be a finite number")
+            return float(v)
+
+        if not 0.0 <= real("gamma") <= 1.0:
+            bad("gamma", "must lie in [0, 1]")
+        if not 0.0 < real("tau") <= 1.0:
+            bad("tau", "must lie in (0, 1]")
+        for name in (
+            "actor_lr",
+            "critic_lr",
+            "max_grad_norm",
+            "reward_scale",
+            "dt",
+            "episode_seconds",
+        ):
+            if real(name) <= 0:
+                bad(name, "must be > 0")
+        for name in ("noise_sigma", "target_noise", "target_noise_clip", "eps_end"):
+            if real(name) < 0:
+                bad(name, "must be >= 0")
+        if not 0.0 <= real("ou_theta") <= 1.0:
+            bad("ou_theta", "must lie in [0, 1]")
+        if not 0.0 <= real("eps_decay") < 1.0:
+            bad("eps_decay", "must lie in [0, 1)")
+        if real("eps_start") < self.eps_end:
+            bad("eps_start", f"must be >= eps_end = {self.eps_end}")
+        if self.batch_size > self.buffer_size:
+            raise ValueError(
+                f"TrainConfig.batch_size = {self.batch_size} is larger than "
+                f"buffer_size = {self.buffer_size}; batch_size must be <= buffer_size"
+            )
+        if self.num_envs > self.buffer_size:
+            raise ValueError(
+                f"TrainConfig.num_envs = {self.num_envs} is larger than buffer_size = "
+                f"{self.buffer_size}; one collection step must fit in the buffer"
+            )
+        if self.iterations % self.chunk_iterations:
+            raise ValueError(
+                f"TrainConfig.iterations = {self.iterations} is not a multiple of "
+                f"chunk_iterations = {self.chunk_iterations}"
+            )
+        if round(self.episode_seconds / self.dt) < 1:
+            bad("episode_seconds", f"must be at least one step of dt = {self.dt}")
+        return self
+
+    @property
+    def num_chunks(self) -> int:
+        return self.iterations // self.chunk_iterations
+
+    @property
+    def total_env_steps(self) -> int:
+        return self.iterations * self.num_envs
+
+    def replace(self, **changes) -> TrainConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(
+                f"unknown TrainConfig field(s) {sorted(unknown)}; "
+                f"known: {sorted(known)}"
+            )
+        return cls(**d)
+
+    @classmethod
+    def load(cls, path: str) -> TrainConfig:
+        """Read a JSON config file (keys are `TrainConfig` fields)."""
+        with open(path) as f:
+            return cls.from_dict(json.load(f))
+
+
+def paper_config(task: str = "swingup", **changes) -> TrainConfig:
+    """Table 2 as written: one critic, OU noise, Eq. (40)/(41), no stabilisers."""
+    return TrainConfig(task=task, **changes)
+
+
+def stable_config(task: str = "swingup", **changes) -> TrainConfig:
+    """Table 2 plus stabilisers: twin critics, layer norm, target smoothing,
+    per-environment noise and the ``"remaining"`` crash penalty."""
+    base = dict(
+        task=task,
+        twin_critic=True,
+        layer_norm=True,
+        target_noise=0.2,
+        per_env_noise=True,
+        crash_penalty="remaining",
+    )
+    base.update(changes)
+    return TrainConfig(**base)

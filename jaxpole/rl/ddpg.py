@@ -1,0 +1,140 @@
+"""DDPG (Sec. 4.1): critic target Eq. (36), critic loss Eq. (35), deterministic policy
+gradient Eq. (38), soft target updates Eq. (37); optionally twin critics and target
+policy smoothing (TD3's stabilisers, Fujimoto et al. 2018).
+
+Actions are normalised to [-1, 1] (the actor's tanh); the environment multiplies by the
+force bound. Critic parameters are stacked with a leading axis of size ``num_critics``
+(1 for DDPG, 2 for twin critics) and applied with ``vmap``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from jaxpole.rl.config import TrainConfig
+from jaxpole.rl.networks import Actor, Critic
+from jaxpole.rl.replay import Transition
+
+
+@struct.dataclass
+class AgentState:
+    actor: Any
+    critic: Any  # stacked over critics
+    target_actor: Any
+    target_critic: Any
+    actor_opt: Any
+    critic_opt: Any
+
+
+def soft_update(target, online, tau):
+    """Eq. (37): ``target <- tau online + (1 - tau) target``, leaf by leaf."""
+    return jax.tree_util.tree_map(
+        lambda t, o: tau * o + (1.0 - tau) * t, target, online
+    )
+
+
+def critic_target(reward, terminated, q_next, gamma, reward_scale=1.0):
+    """Eq. (36): ``y = s r + gamma (1 - terminated) Q'`` with ``Q' = min_k Q'_k``.
+
+    ``q_next`` has shape ``(K, B)`` (K critics); truncated transitions have
+    ``terminated = 0`` and are bootstrapped.
+    """
+    return reward_scale * reward + gamma * (1.0 - terminated) * jnp.min(q_next, axis=0)
+
+
+def td_loss(q, y):
+    """Eq. (35): mean over critics and batch of ``(y - Q)^2``; ``q`` ``(K, B)``."""
+    return jnp.mean((q - jax.lax.stop_gradient(y)[None]) ** 2)
+
+
+def make_networks(config: TrainConfig):
+    actor = Actor(hidden=config.hidden, layer_norm=config.layer_norm)
+    critic = Critic(hidden=config.hidden, layer_norm=config.layer_norm)
+    return actor, critic
+
+
+def make_ddpg(config: TrainConfig):
+    """``(init, update, act)`` of a DDPG agent with the settings of ``config``.
+
+    * ``init(key) -> AgentState``
+    * ``update(agent, batch: Transition, key) -> (agent, metrics)``: one gradient step
+      of critic then actor, then the soft update. ``metrics``: critic_loss,
+      actor_loss, q_mean, finite (bool: both losses finite; if not, ``agent`` is
+      returned unchanged).
+    * ``act(actor_params, obs (..., 5)) -> (...,)`` normalised action.
+    """
+    actor, critic = make_networks(config)
+    num_critics = 2 if config.twin_critic else 1
+    actor_tx = optax.chain(
+        optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.actor_lr)
+    )
+    critic_tx = optax.chain(
+        optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.critic_lr)
+    )
+    q_all = jax.vmap(critic.apply, in_axes=(0, None, None))
+
+    def init(key) -> AgentState:
+        ka, kc = jax.random.split(key)
+        obs = jnp.zeros((5,), jnp.float32)
+        a_params = actor.init(ka, obs)
+        c_params = jax.vmap(lambda k: critic.init(k, obs, jnp.zeros(())))(
+            jax.random.split(kc, num_critics)
+        )
+        return AgentState(
+            actor=a_params,
+            critic=c_params,
+            target_actor=a_params,
+            target_critic=c_params,
+            actor_opt=actor_tx.init(a_params),
+            critic_opt=critic_tx.init(c_params),
+        )
+
+    def act(actor_params, obs):
+        return actor.apply(actor_params, obs)
+
+    def update(agent: AgentState, batch: Transition, key):
+        next_a = actor.apply(agent.target_actor, batch.next_obs)
+        if config.target_noise > 0:
+            eps = config.target_noise * jax.random.normal(key, next_a.shape)
+            eps = jnp.clip(eps, -config.target_noise_clip, config.target_noise_clip)
+            next_a = jnp.clip(next_a + eps, -1.0, 1.0)
+        q_next = q_all(agent.target_critic, batch.next_obs, next_a)
+        y = critic_target(
+            batch.reward, batch.terminated, q_next, config.gamma, config.reward_scale
+        )
+
+        def c_loss(cp):
+            q = q_all(cp, batch.obs, batch.action)
+            return td_loss(q, y), q
+
+        (cl, q), cg = jax.value_and_grad(c_loss, has_aux=True)(agent.critic)
+        cu, c_opt = critic_tx.update(cg, agent.critic_opt, agent.critic)
+        c_new = optax.apply_updates(agent.critic, cu)
+        first = jax.tree_util.tree_map(lambda x: x[0], c_new)
+
+        def a_loss(ap):
+            return -jnp.mean(critic.apply(first, batch.obs, actor.apply(ap, batch.obs)))
+
+        al, ag = jax.value_and_grad(a_loss)(agent.actor)
+        au, a_opt = actor_tx.update(ag, agent.actor_opt, agent.actor)
+        a_new = optax.apply_updates(agent.actor, au)
+        new = AgentState(
+            actor=a_new,
+            critic=c_new,
+            target_actor=soft_update(agent.target_actor, a_new, config.tau),
+            target_critic=soft_update(agent.target_critic, c_new, config.tau),
+            actor_opt=a_opt,
+            critic_opt=c_opt,
+        )
+        finite = jnp.isfinite(cl) & jnp.isfinite(al)
+        new = jax.tree_util.tree_map(lambda n, o: jnp.where(finite, n, o), new, agent)
+        return new, dict(
+            critic_loss=cl, actor_loss=al, q_mean=jnp.mean(q), finite=finite
+        )
+
+    return init, update, act

@@ -1,0 +1,72 @@
+"""A jittable ring-buffer replay memory (Sec. 4.1: experience replay D).
+
+``buffer = init(example_transition)``; ``buffer = add(buffer, batch_of_transitions)``
+writes N transitions at the write pointer, wrapping around at ``capacity`` (the oldest
+are overwritten); ``sample(buffer, key, batch_size)`` draws uniformly with replacement
+from the filled part. Capacity and batch size are static; everything else is a value.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+class Transition(NamedTuple):
+    """One transition (add a leading axis for a batch).
+
+    obs (5,), action () normalised in [-1, 1], reward (), next_obs (5,),
+    terminated () float (1 = no bootstrapping from next_obs).
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+
+
+@struct.dataclass
+class ReplayBuffer:
+    data: Any  # Transition with leading axis `capacity`
+    ptr: jax.Array  # int32 next write index
+    size: jax.Array  # int32 number of valid entries (<= capacity)
+
+    @property
+    def capacity(self) -> int:
+        return jax.tree_util.tree_leaves(self.data)[0].shape[0]
+
+
+def make_replay(capacity: int):
+    """``(init, add, sample)`` for a ring buffer of static ``capacity``."""
+    if not isinstance(capacity, int) or capacity < 1:
+        raise ValueError(f"capacity must be an int >= 1, got {capacity!r}")
+
+    def init(example: Transition) -> ReplayBuffer:
+        data = jax.tree_util.tree_map(
+            lambda x: jnp.zeros((capacity,) + jnp.shape(x), jnp.result_type(x)), example
+        )
+        return ReplayBuffer(
+            data=data, ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32)
+        )
+
+    def add(buf: ReplayBuffer, batch: Transition) -> ReplayBuffer:
+        n = jax.tree_util.tree_leaves(batch)[0].shape[0]
+        if n > capacity:
+            raise ValueError(f"cannot add {n} transitions to a buffer of {capacity}")
+        idx = (buf.ptr + jnp.arange(n, dtype=jnp.int32)) % capacity
+        data = jax.tree_util.tree_map(lambda d, b: d.at[idx].set(b), buf.data, batch)
+        return ReplayBuffer(
+            data=data,
+            ptr=(buf.ptr + n) % capacity,
+            size=jnp.minimum(buf.size + n, capacity),
+        )
+
+    def sample(buf: ReplayBuffer, key: jax.Array, batch_size: int) -> Transition:
+        idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.size, 1))
+        return jax.tree_util.tree_map(lambda d: d[idx], buf.data)
+
+    return init, add, sample

@@ -1,0 +1,243 @@
+"""The whole DDPG training run as pure, jittable functions (STYLE.md rule 5).
+
+``trainer = make_train(config)`` gives
+
+* ``trainer.init(key) -> TrainState`` (networks, optimisers, replay buffer, N
+  environments, noise state, key, counters);
+* ``trainer.chunk(state) -> (state, metrics)``: ``config.chunk_iterations`` iterations
+  of a ``lax.scan``; each iteration steps all N environments once with the noisy
+  policy, writes N transitions to the buffer and does ``updates_per_step`` gradient
+  updates (once the buffer holds ``warmup_steps``). ``metrics`` are per-iteration
+  arrays ``(chunk_iterations,)``;
+* ``trainer.train(key) -> (state, metrics)``: init plus all chunks, one pure function:
+  ``jax.jit(trainer.train)(key)`` or ``jax.jit(jax.vmap(trainer.train))(keys)`` for
+  several seeds in one call.
+
+The host drives ``chunk`` in `run_training` to show progress, checkpoint between chunks
+(resuming restores the same `TrainState`, so the result equals an uninterrupted run bit
+for bit) and stop at a non-finite loss: ``state.nonfinite_update`` records the first
+update whose loss was not finite (the agent is left at its last finite values) and
+`check_finite` raises ``FloatingPointError`` naming it.
+
+``make_train`` validates the configuration (`TrainConfig`) before anything is traced.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxpole import env as envlib
+from jaxpole.rl import noise as noiselib
+from jaxpole.rl.config import TrainConfig
+from jaxpole.rl.ddpg import AgentState, make_ddpg
+from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
+
+
+@struct.dataclass
+class TrainState:
+    agent: AgentState
+    buffer: ReplayBuffer
+    env_state: Any
+    obs: jax.Array  # (N, 5)
+    noise: jax.Array  # (N,) OU state
+    key: jax.Array
+    iteration: jax.Array  # int32 collection steps done
+    updates: jax.Array  # int32 gradient updates done
+    nonfinite_update: jax.Array  # int32, -1 = all finite so far
+
+
+class Trainer(NamedTuple):
+    init: Any
+    chunk: Any
+    train: Any
+    act: Any
+    config: TrainConfig
+    env_params: envlib.EnvParams
+
+
+def make_env_params(config: TrainConfig) -> envlib.EnvParams:
+    return envlib.make_env_params(
+        config.task,
+        noise_variance=config.noise_variance,
+        dt=config.dt,
+        episode_seconds=config.episode_seconds,
+        substeps=config.substeps,
+        noise_space=config.noise_space,
+        crash_penalty=config.crash_penalty,
+    )
+
+
+def make_train(
+    config: TrainConfig, env_params: envlib.EnvParams | None = None
+) -> Trainer:
+    """Build the training functions for ``config`` (see the module docstring)."""
+    if not isinstance(config, TrainConfig):
+        raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
+    config.validate()
+    p = env_params if env_params is not None else make_env_params(config)
+    n = config.num_envs
+    agent_init, agent_update, act = make_ddpg(config)
+    buf_init, buf_add, buf_sample = make_replay(config.buffer_size)
+    v_reset = jax.vmap(envlib.reset, in_axes=(0, None))
+    v_step = jax.vmap(envlib.step, in_axes=(0, 0, 0, None))
+    scales = noiselib.env_scales(n, config.per_env_noise)
+    force_limit = p.base.force_limit
+
+    def init(key) -> TrainState:
+        k_agent, k_env, k_run = jax.random.split(key, 3)
+        agent = agent_init(k_agent)
+        obs, env_state = v_reset(jax.random.split(k_env, n), p)
+        z = jnp.zeros((), jnp.float32)
+        example = Transition(
+            obs=obs[0], action=z, reward=z, next_obs=obs[0], terminated=z
+        )
+        i0 = jnp.zeros((), jnp.int32)
+        return TrainState(
+            agent=agent,
+            buffer=buf_init(example),
+            env_state=env_state,
+            obs=obs,
+            noise=jnp.zeros((n,), jnp.float32),
+            key=k_run,
+            iteration=i0,
+            updates=i0,
+            nonfinite_update=i0 - 1,
+        )
+
+    def iteration(ts: TrainState, _):
+        key, k_noise, k_env, k_upd = jax.random.split(ts.key, 4)
+        tick = ts.iteration.astype(jnp.float32) * n / config.decay_every
+        eps = noiselib.epsilon(tick, config.eps_start, config.eps_end, config.eps_decay)
+        unit, noise_state = noiselib.next_noise(
+            config.noise, k_noise, ts.noise, config.noise_sigma, config.ou_theta
+        )
+        mu = act(ts.agent.actor, ts.obs)
+        action = jnp.clip(mu + eps * scales * unit, -1.0, 1.0)
+        obs, env_state, reward, term, trunc, info = v_step(
+            jax.random.split(k_env, n), ts.env_state, action * force_limit, p
+        )
+        done = term | trunc
+        noise_state = jnp.where(done, 0.0, noise_state)
+        tr = Transition(
+            obs=ts.obs,
+            action=action,
+            reward=reward,
+            next_obs=info["final_obs"],
+            terminated=term.astype(jnp.float32),
+        )
+        buffer = buf_add(ts.buffer, tr)
+
+        def one_update(carry, k):
+            agent, bad = carry
+            k_s, k_u = jax.random.split(k)
+            batch = buf_sample(buffer, k_s, config.batch_size)
+            agent, m = agent_update(agent, batch, k_u)
+            return (agent, bad | ~m["finite"]), m
+
+        def do_updates(agent):
+            (agent, bad), m = jax.lax.scan(
+                one_update,
+                (agent, jnp.zeros((), bool)),
+                jax.random.split(k_upd, config.updates_per_step),
+            )
+            return agent, bad, jax.tree_util.tree_map(jnp.mean, m)
+
+        def skip(agent):
+            z = jnp.zeros((), jnp.float32)
+            return (
+                agent,
+                jnp.zeros((), bool),
+                dict(
+                    critic_loss=z,
+                    actor_loss=z,
+                    q_mean=z,
+                    finite=jnp.ones((), jnp.float32),
+                ),
+            )
+
+        ready = buffer.size >= max(config.warmup_steps, config.batch_size)
+        halted = ts.nonfinite_update >= 0
+        agent, bad, m = jax.lax.cond(ready & ~halted, do_updates, skip, ts.agent)
+        updates = ts.updates + jnp.where(ready & ~halted, config.updates_per_step, 0)
+        nonfinite = jnp.where(
+            (ts.nonfinite_update < 0) & bad, updates, ts.nonfinite_update
+        )
+        f = lambda x: jnp.sum(jnp.where(done, x, 0).astype(jnp.float32))  # noqa: E731
+        metrics = dict(
+            episodes=jnp.sum(done).astype(jnp.float32),
+            return_sum=f(info["episode_return"]),
+            success_sum=f(info["success"]),
+            crash_sum=f(term),
+            length_sum=f(info["episode_length"]),
+            reward_mean=jnp.mean(reward),
+            epsilon=eps,
+            critic_loss=m["critic_loss"],
+            actor_loss=m["actor_loss"],
+            q_mean=m["q_mean"],
+        )
+        new = TrainState(
+            agent=agent,
+            buffer=buffer,
+            env_state=env_state,
+            obs=obs,
+            noise=noise_state,
+            key=key,
+            iteration=ts.iteration + 1,
+            updates=updates,
+            nonfinite_update=nonfinite,
+        )
+        return new, metrics
+
+    def chunk(ts: TrainState):
+        return jax.lax.scan(iteration, ts, None, length=config.chunk_iterations)
+
+    def train(key):
+        ts = init(key)
+
+        def body(ts, _):
+            return chunk(ts)
+
+        ts, m = jax.lax.scan(body, ts, None, length=config.num_chunks)
+        return ts, jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), m)
+
+    return Trainer(
+        init=init, chunk=chunk, train=train, act=act, config=config, env_params=p
+    )
+
+
+def check_finite(ts: TrainState) -> None:
+    """Raise ``FloatingPointError`` if an update (of any seed) had a non-finite loss."""
+    bad = jax.device_get(ts.nonfinite_update)
+    if (bad >= 0).any():
+        import numpy as np
+
+        first = int(np.min(np.where(bad >= 0, bad, np.iinfo(np.int32).max)))
+        raise FloatingPointError(
+            f"non-finite loss at gradient update {first} (iteration "
+            f"{int(np.max(jax.device_get(ts.iteration)))}); training stopped, "
+            "the agent "
+            "holds its last finite weights"
+        )
+
+
+def summarize_chunk(m: dict) -> dict:
+    """Host-side summary of one chunk's metrics (means over completed episodes)."""
+    import numpy as np
+
+    m = jax.device_get(m)
+    eps = float(np.sum(m["episodes"]))
+    div = max(eps, 1.0)
+    return dict(
+        episodes=eps,
+        mean_return=float(np.sum(m["return_sum"]) / div) if eps else float("nan"),
+        success_rate=float(np.sum(m["success_sum"]) / div) if eps else float("nan"),
+        crash_rate=float(np.sum(m["crash_sum"]) / div) if eps else float("nan"),
+        mean_length=float(np.sum(m["length_sum"]) / div) if eps else float("nan"),
+        epsilon=float(np.asarray(m["epsilon"])[-1]),
+        critic_loss=float(np.mean(m["critic_loss"])),
+        actor_loss=float(np.mean(m["actor_loss"])),
+    )
