@@ -85,17 +85,19 @@ def friction_force(
     return k * x_dot + fc * jnp.sign(x_dot)
 
 
-def _solve(params, cos_t, rhs_x, rhs_t):
-    """Solve the 2x2 system of Eq. (4) in closed form."""
-    M, m, l, J = (
-        params.cart_mass,
-        params.pole_mass,
-        params.pole_com,
-        params.pole_inertia,
-    )
+def _solve(params, cos_t, rhs_x, rhs_t, stuck=None):
+    """Solve the 2x2 system of Eq. (4) in closed form.
+
+    ``x_dd`` by Cramer's rule, then ``th_dd`` from the pole row,
+    ``th_dd = (rhs_t - ml cos(th) x_dd) / (J + ml^2)``, which also covers a stuck cart
+    (``x_dd = 0``) without a second solve.
+    """
+    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
     a, b, d = M + m, m * l * cos_t, J + m * l**2
-    det = a * d - b * b
-    return (d * rhs_x - b * rhs_t) / det, (a * rhs_t - b * rhs_x) / det
+    x_dd = (d * rhs_x - b * rhs_t) / (a * d - b * b)
+    if stuck is not None:
+        x_dd = jnp.where(stuck, 0.0, x_dd)
+    return x_dd, (rhs_t - b * x_dd) / d
 
 
 def _holding_force(params, sin_t, cos_t, drive, gravity_torque):
@@ -153,11 +155,8 @@ def accelerations(
 
     if direction is None:
         direction = coulomb_direction(params, state, force)
-    _, th_dd_fixed = _holding_force(params, sin_t, cos_t, drive, gravity_torque)
     f_slide = params.viscous_friction * state[1] + params.coulomb_friction * direction
-    x_dd, th_dd = _solve(params, cos_t, drive - f_slide, gravity_torque)
-    sticks = direction == 0.0
-    return jnp.where(sticks, 0.0, x_dd), jnp.where(sticks, th_dd_fixed, th_dd)
+    return _solve(params, cos_t, drive - f_slide, gravity_torque, stuck=direction == 0.0)
 
 
 def derivative(

@@ -60,9 +60,8 @@ def _one_substep(params, state, force, h, method, friction, smoothing):
         new = state + h * f(state)
     elif method == "semi_implicit":
         d = f(state)
-        v = state[jnp.array([1, 3])] + h * d[jnp.array([1, 3])]
-        q = state[jnp.array([0, 2])] + h * v
-        new = jnp.stack([q[0], v[0], q[1], v[1]])
+        v_x, v_t = state[1] + h * d[1], state[3] + h * d[3]
+        new = jnp.stack([state[0] + h * v_x, v_x, state[2] + h * v_t, v_t])
     else:
         k1 = f(state)
         k2 = f(state + 0.5 * h * k1)
