@@ -1,0 +1,304 @@
+"""Inertial identification by partial state-variable filtering (Sec. 2.3, Eq. 15-25).
+
+Estimates ``xi = [M+m, ml, J+ml^2]`` from sampled ``[x, x_d, theta, theta_d]`` and the
+force, without accelerations. Filtering Eq. (15) with ``G(s) = 1/(s + lambda)`` and
+integrating by parts gives Eq. (21), linear in xi, for every sample time t_k:
+
+    H(k) xi = F(k),  H(k) = A(k) - e^{-lambda t_k} A(0) - I_B(k),  F(k) = I_C(k),
+    I_X(k) = int_0^{t_k} e^{-lambda (t_k - tau)} X(tau) d tau,
+
+with A, B, C of Eq. (20). Everything hinges on the discretisation of the two filter
+integrals ``I_B`` and ``I_C`` from samples every h:
+
+* ``method="paper"`` is Eq. (22): ``I(k) = sum_i (e^{lambda h} - 1)/lambda
+  e^{-lambda h (k-1-i)} X(i)`` (a rectangle rule, first order, with a weight that is
+  ``e^{lambda h}`` times the exact zero-order-hold weight).
+* ``method="exact"`` (default) integrates the filter exactly between samples, with the
+  force zero-order held (as a digital controller applies it) and the smooth state terms
+  B (and the viscous friction) interpolated linearly (first-order hold):
+  ``I(k) = e^{-lambda h} I(k-1) + w0 X(k-1) + w1 X(k)``,
+  ``w0 = (1 - e^{-a}(1 + a)) / (lambda^2 h)``, ``w1 = (1 - e^{-a})/lambda - w0``,
+  ``a = lambda h``, and ``W = (1 - e^{-a})/lambda`` for the held force. The local error
+  is O(h^3) (trapezoidal accuracy with exact exponential weights), global O(h^2).
+
+Measured on the clean 2 s swing of `jaxpole.sysid.swing_experiment` at h = 0.01 s,
+lambda = 10 (see tests/test_sysid_inertial.py and the report): the exact
+discretisation recovers xi to about 1e-3 % (limited by the simulator's RK4 step), the
+paper's rectangle rule is off by several per cent to tens of per cent in ``J+ml^2``.
+
+Rows with ``t_k - t_0 < transient`` are discarded: they carry the filter's start-up
+(short integration windows, dominated by the initial-state term). Friction: ``force``
+is what acts on the cart; pass ``coulomb``/``viscous`` to subtract a (previously
+identified) friction model ``F_c sign(x_d) + k x_d`` evaluated at the measured velocity
+(Coulomb part held like the force, viscous part interpolated like the states).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxpole.sysid import status as st
+
+METHODS = ("exact", "paper")
+
+
+@struct.dataclass
+class InertialResult:
+    """Result of `identify_inertial` (a batch adds leading axes).
+
+    Attributes:
+      xi: ``(3,)`` ``[M+m, ml, J+ml^2]`` [kg, kg m, kg m^2].
+      residual: RMS of ``H xi - F`` over the rows used [N s].
+      relative_residual: ``||H xi - F|| / ||F||``.
+      condition: condition number of the column-scaled regression matrix H_k.
+      raw_condition: condition number of H_k itself (units included).
+      n_rows: number of regression rows used (2 per sample after the transient).
+      status: int32 status (0 ok; ILL_CONDITIONED / RANK_DEFICIENT for poor
+        excitation, NONPHYSICAL for a mass matrix that is not positive definite).
+    """
+
+    xi: jax.Array
+    residual: jax.Array
+    relative_residual: jax.Array
+    condition: jax.Array
+    raw_condition: jax.Array
+    n_rows: jax.Array
+    status: jax.Array
+
+    @property
+    def total_mass(self):
+        return self.xi[..., 0]
+
+    @property
+    def pole_moment(self):
+        """``ml`` [kg m]."""
+        return self.xi[..., 1]
+
+    @property
+    def pole_inertia_pivot(self):
+        """``J + ml^2`` [kg m^2]."""
+        return self.xi[..., 2]
+
+
+def central_difference(t, q):
+    """Second-order finite-difference derivative of samples ``q`` ``(N,)`` at ``t``.
+
+    Central differences inside, second-order one-sided ones at both ends.
+    """
+    h = t[1] - t[0]
+    inner = (q[2:] - q[:-2]) / (2 * h)
+    first = (-3 * q[0] + 4 * q[1] - q[2]) / (2 * h)
+    last = (3 * q[-1] - 4 * q[-2] + q[-3]) / (2 * h)
+    return jnp.concatenate([first[None], inner, last[None]])
+
+
+def _filter_weights(lam, h, method):
+    a = lam * h
+    decay = jnp.exp(-a)
+    if method == "paper":
+        c = jnp.expm1(a) / lam
+        return decay, c, jnp.zeros_like(c), c
+    zoh = -jnp.expm1(-a) / lam
+    # w0 = (1 - e^{-a}(1 + a)) / (lam^2 h), series for small a (no cancellation).
+    small = a < 1e-3
+    a_s = jnp.where(small, 1.0, a)
+    w0_big = (-jnp.expm1(-a_s) - a_s * jnp.exp(-a_s)) / (lam**2 * h)
+    w0_small = h * (0.5 - a / 3 + a**2 / 8)
+    w0 = jnp.where(small, w0_small, w0_big)
+    return decay, w0, zoh - w0, zoh
+
+
+
+def _resets(xd, coulomb):
+    """Samples where the filter restarts: the cart's velocity changed sign or stopped
+    (only where Coulomb friction is modelled, ``coulomb > 0``)."""
+    sgn = jnp.sign(xd)
+    flip = (sgn[1:] != sgn[:-1]) | (sgn[1:] == 0)
+    flip = jnp.concatenate([jnp.zeros((1,), bool), flip])
+    return flip & (jnp.asarray(coulomb) > 0)
+
+
+def regression(t, states, force, *, lam=10.0, gravity=9.81, coulomb=0.0, viscous=0.0,
+               method="exact", reset=None):
+    """The stacked regression of Eq. (23)-(25): ``H (N, 2, 3)``, ``F (N, 2)``.
+
+    Row k corresponds to sample time t_k (row 0 is identically zero); ``age (N,)`` is
+    the time since the filter's last (re)start. Eq. (17) holds for any start time t0,
+    so the filter restarts (``I = 0``, ``A(t0) = A(t_k)``) at the samples flagged by
+    ``reset`` (default: where the cart's velocity changes sign or is zero while
+    ``coulomb > 0``): across a reversal the Coulomb force switches at an unknown
+    instant inside the step (and a stick-slip rig or simulator may stop the cart), so
+    those steps are left out of every integral instead of corrupting all later rows.
+    Jittable; differentiable in every traced argument.
+
+    Args:
+      t: ``(N,)`` uniform sample times [s]. states: ``(N, 4)`` measured states.
+      force: ``(N,)`` force on the cart [N], ``force[k]`` held over
+        ``[t_k, t_{k+1})``.
+      lam: filter constant lambda [1/s] (traced). gravity [m/s^2], coulomb [N],
+        viscous [N s/m]: traced. method: static, ``"exact"`` or ``"paper"``.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    dtype = states.dtype
+    lam = jnp.asarray(lam, dtype)
+    h = t[1] - t[0]
+    xd, th, thd = states[:, 1], states[:, 2], states[:, 3]
+    c, s = jnp.cos(th), jnp.sin(th)
+    zero = jnp.zeros_like(xd)
+    A = jnp.stack([jnp.stack([xd, thd * c, zero], -1),
+                   jnp.stack([zero, xd * c, thd], -1)], axis=1)
+    B = jnp.stack([jnp.stack([lam * xd, lam * thd * c, zero], -1),
+                   jnp.stack([zero, lam * xd * c + gravity * s - xd * thd * s,
+                              lam * thd], -1)], axis=1)
+    held = force - coulomb * jnp.sign(xd)
+    smooth = -viscous * xd
+    decay, w0, w1, zoh = _filter_weights(lam, h, method)
+    if method == "paper":
+        c_held = jnp.stack([held + smooth, zero], -1)
+        c_smooth = jnp.zeros_like(c_held)
+    else:
+        c_held = jnp.stack([held, zero], -1)
+        c_smooth = jnp.stack([smooth, zero], -1)
+
+    reset = _resets(xd, coulomb) if reset is None else reset
+
+    def body(carry, k):
+        ib, ic, a_ref, t_ref = carry
+        ib = decay * ib + w0 * B[k - 1] + w1 * B[k]
+        ic = decay * ic + zoh * c_held[k - 1] + w0 * c_smooth[k - 1] + w1 * c_smooth[k]
+        r = reset[k]
+        ib = jnp.where(r, 0.0, ib)
+        ic = jnp.where(r, 0.0, ic)
+        a_ref = jnp.where(r, A[k], a_ref)
+        t_ref = jnp.where(r, t[k], t_ref)
+        Hk = A[k] - jnp.exp(-lam * (t[k] - t_ref)) * a_ref - ib
+        return (ib, ic, a_ref, t_ref), (Hk, ic, t[k] - t_ref)
+
+    init = (jnp.zeros((2, 3), dtype), jnp.zeros((2,), dtype), A[0], t[0])
+    _, (H, F, age) = jax.lax.scan(body, init, jnp.arange(1, t.shape[0]))
+    H = jnp.concatenate([jnp.zeros((1, 2, 3), dtype), H])
+    F = jnp.concatenate([jnp.zeros((1, 2), dtype), F])
+    age = jnp.concatenate([jnp.zeros((1,), dtype), age])
+    return H, F, age
+
+
+def identify_inertial_arrays(t, states, force, *, lam=10.0, gravity=9.81, coulomb=0.0,
+                             viscous=0.0, transient=None, method="exact",
+                             differentiate=False, max_condition=1e4,
+                             reset_on_reversal=True) -> InertialResult:
+    """Jittable core of `identify_inertial` (one experiment; vmap for a batch).
+
+    ``states`` ``(N, 4)``; ``differentiate`` (static) recomputes both velocities from
+    the positions by second-order differences. ``transient`` [s] (traced; default
+    ``1/lam``) drops the rows within that time of the filter's (re)start;
+    ``reset_on_reversal`` (static) restarts it at velocity reversals when
+    ``coulomb > 0`` (see `regression`). Other arguments as in `regression`.
+    """
+    dtype = states.dtype
+    if differentiate:
+        states = jnp.stack([states[:, 0], central_difference(t, states[:, 0]),
+                            states[:, 2], central_difference(t, states[:, 2])], axis=1)
+    finite = jnp.all(jnp.isfinite(states)) & jnp.all(jnp.isfinite(force))
+    states = jnp.where(jnp.isfinite(states), states, 0.0)
+    force = jnp.where(jnp.isfinite(force), force, 0.0)
+    lam = jnp.asarray(lam, dtype)
+    transient = 1.0 / lam if transient is None else jnp.asarray(transient, dtype)
+    H, F, age = regression(t, states, force, lam=lam, gravity=gravity,
+                           coulomb=coulomb, viscous=viscous, method=method,
+                           reset=(None if reset_on_reversal
+                                  else jnp.zeros(t.shape, bool)))
+    use = (age >= transient) & (jnp.arange(t.shape[0]) > 0)
+    w = jnp.repeat(use.astype(dtype), 2)
+    Hm = H.reshape(-1, 3)
+    Fm = F.reshape(-1)
+    Hw = Hm * w[:, None]
+    norms = jnp.linalg.norm(Hw, axis=0)
+    safe = jnp.where(norms > 0, norms, 1.0)
+    coef, _, _, _ = jnp.linalg.lstsq(Hw / safe, Fm * w)
+    xi = coef / safe
+    res = (Hm @ xi - Fm) * w
+    n_rows = jnp.sum(w)
+    rms = jnp.linalg.norm(res) / jnp.sqrt(jnp.maximum(n_rows, 1.0))
+    rel = jnp.linalg.norm(res) / jnp.maximum(jnp.linalg.norm(Fm * w), 1e-300)
+    cond = st.scaled_condition(Hm, w)
+    sv = jnp.linalg.svd(Hw, compute_uv=False)
+    raw = jnp.where(sv[-1] > 0, sv[0] / sv[-1], jnp.inf)
+    physical = (xi[0] > 0) & (xi[1] > 0) & (xi[2] > 0) & (xi[0] * xi[2] > xi[1] ** 2)
+    status = st.worst(
+        jnp.where(finite & jnp.all(jnp.isfinite(xi)), st.OK, st.NONFINITE),
+        jnp.where(~jnp.isfinite(cond) | (cond > 1e12) | (n_rows < 6),
+                  st.RANK_DEFICIENT, st.OK),
+        jnp.where(physical, st.OK, st.NONPHYSICAL),
+        jnp.where(cond > max_condition, st.ILL_CONDITIONED, st.OK),
+    )
+    return InertialResult(xi=xi, residual=rms, relative_residual=rel, condition=cond,
+                          raw_condition=raw, n_rows=n_rows, status=status)
+
+
+_jitted = jax.jit(identify_inertial_arrays,
+                  static_argnames=("method", "differentiate", "reset_on_reversal"))
+
+
+def identify_inertial(t, x, x_dot, theta, theta_dot, force, gravity=9.81, *,
+                      lam=10.0, coulomb=0.0, viscous=0.0, transient=None,
+                      method="exact", differentiate=False, max_condition=1e4,
+                      reset_on_reversal=True, min_samples=20,
+                      time_rtol=1e-3) -> InertialResult:
+    """Estimate ``xi = [M+m, ml, J+ml^2]`` by partial state-variable filtering.
+
+    Sec. 2.3, Eq. (15)-(25), with the accurate discretisation described in the module
+    docstring (``method="paper"`` gives Eq. 22 as printed).
+
+    Args:
+      t: ``(N,)`` sample times [s], uniform and strictly increasing.
+      x, x_dot, theta, theta_dot: ``(N,)`` measured states [m, m/s, rad, rad/s]
+        (theta = 0 upright, jaxpole's convention).
+      force: ``(N,)`` or scalar force on the cart [N]; ``force[k]`` acts over
+        ``[t_k, t_{k+1})``.
+      gravity: g [m/s^2].
+      lam: filter constant lambda [1/s] (the paper does not give it; 10 by default,
+        see the tests for the measured effect).
+      coulomb, viscous: friction model [N], [N s/m] subtracted from the force.
+      transient: seconds of start-up rows to discard (default ``1/lam``).
+      method: ``"exact"`` (default) or ``"paper"`` (Eq. 22).
+      differentiate: recompute the velocities from the positions (second-order
+        differences) instead of using ``x_dot``, ``theta_dot`` (e.g. when those are
+        lagging backward differences).
+      max_condition: column-scaled condition number above which the status is
+        ILL_CONDITIONED.
+      reset_on_reversal: restart the filter where the cart reverses (when
+        ``coulomb > 0``), see `regression`.
+      min_samples, time_rtol: Python-side checks.
+    Returns:
+      `InertialResult` (concrete). ``status`` 0 = ok; see `jaxpole.sysid.status`.
+    Raises:
+      ValueError for too few samples, a non-uniform or non-increasing time grid, NaN or
+      mismatched lengths (naming the argument), or an unknown method.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    h = st.check_time_grid(t, "t", min_samples=min_samples, rtol=time_rtol)
+    n = np.asarray(t).shape[0]
+    sig = {name: st.check_signal(v, name, n) for name, v in
+           (("x", x), ("x_dot", x_dot), ("theta", theta), ("theta_dot", theta_dot))}
+    f = st.check_signal(force, "force", n, allow_scalar=True)
+    f = np.broadcast_to(f, (n,))
+    lam_f = float(lam)
+    if not np.isfinite(lam_f) or lam_f <= 0:
+        raise ValueError(f"lam = {lam!r} must be a finite filter constant > 0 [1/s]")
+    tr = 1.0 / lam_f if transient is None else float(transient)
+    if tr < 0 or tr > (n - 4) * h:
+        raise ValueError(
+            f"transient = {tr:g} s must be >= 0 and leave samples to fit "
+            f"(record is {(n - 1) * h:g} s long)"
+        )
+    states = np.stack([sig["x"], sig["x_dot"], sig["theta"], sig["theta_dot"]], axis=1)
+    return _jitted(jnp.asarray(np.asarray(t, float)), jnp.asarray(states),
+                   jnp.asarray(f), lam=lam_f, gravity=gravity, coulomb=coulomb,
+                   viscous=viscous, transient=tr, method=method,
+                   differentiate=differentiate, max_condition=max_condition,
+                   reset_on_reversal=reset_on_reversal)
