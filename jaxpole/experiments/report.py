@@ -1,0 +1,227 @@
+"""The study's report: ``report.md`` with tables and figures, and ``results.json``."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from jaxpole.experiments import figures, scenario
+
+
+def _pct(summary: dict) -> str:
+    return f"{100 * summary['success_rate']:.0f} %"
+
+
+def _vec(values, digits=4) -> str:
+    return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items() if not k.startswith("_")}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return None  # figure data: in the PNGs, not the JSON
+    if isinstance(obj, float | np.floating):
+        return None if not np.isfinite(obj) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def _failures(summary: dict) -> str:
+    counts = {
+        k: v for k, v in summary["failure_counts"].items() if k != "success" and v
+    }
+    return ", ".join(f"{k} {v}" for k, v in counts.items()) or "-"
+
+
+def write_report(results: dict, out_dir: str) -> str:
+    """Write figures, ``results.json`` and ``report.md``; returns the report's path."""
+    os.makedirs(out_dir, exist_ok=True)
+    fig = {}
+    ident, mb, wk2, rl = (
+        results["identification"],
+        results["model_based"],
+        results["week2"],
+        results["rl"],
+    )
+    fig["6"] = figures.push_fit(
+        ident["push_plot"], os.path.join(out_dir, "fig6_push.png")
+    )
+    fig["7"] = figures.pseudo_energy(
+        mb["trajectory"], os.path.join(out_dir, "fig7_pseudo_energy.png")
+    )
+    fig["8"] = figures.trajectory(
+        mb["trajectory"],
+        os.path.join(out_dir, "fig8_model_based.png"),
+        "Fig. 8: model-based control (week 1, lab sensing)",
+    )
+    fig["9"] = figures.barrier_ablation(
+        mb["trajectory"],
+        mb["trajectory_no_barriers"],
+        os.path.join(out_dir, "fig9_barriers.png"),
+    )
+    if rl.get("training"):
+        fig["10"] = figures.training_curves(
+            rl["training"], os.path.join(out_dir, "fig10_training.png")
+        )
+    fig["11"] = figures.trajectory(
+        rl["trajectory"],
+        os.path.join(out_dir, "fig11_rl.png"),
+        "Fig. 11: DDPG composite policy (week 1, lab sensing)",
+    )
+    fig["fmax"] = figures.f_max_sweep(
+        mb["f_max_sweep"], os.path.join(out_dir, "f_max_sweep.png")
+    )
+    fig["pop"] = figures.population_bars(
+        results["population"], os.path.join(out_dir, "population.png")
+    )
+    with open(os.path.join(out_dir, "results.json"), "w") as f:
+        json.dump(_jsonable(results), f, indent=2)
+
+    cfg = results["config"]
+    lines = [
+        "# jaxpole study: model-based control versus reinforcement learning",
+        "",
+        "Reproduction in simulation of *Cart-Pole System: Practical Deployment of "
+        "Model-Based Control Versus Reinforcement Learning*. Every number below was "
+        "computed by this run (`results.json` holds them all).",
+        "",
+        f"Budget: {cfg['trials']} trials per cell, {cfg['population']} Table 3 plants, "
+        f"seed {cfg['seed']}, RL {'trained in this run' if rl['trained'] else 'shipped policy'}. "
+        f"Device: {results['device']}.",
+        "",
+        "Scenario: week 1 is the Table 3 nominal rig; in week 2 its Coulomb friction is "
+        f"x{scenario.WEEK2_COULOMB_FACTOR} and its viscous friction "
+        f"x{scenario.WEEK2_VISCOUS_FACTOR}. A trial is a 20 s episode from the hanging "
+        "pole (cart within +-3 cm, +-0.2 m/s). Success: the pole within 0.1 rad of "
+        "upright for the final 5 s, the cart on the rail throughout "
+        "(`jaxpole.evaluate`). Sensing: *lab* = encoder quantisation + small noise; "
+        "*paper noise* = Gaussian noise of variance 0.01 on every state (Sec. 4.3).",
+        "",
+        "## 1. Identification (Sec. 2.2-2.3, simulated rig with lab sensing)",
+        "",
+        "| quantity | true | identified |",
+        "| --- | --- | --- |",
+        f"| [M+m, F_c, k] (friction, Eq. 12-14) | {_vec(ident['true_kp'])} | "
+        f"{_vec(ident['kp'])} |",
+        f"| xi = [M+m, ml, J+ml^2] (Eq. 23) | {_vec(ident['true_xi'])} | "
+        f"{_vec(ident['xi'])} |",
+        "",
+        f"Friction status: {ident['friction_status']}; inertial status: "
+        f"{ident['inertial_status']} (condition number {ident['xi_condition']:.3g}).",
+        "Paper (real rig): [1.1814, 2.0417, 4.2638] and [1.1796, 0.0261, 0.0075].",
+        "",
+        "| route | [M+m, F_c, k] |",
+        "| --- | --- |",
+    ]
+    lines += [f"| {name} | {_vec(v)} |" for name, v in ident["routes"].items()]
+    lines += ["", f"![Fig. 6]({os.path.basename(fig['6'])})", ""]
+    real = results.get("real_pushes")
+    if real:
+        lines += [
+            "Real lab pushes (`shared/data/complexpendulum`, "
+            f"{', '.join(real['files'])}; status {real['status']}):",
+            "",
+            "| route | [M+m, F_c, k] |",
+            "| --- | --- |",
+        ]
+        lines += [f"| {name} | {_vec(v)} |" for name, v in real["routes"].items()]
+        lines.append("")
+    lines += [
+        "## 2. Model-based control (Sec. 3; Table 4)",
+        "",
+        "| | lab sensing | paper noise |",
+        "| --- | --- | --- |",
+        f"| week 1 | {_pct(mb['week1']['lab'])} | {_pct(mb['week1']['paper_noise'])} |",
+        f"| week 2, old parameters | {_pct(wk2['old_parameters']['lab'])} | "
+        f"{_pct(wk2['old_parameters']['paper_noise'])} |",
+        f"| week 2, re-identified | {_pct(wk2['reidentified']['lab'])} | "
+        f"{_pct(wk2['reidentified']['paper_noise'])} |",
+        "",
+        "Paper (10 trials each on the real rig): 50 %, 0 %, 60 %.",
+        "",
+        "Failures (lab sensing): week 1 "
+        + _failures(mb["week1"]["lab"])
+        + "; week 2 old "
+        + _failures(wk2["old_parameters"]["lab"])
+        + "; week 2 re-identified "
+        + _failures(wk2["reidentified"]["lab"])
+        + ".",
+        "",
+        f"![Fig. 7]({os.path.basename(fig['7'])})",
+        f"![Fig. 8]({os.path.basename(fig['8'])})",
+        "",
+        "Barriers (Fig. 9): max |x| "
+        f"{mb['barriers']['with']['max_abs_x']['max']:.3f} m with, "
+        f"{mb['barriers']['without']['max_abs_x']['max']:.3f} m without; success "
+        f"{_pct(mb['barriers']['with'])} with, {_pct(mb['barriers']['without'])} "
+        "without.",
+        "",
+        f"![Fig. 9]({os.path.basename(fig['9'])})",
+        "",
+        "| F_max [N] | "
+        + " | ".join(f"{r['f_max']:g}" for r in mb["f_max_sweep"])
+        + " |",
+        "| --- | " + " | ".join("---" for _ in mb["f_max_sweep"]) + " |",
+        "| success | "
+        + " | ".join(f"{100 * r['success_rate']:.0f} %" for r in mb["f_max_sweep"])
+        + " |",
+        "",
+        f"![F_max sweep]({os.path.basename(fig['fmax'])})",
+        "",
+        "## 3. Reinforcement learning (Sec. 4; Table 5)",
+        "",
+    ]
+    if rl.get("training"):
+        lines += [
+            "| agent | iterations x envs | env steps | wall time |",
+            "| --- | --- | --- | --- |",
+        ]
+        lines += [
+            f"| {task} | {t['iterations']} x {t['num_envs']} | {t['env_steps']:,} "
+            f"| {t['wall_s']:.0f} s |"
+            for task, t in rl["training"].items()
+        ]
+        lines += ["", f"![Fig. 10]({os.path.basename(fig['10'])})", ""]
+    sc = rl["scores"]
+    lines += [
+        "| | lab sensing | paper noise |",
+        "| --- | --- | --- |",
+        f"| week 1 | {_pct(sc['week1']['lab'])} | {_pct(sc['week1']['paper_noise'])} |",
+        f"| week 2 (no retraining) | {_pct(sc['week2']['lab'])} | "
+        f"{_pct(sc['week2']['paper_noise'])} |",
+        "",
+        "Paper (10 trials each on the real rig): 100 %, 100 %.",
+        "",
+        f"![Fig. 11]({os.path.basename(fig['11'])})",
+        "",
+        "## 4. Robustness over Table 3 plants",
+        "",
+        "| controller | lab sensing | paper noise |",
+        "| --- | --- | --- |",
+    ]
+    for name, cond in results["population"].items():
+        lines.append(f"| {name} | {_pct(cond['lab'])} | {_pct(cond['paper_noise'])} |")
+    lines += [
+        "",
+        "model_based_exact: each plant's controller built from its own true "
+        "parameters; _nominal: from the nominal plant's; _identified: from the week-1 "
+        "identification.",
+        "",
+        f"![population]({os.path.basename(fig['pop'])})",
+        "",
+        "## Timings",
+        "",
+        "| stage | wall time |",
+        "| --- | --- |",
+    ]
+    lines += [f"| {k} | {v:.1f} s |" for k, v in results["timings"].items()]
+    path = os.path.join(out_dir, "report.md")
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    return path

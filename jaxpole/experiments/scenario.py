@@ -1,0 +1,73 @@
+"""The study's scenario: the rig, its two weeks, and how its sensors and trials look.
+
+The paper ran each controller ten times on one real rig in week 1 and again a week later
+after the slider's friction had changed (Sec. 5.4, Tables 4-5). It gives no figures for
+that change; we take the Table 3 nominal plant as week 1 and raise the friction for
+week 2 by ``WEEK2_COULOMB_FACTOR`` and ``WEEK2_VISCOUS_FACTOR`` (documented choices,
+inside Table 3's randomisation ranges, so the RL agent has seen such plants).
+
+A "trial" is one 20 s episode from the hanging pole with a small random initial cart
+position and velocity (Sec. 5.3.1's ranges) and its own sensor-noise draw.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxpole.params import CartPoleParams
+from jaxpole.plant import Realism, paper_sensor_noise
+
+WEEK2_COULOMB_FACTOR = 1.25  # F_c 2.04 -> 2.55 N (Table 3 allows up to 2.64)
+WEEK2_VISCOUS_FACTOR = 1.2  # k 4.26 -> 5.11 N s/m (Table 3 allows up to 5.26)
+
+# Encoders of a lab rig (the complexpendulum rig of shared/data: 5.74e-5 m, 2 pi/4096
+# rad) with about one count of noise; velocities from the rig's filters, noisier.
+LAB_QUANTISATION = (5.7373046875e-05, 0.0, 0.0015339807878856412, 0.0)
+LAB_NOISE_STD = (5e-5, 0.01, 5e-4, 0.05)
+
+
+def week1_plant() -> CartPoleParams:
+    """The rig in week 1: the paper's nominal plant (Table 3, uniform pole)."""
+    return CartPoleParams()
+
+
+def week2_plant() -> CartPoleParams:
+    """The rig a week later: the same masses, the slider's friction has grown."""
+    p = week1_plant()
+    return p.replace(
+        coulomb_friction=p.coulomb_friction * WEEK2_COULOMB_FACTOR,
+        viscous_friction=p.viscous_friction * WEEK2_VISCOUS_FACTOR,
+    )
+
+
+def lab_sensing() -> Realism:
+    """Encoder quantisation plus small noise: what a lab rig's sensors give."""
+    return Realism(
+        noise_std=jnp.asarray(LAB_NOISE_STD), quantisation=jnp.asarray(LAB_QUANTISATION)
+    )
+
+
+def sensing_conditions() -> dict[str, Realism]:
+    """The two sensing conditions every controller is scored under."""
+    return {"lab": lab_sensing(), "paper_noise": paper_sensor_noise()}
+
+
+@struct.dataclass
+class Trials:
+    """``n`` trials on one plant: the plant broadcast, initial states, keys."""
+
+    params: CartPoleParams
+    states0: jax.Array
+    key: jax.Array
+
+
+def trials(plant: CartPoleParams, n: int, key: jax.Array) -> Trials:
+    """``n`` trials from the hanging pole, cart position in (-0.03, 0.03) m and velocity
+    in (-0.2, 0.2) m/s (Sec. 5.3.1)."""
+    k_x, k_v, k_run = jax.random.split(key, 3)
+    x0 = jax.random.uniform(k_x, (n,), minval=-0.03, maxval=0.03)
+    v0 = jax.random.uniform(k_v, (n,), minval=-0.2, maxval=0.2)
+    states0 = jnp.stack([x0, v0, jnp.full((n,), jnp.pi), jnp.zeros((n,))], axis=1)
+    return Trials(params=plant.broadcast(n), states0=states0, key=k_run)

@@ -1,0 +1,419 @@
+"""The paper's study end to end: identify -> design -> train -> compare.
+
+`run_study` runs every stage and returns a results dictionary (plain Python numbers and
+NumPy arrays for the figures); `jaxpole.experiments.report` turns it into a report.
+Stages, each a function of its own:
+
+1. `identification`: the friction pushes (Sec. 2.2) and the excited swing (Sec. 2.3)
+   on the week-1 rig with lab sensing, identified by `jaxpole.sysid`; and the friction
+   identification of real pushes from a lab rig (``shared/data/complexpendulum``).
+2. `model_based`: the controller of Sec. 3 built from the identified values, scored on
+   the rig (Table 4, week 1), with the ablations of Sec. 5.2/5.4 (barriers, F_max).
+3. `week_two`: the rig after its friction changed, with the old and re-identified
+   parameters (Table 4, week 2).
+4. `reinforcement_learning`: the two DDPG agents (trained with the budget's settings,
+   or the shipped pair), scored the same way (Table 5).
+5. `population`: every controller on a batch of Table 3 plants (robustness).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxpole import sysid
+from jaxpole.controllers import make_model_based, model_based_from_params
+from jaxpole.controllers.base import Controller
+from jaxpole.dynamics import pseudo_energy
+from jaxpole.evaluate import evaluate, summarize
+from jaxpole.experiments import scenario
+from jaxpole.params import CartPoleParams, sample_params, table3_ranges, xi
+from jaxpole.plant import Realism
+from jaxpole.simulate import simulate
+from jaxpole.sysid.inertial import identify_inertial
+from jaxpole.sysid.io import read_complexpendulum
+
+DT = 0.01  # [s] simulation and model-based control period
+DURATION = 20.0  # [s] episode length of every scored trial
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    """How much of the study to run.
+
+    Attributes:
+      trials: episodes per (controller, plant, sensing) cell of Tables 4-5.
+      population: Table 3 plants in the robustness comparison.
+      f_max_sweep: forces F_max [N] of the model-based sweep.
+      train: train the two DDPG agents (True) or load the shipped pair (False).
+      train_iterations: collection iterations per agent when training (None: the
+        training configuration's own).
+      seed: the study's root seed.
+      data_dir: where the real lab pushes are (None: ``../shared/data`` beside the
+        repository, skipped when absent).
+    """
+
+    trials: int = 100
+    population: int = 1000
+    f_max_sweep: tuple[float, ...] = (2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 6.0)
+    train: bool = True
+    train_iterations: int | None = None
+    seed: int = 0
+    data_dir: str | None = None
+
+    def __post_init__(self):
+        for name in ("trials", "population"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 2 or value % 2:
+                raise ValueError(
+                    f"StudyConfig.{name} = {value!r} must be an even int >= 2 "
+                    "(batches are split over the CPU devices)"
+                )
+        if not self.f_max_sweep or min(self.f_max_sweep) <= 0:
+            raise ValueError(
+                f"StudyConfig.f_max_sweep = {self.f_max_sweep!r} must be "
+                "a non-empty list of forces > 0"
+            )
+
+
+BUDGETS = {
+    "short": StudyConfig(),
+    "full": StudyConfig(trials=500, population=4096, train_iterations=None),
+}
+
+
+def _score(
+    controller: Controller,
+    trials: scenario.Trials,
+    realism: Realism | None,
+    *,
+    batched: bool = False,
+) -> dict:
+    metrics = evaluate(
+        controller,
+        trials.params,
+        trials.key,
+        states0=trials.states0,
+        duration=DURATION,
+        dt=DT,
+        realism=realism,
+        batched_controller=batched,
+        shard=_shardable(trials),
+    )
+    return summarize(metrics)
+
+
+def _shardable(trials: scenario.Trials) -> bool:
+    return trials.states0.shape[0] % jax.local_device_count() == 0
+
+
+def _trajectory(
+    controller: Controller, plant: CartPoleParams, realism, key, duration=DURATION
+) -> dict:
+    state0 = jnp.array([0.0, 0.0, jnp.pi, 0.0])
+    roll = jax.jit(
+        lambda k: simulate(
+            plant,
+            controller,
+            state0,
+            k,
+            n_steps=int(round(duration / DT)),
+            dt=DT,
+            realism=realism,
+        )
+    )(key)
+    states = np.asarray(roll.states)
+    return {
+        "t": DT * np.arange(states.shape[0]),
+        "states": states,
+        "force": np.asarray(roll.forces),
+        "pseudo_energy": np.asarray(pseudo_energy(plant, roll.states)),
+        "rail_half_length": float(plant.rail_half_length),
+    }
+
+
+# ---------------------------------------------------------------------------------
+# 1. identification
+# ---------------------------------------------------------------------------------
+
+
+def identify_rig(plant: CartPoleParams, key: jax.Array) -> dict:
+    """Identify friction, then the inertial parameters, of one rig (lab sensing)."""
+    k_push, k_swing = jax.random.split(key)
+    sensing = sysid.realistic_sensing()
+    pushes = sysid.push_experiment(
+        plant, sysid.PAPER_PUSH_FORCES, k_push, sensing=sensing
+    )
+    fr = sysid.identify_friction(pushes.as_pushes())
+    swing = sysid.swing_experiment(
+        plant, k_swing, sensing=sensing, coulomb=fr.coulomb, viscous=fr.viscous
+    )
+    m = np.asarray(swing.measured)
+    inert = identify_inertial(
+        np.asarray(swing.t),
+        m[:, 0],
+        m[:, 1],
+        m[:, 2],
+        m[:, 3],
+        np.asarray(swing.force),
+        gravity=float(plant.gravity),
+        coulomb=float(fr.coulomb),
+        viscous=float(fr.viscous),
+        differentiate=True,
+    )
+    routes = {
+        name: [float(v) for v in np.asarray(r.kp)] for name, r in fr.routes().items()
+    }
+    return {
+        "true_kp": [
+            float(xi(plant)[0]),
+            float(plant.coulomb_friction),
+            float(plant.viscous_friction),
+        ],
+        "kp": [float(fr.total_mass), float(fr.coulomb), float(fr.viscous)],
+        "routes": routes,
+        "friction_status": sysid.status_message(int(fr.status)),
+        "true_xi": [float(v) for v in np.asarray(xi(plant))],
+        "xi": [float(v) for v in np.asarray(inert.xi)],
+        "xi_condition": float(inert.condition),
+        "inertial_status": sysid.status_message(int(inert.status)),
+        "push_plot": _push_plot(pushes, fr),
+    }
+
+
+def _push_plot(pushes, fr, force=5.4) -> dict:
+    """Data of Fig. 6: the push nearest ``force`` [N], measured and both routes' fits."""
+    i = int(np.argmin(np.abs(np.asarray(pushes.force) - force)))
+    mask = np.asarray(pushes.mask[i]) > 0
+    t = np.asarray(pushes.t[i])[mask]
+    tau = t - t[0]
+    f_in = float(pushes.force[i])
+    p1, p2 = (float(v) for v in np.asarray(fr.transfer_function.params[i]))
+    p3, p4 = (float(v) for v in np.asarray(fr.curve_fit.params[i]))
+    x0_tf = float(fr.transfer_function.offset[i])
+    x0_cf = float(fr.curve_fit.offset[i])
+    # Eq. (8)-(9): x = p1 F_in / p2 (t - (1 - e^{-p2 t}) / p2); Eq. (10)-(11) likewise
+    x_tf = x0_tf + p1 * f_in / p2 * (tau - (1 - np.exp(-p2 * tau)) / p2)
+    x_cf = x0_cf + p3 * (tau - (1 - np.exp(-p4 * tau)) / p4)
+    return {
+        "t": tau,
+        "x": np.asarray(pushes.x[i])[mask],
+        "x_tf": x_tf,
+        "x_cf": x_cf,
+        "force": f_in,
+    }
+
+
+def identify_real_pushes(data_dir: str | None) -> dict | None:
+    """Friction identification of the real lab pushes (None when the data is absent)."""
+    folder = os.path.join(data_dir or _default_data_dir(), "complexpendulum")
+    if not os.path.isdir(folder):
+        return None
+    xml = os.path.join(folder, "params.xml")
+    names = sorted(n for n in os.listdir(folder) if n.endswith(".csv"))
+    pushes = [
+        read_complexpendulum(os.path.join(folder, n), params_xml=xml).push()
+        for n in names
+    ]
+    fr = sysid.identify_friction(pushes)
+    return {
+        "files": names,
+        "kp": [float(fr.total_mass), float(fr.coulomb), float(fr.viscous)],
+        "routes": {
+            name: [float(v) for v in np.asarray(r.kp)]
+            for name, r in fr.routes().items()
+        },
+        "status": sysid.status_message(int(fr.status)),
+    }
+
+
+def _default_data_dir() -> str:
+    here = os.path.dirname(os.path.abspath(__file__))
+    return os.path.abspath(os.path.join(here, "..", "..", "..", "shared", "data"))
+
+
+# ---------------------------------------------------------------------------------
+# 2-3. model-based control, week 1 and week 2
+# ---------------------------------------------------------------------------------
+
+
+def _model_based(ident: dict, **kw) -> Controller:
+    total, coulomb, viscous = ident["kp"]
+    return make_model_based(jnp.asarray(ident["xi"]), coulomb, viscous, **kw)
+
+
+def model_based(ident: dict, plant, cfg: StudyConfig, key) -> dict:
+    """Table 4 week 1, the F_max sweep and the barrier ablation (Fig. 9)."""
+    k_trials, k_traj = jax.random.split(key)
+    trials = scenario.trials(plant, cfg.trials, k_trials)
+    out = {
+        "week1": {
+            name: _score(_model_based(ident), trials, realism)
+            for name, realism in scenario.sensing_conditions().items()
+        }
+    }
+    lab = scenario.lab_sensing()
+    out["f_max_sweep"] = [
+        {
+            "f_max": f,
+            "success_rate": _score(_model_based(ident, f_max=f), trials, lab)[
+                "success_rate"
+            ],
+        }
+        for f in cfg.f_max_sweep
+    ]
+    with_b = _model_based(ident)
+    without_b = _model_based(ident, barriers=False)
+    out["barriers"] = {
+        "with": _score(with_b, trials, lab),
+        "without": _score(without_b, trials, lab),
+    }
+    out["trajectory"] = _trajectory(with_b, plant, lab, k_traj)
+    out["trajectory_no_barriers"] = _trajectory(without_b, plant, lab, k_traj)
+    return out
+
+
+def week_two(ident_week1: dict, cfg: StudyConfig, key) -> dict:
+    """Table 4 week 2: old parameters versus parameters identified anew."""
+    plant = scenario.week2_plant()
+    k_id, k_trials = jax.random.split(key)
+    ident2 = identify_rig(plant, k_id)
+    trials = scenario.trials(plant, cfg.trials, k_trials)
+    out = {"identification": {k: v for k, v in ident2.items() if k != "push_plot"}}
+    for label, ident in (("old_parameters", ident_week1), ("reidentified", ident2)):
+        out[label] = {
+            name: _score(_model_based(ident), trials, realism)
+            for name, realism in scenario.sensing_conditions().items()
+        }
+    return out
+
+
+# ---------------------------------------------------------------------------------
+# 4. reinforcement learning
+# ---------------------------------------------------------------------------------
+
+
+def reinforcement_learning(
+    cfg: StudyConfig, out_dir: str, key, log: Callable[[str], None]
+) -> dict:
+    """Train (or load) the two agents and score the composite policy (Table 5)."""
+    from jaxpole.experiments import rl_stage
+
+    return rl_stage.run(cfg, out_dir, key, log)
+
+
+def score_everywhere(controller: Controller, cfg: StudyConfig, key) -> dict:
+    """A controller on the week-1 and week-2 rigs under both sensing conditions."""
+    out = {}
+    for week, plant in (
+        ("week1", scenario.week1_plant()),
+        ("week2", scenario.week2_plant()),
+    ):
+        trials = scenario.trials(plant, cfg.trials, jax.random.fold_in(key, len(out)))
+        out[week] = {
+            name: _score(controller, trials, realism)
+            for name, realism in scenario.sensing_conditions().items()
+        }
+    return out
+
+
+# ---------------------------------------------------------------------------------
+# 5. population
+# ---------------------------------------------------------------------------------
+
+
+def population(
+    cfg: StudyConfig, key, rl_controller: Controller | None, ident: dict
+) -> dict:
+    """Success over Table 3 plants: model-based with exact / nominal / identified
+    parameters, and the RL composite."""
+    k_p, k_trial = jax.random.split(key)
+    plants = sample_params(k_p, table3_ranges(), n=cfg.population)
+    trials = scenario.trials(CartPoleParams(), cfg.population, k_trial)
+    trials = trials.replace(params=plants)
+    controllers: dict[str, tuple[Controller, bool]] = {
+        "model_based_exact": (model_based_from_params(plants), True),
+        "model_based_nominal": (model_based_from_params(CartPoleParams()), False),
+        "model_based_identified": (_model_based(ident), False),
+    }
+    if rl_controller is not None:
+        controllers["rl_composite"] = (rl_controller, False)
+    out = {}
+    for name, (ctrl, batched) in controllers.items():
+        out[name] = {
+            cond: _score(ctrl, trials, realism, batched=batched)
+            for cond, realism in scenario.sensing_conditions().items()
+        }
+    return out
+
+
+# ---------------------------------------------------------------------------------
+
+
+def run_study(
+    cfg: StudyConfig, out_dir: str, log: Callable[[str], None] = print
+) -> dict[str, Any]:
+    """Run every stage; returns the results (figures' data included)."""
+    os.makedirs(out_dir, exist_ok=True)
+    key = jax.random.key(cfg.seed)
+    keys = dict(
+        zip(
+            ("ident", "mb", "week2", "rl", "pop", "real"),
+            jax.random.split(key, 6),
+            strict=True,
+        )
+    )
+    results: dict[str, Any] = {
+        "config": dataclasses.asdict(cfg),
+        "device": str(jax.devices()),
+        "timings": {},
+    }
+
+    def stage(name, fn, *args):
+        log(f"[study] {name} ...")
+        start = time.perf_counter()
+        value = fn(*args)
+        elapsed = time.perf_counter() - start
+        results["timings"][name] = elapsed
+        log(f"[study] {name} done in {elapsed:.1f} s")
+        return value
+
+    plant = scenario.week1_plant()
+    results["identification"] = stage(
+        "identification", identify_rig, plant, keys["ident"]
+    )
+    results["real_pushes"] = stage(
+        "real lab pushes", identify_real_pushes, cfg.data_dir
+    )
+    results["model_based"] = stage(
+        "model-based control",
+        model_based,
+        results["identification"],
+        plant,
+        cfg,
+        keys["mb"],
+    )
+    results["week2"] = stage(
+        "week two", week_two, results["identification"], cfg, keys["week2"]
+    )
+    rl = stage(
+        "reinforcement learning", reinforcement_learning, cfg, out_dir, keys["rl"], log
+    )
+    results["rl"] = rl
+    results["population"] = stage(
+        "population",
+        population,
+        cfg,
+        keys["pop"],
+        rl.get("controller"),
+        results["identification"],
+    )
+    rl.pop("controller", None)
+    return results
