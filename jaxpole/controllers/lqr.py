@@ -25,6 +25,8 @@ last row vanishes) and the model is not stabilisable: ValueError naming ``xi``.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -48,7 +50,7 @@ def check_xi(xi, *, batched: bool = False, name: str = "xi") -> None:
 
     ``batched``: allow shape ``(..., 3)`` instead of exactly ``(3,)``.
     """
-    shape = jnp.shape(xi)
+    shape = np.shape(xi)
     if (shape[-1:] != (3,)) or (not batched and len(shape) != 1):
         want = "(..., 3)" if batched else "(3,)"
         raise ValueError(
@@ -169,6 +171,7 @@ def _kleinman(A, B, Q, Rinv, P):
     return _lyapunov(Ac, Q + K.T @ jnp.linalg.inv(Rinv) @ K)
 
 
+@functools.partial(jax.jit, static_argnames=("sign_iters", "kleinman_iters"))
 def solve_care(A, B, Q, R, *, sign_iters: int = _SIGN_ITERS,
                kleinman_iters: int = _KLEINMAN_ITERS):
     """Stabilising solution P of ``Q + A^T P + P A - P B R^-1 B^T P = 0`` (pure JAX).
@@ -207,6 +210,11 @@ def _gain_jax(xi, Q, R, gravity):
     return (jnp.linalg.inv(R) @ B.T @ P).reshape(4)
 
 
+@jax.jit
+def _gain_jax_batch(flat_xi, Q, R, gravity):
+    return jax.vmap(lambda v: _gain_jax(v, Q, R, gravity))(flat_xi)
+
+
 def lqr_gain_jax(xi, Q=None, R=None, gravity=9.81):
     """Pure-JAX LQR gain K for the linearisation of Eq. (34); ``u = -K X``.
 
@@ -225,7 +233,7 @@ def lqr_gain_jax(xi, Q=None, R=None, gravity=9.81):
     xi = jnp.asarray(xi, dtype=float)
     batch = xi.shape[:-1]
     flat = xi.reshape(-1, 3)
-    K = jax.vmap(lambda v: _gain_jax(v, Q, R, gravity))(flat)
+    K = _gain_jax_batch(flat, Q, R, jnp.asarray(gravity, dtype=flat.dtype))
     return K.reshape(batch + (4,))
 
 
