@@ -92,7 +92,8 @@ def _friction(args, trajs, out) -> int:
         if name.endswith("_com"):
             ok = np.asarray(r.push_status) == 0
             if ok.any():
-                extra = f"  (r = ml/(M+m) = {np.mean(np.asarray(r.pole_ratio)[ok]):.4f} m)"
+                r_mean = np.mean(np.asarray(r.pole_ratio)[ok])
+                extra = f"  (r = ml/(M+m) = {r_mean:.4f} m)"
         print(f"{name:<24} {kp[0]:9.4f} {kp[1]:8.4f} {kp[2]:9.4f} "
               f"{float(r.condition):8.2f}  {status_message(code)}{extra}")
         routes[name] = dict(kp=kp.tolist(), condition=float(r.condition), status=code)

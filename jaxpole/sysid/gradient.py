@@ -6,7 +6,7 @@ of jaxpole's own integrator (`jaxpole.integrate.step`; stick-slip friction by
 default, ``friction="smooth"`` for a loss differentiable everywhere) over windows of
 recorded trajectories:
 
-    loss(p) = mean_{windows w, steps j <= H, states i} ((s_hat_{w,j,i} - s_{w,j,i}) / sigma_i)^2
+    loss(p) = mean_{window w, step j <= H, state i} ((s_hat - s)_{wji} / sigma_i)^2
 
 where each window starts from a measured state and is simulated ``H`` steps under the
 recorded (zero-order-hold) force. Parameters are optimised in log space (they stay
@@ -170,6 +170,7 @@ def make_gradient_fit(*, dt=0.01, horizon=20, stride=10, n_iter=300,
 
 def initial_guess(params: CartPoleParams) -> jax.Array:
     """``[M+m, ml, J+ml^2, F_c, k]`` of a plant (a starting point for the fit)."""
-    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
+    M, m = params.cart_mass, params.pole_mass
+    l, J = params.pole_com, params.pole_inertia
     return jnp.stack([M + m, m * l, J + m * l**2, params.coulomb_friction,
                       params.viscous_friction]).astype(jnp.result_type(float))
