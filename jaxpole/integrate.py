@@ -23,8 +23,8 @@ from jaxpole.dynamics import (
     DEFAULT_SMOOTHING,
     check_friction_mode,
     check_state,
+    accelerations,
     coulomb_direction,
-    derivative,
 )
 from jaxpole.params import CartPoleParams
 
@@ -44,33 +44,38 @@ def check_substeps(substeps) -> int:
 
 
 def _one_substep(params, state, force, h, method, friction, smoothing):
-    direction = coulomb_direction(params, state, force) if friction == "exact" else None
+    # The state is handled as a tuple of four scalars and stacked once at the end:
+    # under vmap a stack per stage becomes a concatenate that XLA's CPU fusion
+    # evaluates per output column, recomputing the shared trigonometry.
+    q = tuple(state[i] for i in range(4))
+    direction = coulomb_direction(params, q, force) if friction == "exact" else None
 
     def f(s):
-        return derivative(
-            params,
-            s,
-            force,
-            friction=friction,
-            smoothing=smoothing,
-            direction=direction,
-        )
+        x_dd, th_dd = accelerations(params, s, force, friction=friction,
+                                    smoothing=smoothing, direction=direction)
+        return (s[1], x_dd, s[3], th_dd)
+
+    def axpy(a, k, s):
+        return tuple(si + a * ki for si, ki in zip(s, k, strict=True))
 
     if method == "euler":
-        new = state + h * f(state)
+        new = axpy(h, f(q), q)
     elif method == "semi_implicit":
-        d = f(state)
-        v_x, v_t = state[1] + h * d[1], state[3] + h * d[3]
-        new = jnp.stack([state[0] + h * v_x, v_x, state[2] + h * v_t, v_t])
+        d = f(q)
+        v_x, v_t = q[1] + h * d[1], q[3] + h * d[3]
+        new = (q[0] + h * v_x, v_x, q[2] + h * v_t, v_t)
     else:
-        k1 = f(state)
-        k2 = f(state + 0.5 * h * k1)
-        k3 = f(state + 0.5 * h * k2)
-        k4 = f(state + h * k3)
-        new = state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        k1 = f(q)
+        k2 = f(axpy(0.5 * h, k1, q))
+        k3 = f(axpy(0.5 * h, k2, q))
+        k4 = f(axpy(h, k3, q))
+        new = tuple(
+            si + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d)
+            for si, a, b, c, d in zip(q, k1, k2, k3, k4, strict=True)
+        )
     if friction == "exact":
-        new = _stop_on_reversal(state, new, h, direction)
-    return new
+        new = _stop_on_reversal(q, new, h, direction)
+    return jnp.stack(new)
 
 
 def _stop_on_reversal(old, new, h, direction):
@@ -84,12 +89,8 @@ def _stop_on_reversal(old, new, h, direction):
     reversed_ = direction * v1 < 0.0
     tau = h * v0 / jnp.where(reversed_, v0 - v1, 1.0)
     x_stop = old[0] + 0.5 * v0 * tau
-    return (
-        new.at[0]
-        .set(jnp.where(reversed_, x_stop, new[0]))
-        .at[1]
-        .set(jnp.where(reversed_, 0.0, v1))
-    )
+    return (jnp.where(reversed_, x_stop, new[0]), jnp.where(reversed_, 0.0, v1),
+            new[2], new[3])
 
 
 def step(
