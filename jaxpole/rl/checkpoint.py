@@ -83,10 +83,7 @@ def restore_checkpoint(
         step = mgr.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"no complete checkpoint in {directory!r}")
-        abstract = jax.tree_util.tree_map(
-            lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)),
-            _to_saveable(jax.eval_shape(lambda t: t, like)),
-        )
+        abstract = jax.eval_shape(_to_saveable, like)
         try:
             out = mgr.restore(
                 step,

@@ -1,0 +1,119 @@
+"""Checkpoints: round trip, resume == uninterrupted, clear errors, atomicity."""
+
+import os
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+from jaxpole.rl.checkpoint import latest_step, restore_checkpoint, save_checkpoint
+from jaxpole.rl.config import TrainConfig
+from jaxpole.rl.train import make_train
+
+CFG = TrainConfig(num_envs=4, iterations=30, chunk_iterations=10, buffer_size=256,
+                  warmup_steps=16, batch_size=8, hidden=(16, 16))
+
+
+def _leaves_equal(a, b):
+    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    assert len(la) == len(lb)
+    for x, y in zip(la, lb, strict=True):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            x, y = jax.random.key_data(x), jax.random.key_data(y)
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@pytest.fixture(scope="module")
+def trainer():
+    tr = make_train(CFG)
+    return tr, jax.jit(tr.init), jax.jit(tr.chunk)
+
+
+def test_round_trip_and_resume_equals_uninterrupted(trainer, tmp_path):
+    tr, init, chunk = trainer
+    ts = init(jax.random.key(0))
+    ts, _ = chunk(ts)
+    save_checkpoint(str(tmp_path), ts, CFG)
+    restored = restore_checkpoint(str(tmp_path), ts, CFG)
+    _leaves_equal(ts, restored)
+    uninterrupted = ts
+    for _ in range(2):
+        uninterrupted, _ = chunk(uninterrupted)
+    resumed = restore_checkpoint(str(tmp_path), init(jax.random.key(9)), CFG)
+    for _ in range(2):
+        resumed, _ = chunk(resumed)
+    _leaves_equal(uninterrupted, resumed)
+
+
+def test_missing_and_corrupt_checkpoints_give_clear_errors(trainer, tmp_path):
+    tr, init, chunk = trainer
+    ts = init(jax.random.key(0))
+    with pytest.raises(FileNotFoundError, match="no checkpoint directory"):
+        restore_checkpoint(str(tmp_path / "none"), ts)
+    os.makedirs(tmp_path / "empty")
+    with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
+        restore_checkpoint(str(tmp_path / "empty"), ts)
+    d = tmp_path / "c"
+    step = save_checkpoint(str(d), ts, CFG)
+    with pytest.raises(ValueError, match="different configuration"):
+        restore_checkpoint(str(d), ts, CFG.replace(gamma=0.9))
+    for root, _, files in os.walk(d / str(step) / "state"):
+        for f in files:
+            with open(os.path.join(root, f), "wb") as fh:
+                fh.write(b"garbage")
+    with pytest.raises(ValueError, match="corrupt"):
+        restore_checkpoint(str(d), ts, CFG)
+
+
+def test_unfinished_save_never_replaces_last_good(trainer, tmp_path):
+    tr, init, chunk = trainer
+    ts = init(jax.random.key(0))
+    ts, _ = chunk(ts)
+    good = save_checkpoint(str(tmp_path), ts, CFG)
+    # what a process killed mid-save leaves: a temporary directory of a later step
+    later, _ = chunk(ts)
+    save_checkpoint(str(tmp_path / "scratch"), later, CFG)
+    src = tmp_path / "scratch" / str(int(later.iteration))
+    tmp = tmp_path / f"{int(later.iteration)}.orbax-checkpoint-tmp-1234"
+    shutil.copytree(src, tmp)
+    for root, _, files in os.walk(tmp):
+        for f in files[:1]:
+            os.remove(os.path.join(root, f))
+    assert latest_step(str(tmp_path)) == good
+    _leaves_equal(restore_checkpoint(str(tmp_path), ts, CFG), ts)
+
+
+@pytest.mark.slow
+def test_kill_during_save_keeps_last_good(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = f"""
+import jax
+from jaxpole.rl.config import TrainConfig
+from jaxpole.rl.train import make_train
+from jaxpole.rl.checkpoint import save_checkpoint
+cfg = TrainConfig(**{CFG.to_dict()!r})
+tr = make_train(cfg)
+ts = jax.jit(tr.init)(jax.random.key(0))
+ch = jax.jit(tr.chunk)
+while True:
+    ts, _ = ch(ts)
+    save_checkpoint({str(tmp_path)!r}, ts, cfg, max_to_keep=50)
+    print(int(ts.iteration), flush=True)
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE)
+    for _ in range(3):
+        proc.stdout.readline()
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    tr = make_train(CFG)
+    like = jax.jit(tr.init)(jax.random.key(0))
+    step = latest_step(str(tmp_path))
+    assert step is not None and step >= 30
+    ts = restore_checkpoint(str(tmp_path), like, CFG)
+    assert int(ts.iteration) == step
