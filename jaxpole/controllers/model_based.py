@@ -45,7 +45,7 @@ from jaxpole.controllers.switching import DEFAULT_THRESHOLD, make_switching
 from jaxpole.params import CartPoleParams
 from jaxpole.params import xi as xi_of
 
-DEFAULT_F_MAX = 3.0  # [N], see eval/README.md (F_max sweep on the nominal plant)
+DEFAULT_F_MAX = 2.0  # [N], chosen by eval/sweep_defaults.py (see eval/README.md)
 
 
 def make_model_based(
@@ -78,7 +78,7 @@ def make_model_based(
       xi: ``(3,)`` identified ``[M+m, ml, J+ml^2]`` [kg, kg m, kg m^2].
       coulomb, viscous: identified F_c [N] and k [N s/m] (Sec. 2.2).
       f_max: swing-up pump force F_max [N] (``0 < f_max <= force_limit`` when the
-        bound is given). Default 3 N (chosen by the sweep in eval/).
+        bound is given). Default 2 N (chosen by the sweep in eval/).
       gravity: g [m/s^2] used for E_p and the linearisation.
       Q, R: LQR weights (default ``diag(20, 5, 100, 50)`` and 1).
       threshold: switch angle [rad] (0.17). latch: keep LQR once engaged (opt-in).

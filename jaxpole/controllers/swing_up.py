@@ -24,8 +24,15 @@ Choices where the paper is silent (documented, measured in eval/):
   pole has enough energy; ``barriers_always=False`` gives Eq. (33) literally.
 * Beyond the limits (``|x| >= x_max``) the barrier's argument is clipped to
   ``1 - BARRIER_EPS`` (a large finite push towards the centre; the rollout bounds it).
-* Defaults (``k_x = 4``, ``k_v = 1``, ``x_max = 0.2``, ``v_max = 2.5``) were chosen by
-  the sweeps in ``eval/`` on the nominal plant (see ``eval/README.md``).
+* Defaults ``k_x = 0.25 N``, ``x_max = 0.2 m`` (= L, Remark 3), ``k_v = 3 N``,
+  ``v_max = 1.0 m/s`` (with ``F_max = 2 N`` in `make_model_based`) were chosen by the
+  grid searches of ``eval/sweep_defaults.py`` (model-based controller built from
+  exact parameters, 256 Table-3 plants, seed 1, exact friction, no noise) over F_max
+  in {1.5..4}, k_x in {0.25..8}, x_max in {0.15, 0.2}, k_v in {0..10}, v_max in
+  {0.8..2.5}: 96.1 % success, within 0.4 % of the best point (96.5 %, k_x = 0.5,
+  v_max = 0.8) but with robust neighbours (the best point borders a cliff where the
+  velocity barrier stops the pump: k_v = 6, v_max = 0.8 gives 4 %). The velocity
+  barrier matters most: without it (k_v = 0) at most 48 % succeed (rail hits).
 """
 
 from __future__ import annotations
@@ -40,10 +47,10 @@ from jaxpole.controllers.base import Controller
 from jaxpole.controllers.lqr import _concrete, check_gravity, check_xi
 
 BARRIER_EPS = 1e-6
-DEFAULT_K_X = 4.0
-DEFAULT_K_V = 1.0
-DEFAULT_X_MAX = 0.2
-DEFAULT_V_MAX = 2.5
+DEFAULT_K_X = 0.25  # [N]
+DEFAULT_K_V = 3.0  # [N]
+DEFAULT_X_MAX = 0.2  # [m], = L (Remark 3)
+DEFAULT_V_MAX = 1.0  # [m/s]
 
 
 @struct.dataclass
