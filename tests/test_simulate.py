@@ -175,3 +175,21 @@ def test_bad_arguments():
         Realism(delay_steps=-1)
     with pytest.raises(ValueError, match=r"shape \(4,\)"):
         make_linear_feedback(jnp.zeros(3))
+
+
+def test_batched_rollout_matches_independent_vectorised_numpy(x64):
+    # benchmarks/numpy_sim.py is the benchmark's baseline, written apart from jaxpole
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    from numpy_sim import simulate_linear_feedback
+
+    plants = sample_params(jax.random.key(0), n=32)
+    s0 = np.zeros((32, 4))
+    s0[:, 2] = np.random.default_rng(0).uniform(-0.15, 0.15, 32)
+    r = simulate_batch(plants, make_linear_feedback(K_NOMINAL), jnp.asarray(s0),
+                       jax.random.split(jax.random.key(1), 32), n_steps=300, dt=0.01)
+    p = {k: np.asarray(v) for k, v in plants.asdict().items()}
+    want = simulate_linear_feedback(p, s0, np.asarray(K_NOMINAL), 300, 0.01)
+    np.testing.assert_allclose(r.states, want, rtol=1e-9, atol=1e-10)
