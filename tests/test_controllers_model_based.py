@@ -4,6 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from jaxpole.controllers import lqr_gain, make_model_based, model_based_from_params
 from jaxpole.evaluate import evaluate
@@ -12,6 +14,7 @@ from jaxpole.params import CartPoleParams, sample_params, stack_params, xi
 P = CartPoleParams()
 KEY = jax.random.PRNGKey(0)
 F_MAX = 2.0  # the documented F_max (eval/README.md)
+_MB = make_model_based(xi(P), 2.04, 4.26, f_max=F_MAX)
 
 
 def test_nominal_plant_success_with_barriers_rail_without():
@@ -97,3 +100,18 @@ def test_bad_model_and_friction():
         model_based_from_params(P, f_max=6.5)
     with pytest.raises(ValueError, match="above the force bound"):
         model_based_from_params(P.replace(force_limit=1.0))  # default F_max 2 N
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    x=st.floats(-0.19, 0.19), v=st.floats(-0.9, 0.9), th=st.floats(-np.pi, np.pi),
+    th_d=st.floats(-8.0, 8.0),
+)
+def test_mirror_symmetry(x, v, th, th_d):
+    # the plant is mirror symmetric (x, th) -> (-x, -th); so is every part of the law
+    # (sgn(0) = +1 in the pump breaks it only on the set th_d cos(th) = 0)
+    assume(abs(th_d * np.cos(th)) > 1e-3 and abs(v) > 1e-6)
+    obs = jnp.array([x, v, th, th_d], jnp.float32)
+    f1, _ = _MB.act(_MB.init(KEY), obs, KEY)
+    f2, _ = _MB.act(_MB.init(KEY), -obs, KEY)
+    np.testing.assert_allclose(f2, -f1, rtol=1e-4, atol=1e-3)

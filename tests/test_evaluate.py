@@ -154,3 +154,18 @@ def test_bad_inputs():
         evaluate(lambda o: 0.0, batch, KEY)
     with pytest.raises(ValueError, match="divisible"):
         evaluate(c, sample_params(KEY, n=3), KEY, duration=5.0, shard=True)
+
+
+def test_one_compile_per_structure():
+    from jaxpole.controllers import model_based_from_params
+    from jaxpole.evaluate import _evaluate_jit
+
+    a = sample_params(jax.random.PRNGKey(10), n=2)
+    b = sample_params(jax.random.PRNGKey(11), n=2)
+    evaluate(model_based_from_params(a), a, KEY, duration=5.0, batched_controller=True)
+    size = _evaluate_jit._cache_size()
+    # new plants, new key, a freshly built controller with other gains: no retrace
+    m = evaluate(model_based_from_params(b, f_max=2.5), b, jax.random.PRNGKey(9),
+                 duration=5.0, batched_controller=True)
+    assert _evaluate_jit._cache_size() == size
+    assert m.success.shape == (2,)
