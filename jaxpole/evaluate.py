@@ -19,8 +19,10 @@ commanding beyond it is reported as ``saturation_time``.
 
 Failure codes (``EpisodeMetrics.failure``, names in `FAILURE_NAMES`), first match wins:
 4 non-finite state or command; 1 rail hit (``abs(x) > L`` at some step); 0 success;
-2 fell after reaching upright (the pole was within ``SUCCESS_ANGLE`` at some step but
-not throughout the final ``HOLD_TIME``); 3 never reached upright.
+2 fell after reaching upright (the pole was within ``SUCCESS_ANGLE`` at some step
+before the final ``HOLD_TIME`` window began, but not throughout the window); 3 never
+reached upright in time (not within ``SUCCESS_ANGLE`` before the window: too slow or
+never; ``time_to_upright`` tells which).
 
 Everything numeric runs inside one ``jax.jit`` (cached on the controller's structure
 and the static settings), built on `jaxpole.simulate.simulate_batch`; ``shard=True``
@@ -102,6 +104,7 @@ def episode_metrics(rollout: Rollout, params: CartPoleParams, dt: float
     upright = err < SUCCESS_ANGLE
     hold_steps = min(n, int(math.ceil(HOLD_TIME / dt - 1e-9)))
     held = jnp.all(upright[n - hold_steps:])
+    reached_in_time = jnp.any(upright[: n - hold_steps + 1])
     reached = jnp.any(upright)
     first = jnp.argmax(upright)
     t_up = jnp.where(reached, first * dt, jnp.inf)
@@ -114,7 +117,8 @@ def episode_metrics(rollout: Rollout, params: CartPoleParams, dt: float
         jnp.where(
             rail,
             RAIL_HIT,
-            jnp.where(held, SUCCESS, jnp.where(reached, FELL, NEVER_UPRIGHT)),
+            jnp.where(held, SUCCESS,
+                      jnp.where(reached_in_time, FELL, NEVER_UPRIGHT)),
         ),
     ).astype(jnp.int32)
     saturated = jnp.abs(rollout.commanded) > params.force_limit

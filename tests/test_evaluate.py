@@ -65,6 +65,14 @@ def test_metrics_hand_examples():
     # never upright
     m = episode_metrics(_rollout(np.full(n + 1, 3.0)), P1, DT)
     assert int(m.failure) == 3 and float(m.time_to_upright) == np.inf
+    # first upright inside the final window (at 17.5 s), not held: too late -> 3
+    late = np.full(n + 1, 3.0)
+    late[35:38] = 0.0
+    m = episode_metrics(_rollout(late), P1, DT)
+    assert int(m.failure) == 3 and float(m.time_to_upright) == 17.5
+    # first upright exactly when the window starts (15 s) and held: success
+    late[30:] = 0.0
+    assert int(episode_metrics(_rollout(late), P1, DT).failure) == 0
     # rail hit beats success
     x = np.zeros(n + 1)
     x[3] = 0.21
