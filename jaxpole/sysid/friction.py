@@ -332,6 +332,10 @@ def fit_push(t, x, force, mask, theta=None, *, ratio_mode="none", pole_ratio=0.0
     status2 = st.worst(base, jnp.where(bad2, st.NONPHYSICAL, st.OK),
                        jnp.where(converged, st.OK, st.NOT_CONVERGED),
                        jnp.where(rms2 > poor_tol, st.POOR_FIT, st.OK))
+    # a push that never moved says nothing else: report that, not its side effects
+    no_motion = finite & ~moving
+    status1 = jnp.where(no_motion, st.NO_MOTION, status1)
+    status2 = jnp.where(no_motion, st.NO_MOTION, status2)
     return dict(
         p12=jnp.stack([p1, p2]), p34=jnp.stack([p[1], p[2]]),
         offset1=sgn * x0, offset2=sgn * p[0], ratio1=r1, ratio2=p[3],
@@ -404,8 +408,8 @@ def _unavailable(like: FrictionRoute) -> FrictionRoute:
 
 def identify_friction_arrays(t, x, force, mask, theta=None, *, pole_ratio=None,
                              n_iter=40, min_travel=2e-3, max_force_spread=0.05,
-                             max_condition=1e4,
-                             max_relative_rms=0.01) -> FrictionResult:
+                             max_condition=1e4, max_relative_rms=0.01,
+                             force_spread=None) -> FrictionResult:
     """Friction identification of one experiment from padded arrays (jittable core).
 
     Args:
@@ -417,6 +421,8 @@ def identify_friction_arrays(t, x, force, mask, theta=None, *, pole_ratio=None,
         are computed too and the primary estimate is the corrected curve fit.
       pole_ratio: None (estimate ``r = ml/(M+m)`` per push) or a value [m] (static
         choice of None; value traced).
+      force_spread: ``(P,)`` relative force spread, if already computed (then
+        ``force`` is the ``(P,)`` mean force).
       n_iter: static LM iterations. min_travel, max_force_spread, max_condition,
         max_relative_rms: traced thresholds (see `fit_push`, `combine_pushes`).
     Returns:
@@ -434,7 +440,8 @@ def identify_friction_arrays(t, x, force, mask, theta=None, *, pole_ratio=None,
         spread = jnp.sqrt(var) / jnp.maximum(jnp.abs(fmean), 1e-12)
     else:
         fmean = force
-        spread = jnp.zeros_like(force)
+        spread = (jnp.zeros_like(force) if force_spread is None
+                  else jnp.asarray(force_spread, dtype))
 
     def fits_for(mode, prior, th):
         fn = lambda tt, xx, ff, mm, thh: fit_push(  # noqa: E731
@@ -608,13 +615,79 @@ def identify_friction(pushes, *, pole_ratio=None, use_theta=True, n_iter=40,
         if not float(max_duration) > 0:
             raise ValueError(f"max_duration = {max_duration!r} must be > 0 seconds")
         pushes = [_truncate(p, float(max_duration)) for p in pushes]
-    arrays = pad_pushes(pushes, min_samples=min_samples, time_rtol=time_rtol)
+    n_pushes = len(list(pushes))
+    longest = max(np.asarray(p[0]).shape[0] for p in pushes) if n_pushes else 0
+    arrays = pad_pushes(pushes, min_samples=min_samples, time_rtol=time_rtol,
+                        length=_bucket(longest, SAMPLE_BUCKET))
+    arrays = _pad_push_axis(arrays, _bucket(n_pushes, PUSH_BUCKET))
     theta = arrays.get("theta") if use_theta else None
-    return _jitted_core(arrays["t"], arrays["x"], arrays["force"], arrays["mask"],
-                        theta, pole_ratio=pole_ratio, n_iter=n_iter,
-                        min_travel=min_travel, max_force_spread=max_force_spread,
-                        max_condition=max_condition,
-                        max_relative_rms=max_relative_rms)
+    force, spread = _mean_force(arrays["force"], arrays["mask"])
+    res = _jitted_core(arrays["t"], arrays["x"], force, arrays["mask"],
+                       theta, pole_ratio=pole_ratio, n_iter=n_iter,
+                       force_spread=spread,
+                       min_travel=min_travel, max_force_spread=max_force_spread,
+                       max_condition=max_condition, max_relative_rms=max_relative_rms)
+    return _slice_pushes(res, n_pushes)
+
+
+# Shapes are rounded up to these multiples (padding is masked out), so that data sets
+# of similar size share one compiled function instead of recompiling per shape.
+SAMPLE_BUCKET = 64
+PUSH_BUCKET = 8
+
+
+def _mean_force(force, mask):
+    """Mean force and relative spread per push (NumPy), as the core computes them."""
+    if force.ndim == 1:
+        return force, np.zeros_like(force)
+    n = np.maximum(mask.sum(axis=1), 1.0)
+    mean = (force * mask).sum(axis=1) / n
+    var = (mask * (force - mean[:, None]) ** 2).sum(axis=1) / n
+    return mean, np.sqrt(var) / np.maximum(np.abs(mean), 1e-12)
+
+
+def _bucket(n, multiple):
+    return max(multiple, -(-int(n) // multiple) * multiple)
+
+
+def _pad_push_axis(arrays, n_total):
+    """Append phantom pushes (mask 0, unit force) up to ``n_total``."""
+    P = arrays["t"].shape[0]
+    extra = n_total - P
+    if extra <= 0:
+        return arrays
+    out = {}
+    for key, a in arrays.items():
+        if key == "t":
+            pad = np.repeat(a[:1], extra, axis=0)
+        elif key == "force":
+            pad = np.ones((extra,) + a.shape[1:])
+        else:
+            pad = np.zeros((extra,) + a.shape[1:])
+        out[key] = np.concatenate([a, pad])
+    return out
+
+
+def _slice_pushes(res: FrictionResult, n: int) -> FrictionResult:
+    P = res.force.shape[0]
+
+    def cut(a):
+        return a[:n] if (np.ndim(a) >= 1 and a.shape[0] == P and P != 3) else a
+
+    def cut_route(r: FrictionRoute) -> FrictionRoute:
+        return r.replace(params=r.params[:n], offset=r.offset[:n],
+                         pole_ratio=r.pole_ratio[:n], rms=r.rms[:n],
+                         push_status=r.push_status[:n])
+
+    del cut
+    return res.replace(
+        transfer_function=cut_route(res.transfer_function),
+        curve_fit=cut_route(res.curve_fit),
+        transfer_function_com=cut_route(res.transfer_function_com),
+        curve_fit_com=cut_route(res.curve_fit_com),
+        force=res.force[:n], force_spread=res.force_spread[:n],
+        travel=res.travel[:n], n_samples=res.n_samples[:n],
+        push_status=res.push_status[:n])
 
 
 def _truncate(push, duration):
