@@ -13,15 +13,15 @@ Compile time is measured apart (first call); steady state is the median of
 ``--repeats`` calls after ``block_until_ready``.
 
     nice -n 10 .venv/bin/python benchmarks/bench_evaluate.py \
-        --json benchmarks/results_evaluate.json
+        --json benchmarks/results.json
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
+import sys
 import time
 
 from jaxpole.parallel import use_all_cpu_cores
@@ -29,6 +29,9 @@ from jaxpole.parallel import use_all_cpu_cores
 use_all_cpu_cores()
 
 import jax  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from common import device_report, entry, write_json  # noqa: E402
 
 from jaxpole.controllers import model_based_from_params  # noqa: E402
 from jaxpole.evaluate import evaluate  # noqa: E402
@@ -55,7 +58,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seq-plants", type=int, default=32)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    print("devices:", jax.devices())
+    print("device:", device_report())
     plants = sample_params(jax.random.PRNGKey(42), n=args.n)
     ctrl = model_based_from_params(plants)
     key = jax.random.PRNGKey(0)
@@ -87,20 +90,18 @@ def main(argv=None) -> int:
           f"(first call {c_1:.2f} s) -> {t_seq:.1f} s for {args.n} plants "
           f"(scaled from {args.seq_plants})")
     print(f"speed-up: sharded {t_seq / t_sh:.0f}x, one device {t_seq / t_b:.0f}x")
+    # throughput in 20-s episodes per second; ratio = speed-up (higher is better)
+    seq_rate = args.n / t_seq
+    tag = f"evaluate_model_based_{args.n}x{args.duration:g}s"
     entries = [
-        dict(name=f"evaluate_{args.n}x{args.duration:g}s_batched_sharded", value=t_sh,
-             unit="s", baseline="one_plant_at_a_time", baseline_value=t_seq,
-             ratio=t_seq / t_sh),
-        dict(name=f"evaluate_{args.n}x{args.duration:g}s_batched_one_device",
-             value=t_b, unit="s", baseline="one_plant_at_a_time",
-             baseline_value=t_seq, ratio=t_seq / t_b),
-        dict(name="evaluate_compile_first_call_sharded", value=c_sh, unit="s",
-             baseline="steady_state", baseline_value=t_sh, ratio=c_sh / t_sh),
+        entry(f"{tag}_batched_sharded", args.n / t_sh, "episodes/s",
+              "one_plant_at_a_time", seq_rate),
+        entry(f"{tag}_batched_one_device", args.n / t_b, "episodes/s",
+              "one_plant_at_a_time", seq_rate),
+        entry(f"{tag}_steady_vs_first_call", 1.0 / t_sh, "1/s",
+              "first_call_incl_compile", 1.0 / c_sh),
     ]
-    if args.json:
-        os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(entries, f, indent=1)
+    write_json(args.json, entries)
     return 0
 
 
