@@ -198,3 +198,64 @@ def test_shipped_policy_loads_and_runs_under_evaluate():
                  realism=paper_sensor_noise())
     assert m.success.shape == (4,)
     assert np.all(np.isfinite(np.asarray(m.max_abs_x)))
+
+
+def test_history_policy_sees_newest_first_and_composite_shares_history(tmp_path):
+    from jaxpole.env import features
+    from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor
+    from jaxpole.rl.policy import make_composite, make_policy_controller
+
+    net = Actor(hidden=(8, 8), obs_scale=DEFAULT_OBS_SCALE * 2)
+    p = net.init(jax.random.key(0), jnp.zeros(10))
+    c = make_policy_controller(p, hidden=(8, 8), history=2)
+    o1, o2 = jnp.array([0.01, 0.1, 3.0, 0.2]), jnp.array([0.02, -0.1, 2.9, 0.5])
+    cs = c.init(jax.random.key(0))
+    f1, cs = c.act(cs, o1, jax.random.key(1))
+    f2, cs = c.act(cs, o2, jax.random.key(1))
+    h1 = jnp.concatenate([features(o1), features(o1)])  # first call fills history
+    h2 = jnp.concatenate([features(o2), features(o1)])
+    assert float(f1) == pytest.approx(6 * float(net.apply(p, h1)), rel=1e-5)
+    assert float(f2) == pytest.approx(6 * float(net.apply(p, h2)), rel=1e-5)
+    comp = make_composite(c, c)
+    cs = comp.init(jax.random.key(0))
+    g1, cs = comp.act(cs, o1, jax.random.key(1))
+    g2, cs = comp.act(cs, o2, jax.random.key(1))
+    assert float(g2) == pytest.approx(float(f2), rel=1e-5)
+
+
+def test_obs_history_training_runs_and_buffer_shapes():
+    cfg = TrainConfig(**{**TINY, "obs_history": 3})
+    tr = make_train(cfg)
+    ts, _ = jax.jit(tr.train)(jax.random.key(0))
+    assert ts.obs.shape == (4, 15) and ts.buffer.data.next_obs.shape == (512, 15)
+    # after a reset the history is the first observation repeated
+    o = np.asarray(jax.jit(tr.init)(jax.random.key(0)).obs)
+    np.testing.assert_array_equal(o[:, :5], o[:, 5:10])
+
+
+@pytest.mark.slow
+def test_end_to_end_balance_training_learns():
+    """A short noise-free balance run must beat the untrained actor clearly."""
+    from jaxpole.evaluate import evaluate
+    from jaxpole.params import sample_params
+    from jaxpole.rl.policy import make_policy_controller
+
+    cfg = TrainConfig(task="balance", num_envs=128, iterations=2000,
+                      chunk_iterations=500, updates_per_step=4, warmup_steps=5000,
+                      buffer_size=200_000, batch_size=256, gamma=0.99, tau=5e-3,
+                      actor_lr=3e-4, twin_critic=True, layer_norm=True,
+                      noise="gaussian", per_env_noise=True, decay_every=1000,
+                      noise_variance=0.0)
+    tr = make_train(cfg)
+    ts0 = jax.jit(tr.init)(jax.random.key(0))
+    ts, _ = jax.jit(tr.train)(jax.random.key(0))
+    check_finite(ts)
+    plants = sample_params(jax.random.key(1), n=64)
+    u = jax.random.uniform(jax.random.key(2), (64, 4), minval=-1, maxval=1)
+    s0 = u * jnp.array([0.03, 0.2, 0.1, 0.5])
+    rates = []
+    for agent in (ts0.agent, ts.agent):
+        c = make_policy_controller(agent.actor, layer_norm=True)
+        m = evaluate(c, plants, jax.random.key(3), states0=s0, duration=10.0)
+        rates.append(float(np.mean(m.success)))
+    assert rates[0] < 0.05 and rates[1] > 0.3, rates

@@ -171,6 +171,7 @@ def policy_meta(config, seed, command=None):
         hidden=list(config.hidden),
         layer_norm=config.layer_norm,
         obs_scale=list(DEFAULT_OBS_SCALE),
+        obs_history=config.obs_history,
         force_limit=6.0,
         period=config.dt,
         seed=seed,

@@ -56,6 +56,7 @@ class TrainConfig:
     layer_norm: bool = False
     target_noise: float = 0.0  # std of target-policy smoothing (normalised units)
     target_noise_clip: float = 0.5
+    obs_history: int = 1  # policy/critic see the last k observations (noise filter)
     # environment
     noise_variance: float | tuple[float, ...] = 0.01
     noise_space: str = "observation"

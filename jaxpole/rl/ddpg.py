@@ -17,7 +17,7 @@ import optax
 from flax import struct
 
 from jaxpole.rl.config import TrainConfig
-from jaxpole.rl.networks import Actor, Critic
+from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, Critic
 from jaxpole.rl.replay import Transition
 
 
@@ -53,8 +53,9 @@ def td_loss(q, y):
 
 
 def make_networks(config: TrainConfig):
-    actor = Actor(hidden=config.hidden, layer_norm=config.layer_norm)
-    critic = Critic(hidden=config.hidden, layer_norm=config.layer_norm)
+    scale = tuple(DEFAULT_OBS_SCALE) * config.obs_history
+    actor = Actor(hidden=config.hidden, layer_norm=config.layer_norm, obs_scale=scale)
+    critic = Critic(hidden=config.hidden, layer_norm=config.layer_norm, obs_scale=scale)
     return actor, critic
 
 
@@ -80,7 +81,7 @@ def make_ddpg(config: TrainConfig):
 
     def init(key) -> AgentState:
         ka, kc = jax.random.split(key)
-        obs = jnp.zeros((5,), jnp.float32)
+        obs = jnp.zeros((5 * config.obs_history,), jnp.float32)
         a_params = actor.init(ka, obs)
         c_params = jax.vmap(lambda k: critic.init(k, obs, jnp.zeros(())))(
             jax.random.split(kc, num_critics)

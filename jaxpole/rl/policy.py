@@ -23,7 +23,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxpole.controllers.base import Controller, make_controller
+from jaxpole.controllers.base import Controller
+from jaxpole.dynamics import wrap_angle
 from jaxpole.env import features
 from jaxpole.rl.checkpoint import load_actor
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor
@@ -38,6 +39,15 @@ class PolicyData:
     force_limit: jax.Array  # [N]
 
 
+def _push(state, feats, k):
+    """History ``(5k,)`` newest first; ``state = (history, fresh)``."""
+    hist, fresh = state
+    if k == 1:
+        return feats
+    shifted = jnp.concatenate([feats, hist[: -feats.shape[0]]])
+    return jnp.where(fresh, jnp.tile(feats, k), shifted)
+
+
 @dataclasses.dataclass(frozen=True)
 class _PolicyAct:
     """Hashable act (same architecture -> same function -> no retrace)."""
@@ -45,13 +55,29 @@ class _PolicyAct:
     hidden: tuple
     layer_norm: bool
     obs_scale: tuple
+    history: int = 1
 
-    def __call__(self, data: PolicyData, obs):
-        net = Actor(
-            hidden=self.hidden, layer_norm=self.layer_norm, obs_scale=self.obs_scale
+    def net(self):
+        return Actor(
+            hidden=self.hidden,
+            layer_norm=self.layer_norm,
+            obs_scale=self.obs_scale * self.history,
         )
-        a = net.apply(data.actor, features(jnp.asarray(obs, jnp.float32)))
-        return a * data.force_limit
+
+    def __call__(self, data: PolicyData, state, obs, key):
+        del key
+        hist = _push(state, features(jnp.asarray(obs, jnp.float32)), self.history)
+        force = self.net().apply(data.actor, hist) * data.force_limit
+        return force, (hist, jnp.zeros((), bool))
+
+
+@dataclasses.dataclass(frozen=True)
+class _PolicyInit:
+    size: int
+
+    def __call__(self, data, key):
+        del data, key
+        return jnp.zeros((self.size,), jnp.float32), jnp.ones((), bool)
 
 
 def make_policy_controller(
@@ -62,18 +88,30 @@ def make_policy_controller(
     obs_scale=DEFAULT_OBS_SCALE,
     force_limit=6.0,
     period=POLICY_PERIOD,
+    history=1,
     name="ddpg",
 ) -> Controller:
-    """A `Controller` running one actor on ``[x, x_dot, theta, theta_dot]``."""
+    """A `Controller` running one actor on ``[x, x_dot, theta, theta_dot]``.
+
+    With ``history = k > 1`` the actor sees the last k observations (newest first;
+    the controller state holds them, filled with the first observation at start).
+    """
     act = _PolicyAct(
         hidden=tuple(hidden),
         layer_norm=bool(layer_norm),
         obs_scale=tuple(float(s) for s in obs_scale),
+        history=int(history),
     )
     data = PolicyData(
         actor=actor_params, force_limit=jnp.asarray(force_limit, jnp.float32)
     )
-    return make_controller(act, data, period=period, name=name)
+    return Controller(
+        data=data,
+        init_fn=_PolicyInit(5 * int(history)),
+        act_fn=act,
+        period=period,
+        name=name,
+    )
 
 
 def controller_from_files(path_prefix: str, name: str | None = None) -> Controller:
@@ -85,8 +123,30 @@ def controller_from_files(path_prefix: str, name: str | None = None) -> Controll
         obs_scale=tuple(meta.get("obs_scale", DEFAULT_OBS_SCALE)),
         force_limit=float(meta.get("force_limit", 6.0)),
         period=float(meta.get("period", POLICY_PERIOD)),
+        history=int(meta.get("obs_history", 1)),
         name=name or f"ddpg_{meta.get('task', 'policy')}",
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class _SharedHistoryAct:
+    """Composite with one observation history shared by both policies."""
+
+    swing: _PolicyAct
+    balance: _PolicyAct
+
+    def __call__(self, data, state, obs, key):
+        del key
+        k = max(self.swing.history, self.balance.history)
+        hist = _push(state, features(jnp.asarray(obs, jnp.float32)), k)
+        n_s, n_b = 5 * self.swing.history, 5 * self.balance.history
+        f_s = self.swing.net().apply(data["swing"].actor, hist[:n_s])
+        f_b = self.balance.net().apply(data["balance"].actor, hist[:n_b])
+        near = jnp.abs(wrap_angle(obs[2])) < data["threshold"]
+        force = jnp.where(
+            near, f_b * data["balance"].force_limit, f_s * data["swing"].force_limit
+        )
+        return force, (hist, jnp.zeros((), bool))
 
 
 def make_composite(
@@ -95,11 +155,32 @@ def make_composite(
     threshold: float = 0.17,
     latch: bool = False,
 ) -> Controller:
-    """Swing-up policy, balancing policy at ``abs(theta) < threshold`` (Sec. 4.2.2)."""
+    """Swing-up policy, balancing policy at ``abs(theta) < threshold`` (Sec. 4.2.2).
+
+    Memoryless policies go through `jaxpole.controllers.switching.make_switching`;
+    policies with an observation history share one history (so the balancing policy
+    sees the recent past when it takes over), with the same memoryless switch.
+    """
     from jaxpole.controllers.switching import make_switching
 
-    return make_switching(
-        swing_up, balance, threshold, latch=latch, name="ddpg_composite"
+    hs, hb = swing_up.act_fn.history, balance.act_fn.history
+    if hs == 1 and hb == 1:
+        return make_switching(
+            swing_up, balance, threshold, latch=latch, name="ddpg_composite"
+        )
+    if latch:
+        raise ValueError("latch=True is only available for memoryless policies")
+    data = dict(
+        swing=swing_up.data,
+        balance=balance.data,
+        threshold=jnp.asarray(threshold, jnp.float32),
+    )
+    return Controller(
+        data=data,
+        init_fn=_PolicyInit(5 * max(hs, hb)),
+        act_fn=_SharedHistoryAct(swing_up.act_fn, balance.act_fn),
+        period=swing_up.period,
+        name="ddpg_composite",
     )
 
 

@@ -42,7 +42,7 @@ class TrainState:
     agent: AgentState
     buffer: ReplayBuffer
     env_state: Any
-    obs: jax.Array  # (N, 5)
+    obs: jax.Array  # (N, 5 * obs_history), newest observation first
     noise: jax.Array  # (N,) OU state
     key: jax.Array
     iteration: jax.Array  # int32 collection steps done
@@ -86,11 +86,13 @@ def make_train(
     v_step = jax.vmap(envlib.step, in_axes=(0, 0, 0, None))
     scales = noiselib.env_scales(n, config.per_env_noise)
     force_limit = p.base.force_limit
+    k_hist = config.obs_history
 
     def init(key) -> TrainState:
         k_agent, k_env, k_run = jax.random.split(key, 3)
         agent = agent_init(k_agent)
         obs, env_state = v_reset(jax.random.split(k_env, n), p)
+        obs = jnp.tile(obs, (1, k_hist))
         z = jnp.zeros((), jnp.float32)
         example = Transition(
             obs=obs[0], action=z, reward=z, next_obs=obs[0], terminated=z
@@ -121,12 +123,22 @@ def make_train(
             jax.random.split(k_env, n), ts.env_state, action * force_limit, p
         )
         done = term | trunc
+        if k_hist > 1:  # newest first; a new episode starts with a filled history
+            older = ts.obs[:, : -envlib.OBS_SIZE]
+            next_obs = jnp.concatenate([info["final_obs"], older], axis=1)
+            obs = jnp.where(
+                done[:, None],
+                jnp.tile(obs, (1, k_hist)),
+                jnp.concatenate([obs, older], axis=1),
+            )
+        else:
+            next_obs = info["final_obs"]
         noise_state = jnp.where(done, 0.0, noise_state)
         tr = Transition(
             obs=ts.obs,
             action=action,
             reward=reward,
-            next_obs=info["final_obs"],
+            next_obs=next_obs,
             terminated=term.astype(jnp.float32),
         )
         buffer = buf_add(ts.buffer, tr)

@@ -1,0 +1,105 @@
+"""Throughput of DDPG training: env steps/s and gradient updates/s vs the number of
+parallel environments, and 8 seeds in one vmapped call vs 8 runs one after another.
+
+    .venv/bin/python benchmarks/bench_train.py [--envs 1 16 256 1024 4096] [--json out]
+
+Compile time is measured apart from steady state (block_until_ready; median of
+``--repeats``). The baseline of the scaling table is ``num_envs=1``; the baseline of the
+seed comparison is the sequential runs, in the same process.
+"""
+
+from jaxpole.parallel import use_all_cpu_cores
+
+use_all_cpu_cores()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from jaxpole.rl.config import TrainConfig  # noqa: E402
+from jaxpole.rl.train import make_train  # noqa: E402
+
+
+def _time(fn, arg, repeats):
+    t = time.perf_counter()
+    out = jax.block_until_ready(fn(arg))
+    compile_s = time.perf_counter() - t
+    times = []
+    state = out[0] if isinstance(out, tuple) else out
+    for _ in range(repeats):
+        t = time.perf_counter()
+        res = jax.block_until_ready(fn(state))
+        times.append(time.perf_counter() - t)
+        state = res[0]
+    return compile_s, statistics.median(times)
+
+
+def bench_envs(n, iters, ups, repeats):
+    cfg = TrainConfig(num_envs=n, iterations=iters, chunk_iterations=iters,
+                      updates_per_step=ups, warmup_steps=0, buffer_size=max(
+                          100_000, 4 * n))
+    tr = make_train(cfg)
+    ts = jax.jit(tr.init)(jax.random.key(0))
+    c, t = _time(jax.jit(tr.chunk), ts, repeats)
+    return dict(compile_s=c, chunk_s=t, env_steps_per_s=n * iters / t,
+                updates_per_s=ups * iters / t)
+
+
+def bench_seeds(n_seeds, repeats):
+    cfg = TrainConfig(num_envs=64, iterations=100, chunk_iterations=100,
+                      updates_per_step=1, warmup_steps=0, buffer_size=20_000)
+    tr = make_train(cfg)
+    keys = jnp.stack([jax.random.key(i) for i in range(n_seeds)])
+    ts_b = jax.jit(jax.vmap(tr.init))(keys)
+    chunk_b = jax.jit(jax.vmap(tr.chunk))
+    cb, tb = _time(chunk_b, ts_b, repeats)
+    chunk = jax.jit(tr.chunk)
+    ts1 = jax.jit(tr.init)(keys[0])
+    cs, t1 = _time(chunk, ts1, repeats)
+    return dict(vmapped_s=tb, sequential_s=n_seeds * t1, speedup=n_seeds * t1 / tb,
+                compile_vmapped_s=cb, compile_single_s=cs)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--envs", type=int, nargs="+", default=[1, 16, 256, 1024, 4096])
+    ap.add_argument("--iters", type=int, default=50)
+    ap.add_argument("--updates", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    print("devices:", jax.devices())
+    entries = []
+    base = None
+    print(f"{'envs':>6} {'env steps/s':>12} {'updates/s':>10} {'chunk s':>8} "
+          f"{'compile s':>9} {'ratio':>7}")
+    for n in a.envs:
+        r = bench_envs(n, a.iters, a.updates, a.repeats)
+        base = base or r["env_steps_per_s"]
+        ratio = r["env_steps_per_s"] / base
+        print(f"{n:>6} {r['env_steps_per_s']:>12,.0f} {r['updates_per_s']:>10,.0f} "
+              f"{r['chunk_s']:>8.3f} {r['compile_s']:>9.1f} {ratio:>7.1f}")
+        entries.append(dict(name=f"env_steps_per_s[num_envs={n}]",
+                            value=r["env_steps_per_s"], unit="steps/s",
+                            baseline="num_envs=1", baseline_value=base, ratio=ratio))
+        entries.append(dict(name=f"updates_per_s[num_envs={n}]",
+                            value=r["updates_per_s"], unit="updates/s",
+                            baseline=None, baseline_value=None, ratio=None))
+    s = bench_seeds(a.seeds, a.repeats)
+    print(f"{a.seeds} seeds: vmapped {s['vmapped_s']:.3f} s, sequential "
+          f"{s['sequential_s']:.3f} s, speed-up {s['speedup']:.2f}x")
+    entries.append(dict(name=f"train_{a.seeds}_seeds_vmapped", value=s["vmapped_s"],
+                        unit="s", baseline="sequential", baseline_value=s[
+                            "sequential_s"], ratio=s["speedup"]))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(entries, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""Score trained DDPG policies with jaxpole.evaluate (1000 Table-3 plants, 20 s from the
+hanging pole, paper sensor noise by default).
+
+    .venv/bin/python train/evaluate_policy.py --swingup RUN/policy_seed0/swingup \
+        --balance RUN2/policy_seed0/balance [--noise 0.01] [--n 1000] [--latch]
+    .venv/bin/python train/evaluate_policy.py --dir jaxpole/policies
+    .venv/bin/python train/evaluate_policy.py --balance P --only-balance   # from
+        upright-ish states theta0 in (-0.17, 0.17), theta_dot0 in (-1, 1)
+"""
+
+from jaxpole.parallel import use_all_cpu_cores
+
+use_all_cpu_cores()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from jaxpole.evaluate import evaluate, summarize  # noqa: E402
+from jaxpole.params import sample_params  # noqa: E402
+from jaxpole.plant import paper_sensor_noise  # noqa: E402
+from jaxpole.rl.policy import controller_from_files, make_composite  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dir")
+    ap.add_argument("--swingup")
+    ap.add_argument("--balance")
+    ap.add_argument("--noise", type=float, nargs="+", default=[0.01])
+    ap.add_argument("--n", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=123)
+    ap.add_argument("--latch", action="store_true")
+    ap.add_argument("--only-balance", action="store_true")
+    ap.add_argument("--only-swingup", action="store_true")
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    if a.dir:
+        a.swingup = a.swingup or os.path.join(a.dir, "swingup")
+        a.balance = a.balance or os.path.join(a.dir, "balance")
+    kp, ks, ke = jax.random.split(jax.random.key(a.seed), 3)
+    plants = sample_params(kp, n=a.n)
+    states0 = None
+    if a.only_balance:
+        ctrl = controller_from_files(a.balance)
+        u = jax.random.uniform(ks, (a.n, 4), minval=-1, maxval=1)
+        states0 = u * jnp.array([0.03, 0.2, 0.17, 1.0])
+    elif a.only_swingup:
+        ctrl = controller_from_files(a.swingup)
+    else:
+        ctrl = make_composite(controller_from_files(a.swingup),
+                              controller_from_files(a.balance), latch=a.latch)
+    out = {}
+    for v in a.noise:
+        realism = paper_sensor_noise(v) if v > 0 else None
+        m = evaluate(ctrl, plants, ke, states0=states0, realism=realism, shard=True)
+        s = summarize(m)
+        out[str(v)] = s
+        print(f"noise variance {v}: success {s['success_rate']:.3f} "
+              f"failures {s['failure_counts']}", flush=True)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=2, default=float)
+
+
+if __name__ == "__main__":
+    main()
