@@ -117,3 +117,26 @@ while True:
     assert step is not None and step >= 30
     ts = restore_checkpoint(str(tmp_path), like, CFG)
     assert int(ts.iteration) == step
+
+
+def test_cli_writes_log_curves_figure_policy_and_resumes(tmp_path, capsys):
+    from jaxpole.rl.cli import main
+
+    out = tmp_path / "run"
+    args = ["--task", "balance", "--set", "num_envs=4", "--set", "iterations=20",
+            "--set", "chunk_iterations=10", "--set", "buffer_size=256", "--set",
+            "warmup_steps=16", "--set", "batch_size=8", "--set", "hidden=[16, 16]",
+            "--seed", "3", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    import json
+
+    log = json.load(open(out / "config.json"))
+    assert log["seeds"] == [3] and log["config"]["task"] == "balance"
+    rows = open(out / "curves.csv").read().splitlines()
+    assert rows[0].startswith("seed,iteration,env_steps") and len(rows) == 3
+    assert (out / "curves.png").stat().st_size > 1000
+    assert (out / "policy_seed3" / "balance.npz").is_file()
+    with pytest.raises(FileExistsError, match="--resume"):
+        main(args)
+    assert main(args + ["--resume"]) == 0  # already complete: nothing to redo
+    assert len(open(out / "curves.csv").read().splitlines()) == 3

@@ -87,6 +87,11 @@ def run_training(
     ckpt_dir = os.path.join(out_dir, "checkpoints")
     rows = []
     curves_path = os.path.join(out_dir, "curves.csv")
+    if not resume and latest_step(ckpt_dir) is not None:
+        raise FileExistsError(
+            f"{ckpt_dir!r} already holds checkpoints (step {latest_step(ckpt_dir)}); "
+            "pass --resume to continue that run or choose a new --out"
+        )
     if resume and latest_step(ckpt_dir) is not None:
         ts = restore_checkpoint(ckpt_dir, ts, config)
         if os.path.isfile(curves_path):
