@@ -184,12 +184,12 @@ def test_traced_nan_gives_status(clean_swing):
 def test_jit_equals_eager_and_no_retrace(clean_swing):
     d = clean_swing
     t, s, f = (jnp.asarray(a[:30]) for a in (d.t, d.measured, d.force))
-    with jax.disable_jit():
-        eager = identify_inertial_arrays(t, s, f, coulomb=2.04, viscous=4.26,
-                                         transient=0.05)
+    eager = identify_inertial_arrays(t, s, f, coulomb=2.04, viscous=4.26,
+                                     transient=0.05)  # not jitted
     jitted = identify_inertial(*(np.asarray(a) for a in (t, *s.T, f)), coulomb=2.04,
                                viscous=4.26, transient=0.05)
     np.testing.assert_allclose(eager.xi, jitted.xi, rtol=1e-10)
+    run(d)
     before = inertial._jitted._cache_size()
     s = np.asarray(d.measured)
     identify_inertial(np.asarray(d.t), *(s * 1.001).T, np.asarray(d.force) * 0.9,
