@@ -181,7 +181,8 @@ def test_traced_nan_gives_status(clean_swing):
     assert int(res.status) == status.NONFINITE
 
 
-def test_jit_equals_eager_and_no_retrace(clean_swing):
+@pytest.mark.slow
+def test_jit_equals_eager(clean_swing):
     d = clean_swing
     t, s, f = (jnp.asarray(a[:30]) for a in (d.t, d.measured, d.force))
     eager = identify_inertial_arrays(t, s, f, coulomb=2.04, viscous=4.26,
@@ -189,6 +190,20 @@ def test_jit_equals_eager_and_no_retrace(clean_swing):
     jitted = identify_inertial(*(np.asarray(a) for a in (t, *s.T, f)), coulomb=2.04,
                                viscous=4.26, transient=0.05)
     np.testing.assert_allclose(eager.xi, jitted.xi, rtol=1e-10)
+
+
+def test_jit_equals_eager_pieces_and_no_retrace(clean_swing):
+    d = clean_swing
+    for method in ("exact", "paper"):
+        args = (jnp.asarray(10.0), jnp.asarray(0.01))
+        eager = inertial._filter_weights(*args, method)
+        jitted = jax.jit(inertial._filter_weights, static_argnums=2)(*args, method)
+        np.testing.assert_allclose(eager, jitted, rtol=1e-13)
+    q = jnp.sin(jnp.asarray(d.t))
+    np.testing.assert_allclose(inertial.central_difference(d.t, q),
+                               jax.jit(inertial.central_difference)(d.t, q), rtol=1e-13)
+    np.testing.assert_allclose(inertial.central_difference(d.t, q), jnp.cos(d.t),
+                               atol=2e-5)  # second order: h^2/6 = 1.7e-5
     run(d)
     before = inertial._jitted._cache_size()
     s = np.asarray(d.measured)
