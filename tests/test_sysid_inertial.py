@@ -81,7 +81,7 @@ def test_discretisation_error_exact_vs_paper_rectangle_rule():
     scale = np.abs(want).max()
     err_exact = np.abs(integral("exact") - want).max() / scale
     err_paper = np.abs(integral("paper") - want).max() / scale
-    print(f"max error relative to max |I|: exact {err_exact:.2e}, paper {err_paper:.2e}")
+    print(f"max error / max |I|: exact {err_exact:.2e}, paper {err_paper:.2e}")
     assert err_exact < 4e-4  # O(h^2): (6 h)^2 / 12 = 3e-4
     assert 0.05 < err_paper < 0.3
 
@@ -203,7 +203,7 @@ def test_jit_equals_eager_pieces_and_no_retrace(clean_swing):
     np.testing.assert_allclose(inertial.central_difference(d.t, q),
                                jax.jit(inertial.central_difference)(d.t, q), rtol=1e-13)
     np.testing.assert_allclose(inertial.central_difference(d.t, q), jnp.cos(d.t),
-                               atol=2e-5)  # second order: h^2/6 = 1.7e-5
+                               atol=4e-5)  # second order: h^2/6 inside, h^2/3 at ends
     run(d)
     before = inertial._jitted._cache_size()
     s = np.asarray(d.measured)
