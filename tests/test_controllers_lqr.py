@@ -22,6 +22,9 @@ def test_paper_gain_from_nominal_plant():
     # Sec. 5.2: K printed in the paper = nominal Table-3 plant, uniform pole, g = 9.8
     K = lqr_gain(XI_NOMINAL, Q_PAPER, 1.0, gravity=9.8)
     np.testing.assert_allclose(K, K_PAPER, rtol=1e-5)
+    # the closed loop of the linearisation is stable (eigenvalues by hand-free NumPy)
+    A, B = _linearize_np(XI_NOMINAL, 9.8)
+    assert np.all(np.linalg.eigvals(A - B @ K.reshape(1, 4)).real < -0.5)
     # the default weights are the paper's
     np.testing.assert_allclose(lqr_gain(XI_NOMINAL, gravity=9.8), K, rtol=1e-12)
     # the nominal xi is xi(CartPoleParams())
