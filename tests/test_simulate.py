@@ -161,6 +161,17 @@ def test_no_retracing_for_new_plants_and_gains():
         run(p, K_NOMINAL * (1 + i), jax.random.key(i)).states.block_until_ready()
 
 
+def test_rebuilt_controllers_share_the_jit_cache():
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def run(ctrl, key):
+        return simulate(CartPoleParams(), ctrl, HANGING, key, n_steps=10, dt=0.01).states
+
+    chex.clear_trace_counter()
+    for i in range(3):  # a new Controller object each time, same structure
+        run(make_linear_feedback(K_NOMINAL * (1 + i)), jax.random.key(i))
+
+
 def test_bad_arguments():
     p, c = CartPoleParams(), make_constant(0.0)
     with pytest.raises(ValueError, match="n_steps"):

@@ -17,6 +17,7 @@ axis, and ``jax.vmap`` maps over it like over any pytree.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
