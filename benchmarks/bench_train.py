@@ -44,8 +44,21 @@ def bench_envs(n, iters, ups, repeats):
                           100_000, 4 * n))
     tr = make_train(cfg)
     ts = jax.jit(tr.init)(jax.random.key(0))
-    c, t = _time(jax.jit(tr.chunk), ts, repeats)
-    return dict(compile_s=c, chunk_s=t, env_steps_per_s=n * iters / t,
+    chunk = jax.jit(tr.chunk)
+    t = time.perf_counter()
+    ts, _ = jax.block_until_ready(chunk(ts))
+    compile_s = time.perf_counter() - t
+    while int(ts.buffer.size) < cfg.batch_size:  # fill so that every step updates
+        ts, _ = chunk(ts)
+    times = []
+    for _ in range(repeats):
+        u0 = int(ts.updates)
+        t = time.perf_counter()
+        ts, _ = jax.block_until_ready(chunk(ts))
+        times.append(time.perf_counter() - t)
+        assert int(ts.updates) - u0 == ups * iters
+    t = statistics.median(times)
+    return dict(compile_s=compile_s, chunk_s=t, env_steps_per_s=n * iters / t,
                 updates_per_s=ups * iters / t)
 
 
@@ -54,7 +67,7 @@ def bench_seeds(n_seeds, repeats):
                       updates_per_step=1, warmup_steps=0, buffer_size=20_000)
     tr = make_train(cfg)
     keys = jnp.stack([jax.random.key(i) for i in range(n_seeds)])
-    ts_b = jax.jit(jax.vmap(tr.init))(keys)
+    ts_b = jax.jit(jax.vmap(tr.init))(keys)  # 64 envs x 100 steps fill the batch
     chunk_b = jax.jit(jax.vmap(tr.chunk))
     cb, tb = _time(chunk_b, ts_b, repeats)
     chunk = jax.jit(tr.chunk)
