@@ -18,6 +18,7 @@ axis, and ``jax.vmap`` maps over it like over any pytree.
 from __future__ import annotations
 
 import dataclasses
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -64,6 +65,18 @@ def _no_state(data, key):
     return ()
 
 
+@dataclasses.dataclass(frozen=True)
+class _StatelessAct:
+    """``act_fn`` of a stateless controller; equal (so no retrace under jit) whenever
+    it wraps the same ``act``."""
+
+    act: Callable[[Any, jax.Array], jax.Array]
+
+    def __call__(self, data, ctrl_state, obs, key):
+        del key
+        return jnp.asarray(self.act(data, obs)), ctrl_state
+
+
 def make_controller(
     act: Callable[[Any, jax.Array], jax.Array],
     data: Any = (),
@@ -71,14 +84,14 @@ def make_controller(
     period: float | None = None,
     name: str = "controller",
 ) -> Controller:
-    """A stateless controller from ``act(data, obs) -> force``."""
+    """A stateless controller from ``act(data, obs) -> force``.
 
-    def act_fn(d, ctrl_state, obs, key):
-        del key
-        return jnp.asarray(act(d, obs)), ctrl_state
-
+    Controllers built from the same ``act`` function (e.g. a module-level one) share
+    their jit cache: only ``data`` differs between them.
+    """
     return Controller(
-        data=data, init_fn=_no_state, act_fn=act_fn, period=period, name=name
+        data=data, init_fn=_no_state, act_fn=_StatelessAct(act), period=period,
+        name=name,
     )
 
 
