@@ -78,7 +78,7 @@ def test_probe_bootstrapped_value_is_geometric_sum():
 
 @pytest.mark.parametrize("twin", [False, True])
 def test_probe_best_action_is_learned(twin):
-    # one-step problem, reward -(a - 0.5)^2 - 0.3 * obs_0: the best action is 0.5
+    # one-step problem, reward -4 (a - 0.5)^2 - 0.3 obs_0: the best action is 0.5
     cfg = TrainConfig(critic_lr=3e-3, actor_lr=3e-4, reward_scale=1.0, hidden=(32, 32),
                       batch_size=64, twin_critic=twin, layer_norm=twin)
 
@@ -86,7 +86,7 @@ def test_probe_best_action_is_learned(twin):
         k1, k2 = jax.random.split(k)
         o = _obs(k1)
         a = jax.random.uniform(k2, (64,), minval=-1, maxval=1)
-        return Transition(obs=o, action=a, reward=-((a - 0.5) ** 2) - 0.3 * o[:, 0],
+        return Transition(obs=o, action=a, reward=-4 * (a - 0.5) ** 2 - 0.3 * o[:, 0],
                           next_obs=o, terminated=jnp.ones(64))
 
     (agent, losses), act = _fit(cfg, batch, n=3000)
