@@ -154,3 +154,14 @@ def test_presets_and_round_trip():
     assert TrainConfig.from_dict(c.to_dict()) == c
     with pytest.raises(ValueError, match="unknown TrainConfig field"):
         TrainConfig.from_dict({"gama": 0.9})
+
+
+def test_public_api_of_jaxpole_rl():
+    import jaxpole.rl as rl
+
+    assert set(rl.__all__) >= {"load_policy", "make_train", "TrainConfig",
+                               "paper_config", "stable_config", "make_replay"}
+    for name in rl.__all__:
+        assert hasattr(rl, name), name
+    ctrl = rl.load_policy()
+    assert ctrl.period == pytest.approx(0.02)

@@ -1,0 +1,43 @@
+"""Massively parallel DDPG for the paper's two agents (Sec. 4): networks, replay,
+noise, losses, the jitted training loop, checkpoints and the composite policy."""
+
+from jaxpole.rl.checkpoint import (
+    export_policy,
+    load_actor,
+    restore_checkpoint,
+    save_checkpoint,
+)
+from jaxpole.rl.config import TrainConfig, paper_config, stable_config
+from jaxpole.rl.ddpg import critic_target, make_ddpg, soft_update, td_loss
+from jaxpole.rl.policy import (
+    controller_from_files,
+    load_policy,
+    make_composite,
+    make_policy_controller,
+)
+from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
+from jaxpole.rl.train import TrainState, check_finite, make_train
+
+__all__ = [
+    "ReplayBuffer",
+    "TrainConfig",
+    "TrainState",
+    "Transition",
+    "check_finite",
+    "controller_from_files",
+    "critic_target",
+    "export_policy",
+    "load_actor",
+    "load_policy",
+    "make_composite",
+    "make_ddpg",
+    "make_policy_controller",
+    "make_replay",
+    "make_train",
+    "paper_config",
+    "restore_checkpoint",
+    "save_checkpoint",
+    "soft_update",
+    "stable_config",
+    "td_loss",
+]
