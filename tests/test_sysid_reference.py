@@ -113,8 +113,9 @@ def test_reference_conserves_energy_and_momentum_without_friction():
     s0 = np.array([[0.0, 0.3, 2.5, 1.0]])
     states, _ = simulate(p, s0, lambda k, s: 0.0, 101, dt=0.01, fine=1e-5)
     x, v, th, w = states[:, 0].T
-    a, b, d = p["M"] + p["m"], p["m"] * p["l"] * np.cos(th), p["J"] + p["m"] * p["l"] ** 2
-    energy = 0.5 * a * v**2 + 0.5 * d * w**2 + b * v * w + p["m"] * p["g"] * p["l"] * np.cos(th)
+    ml = p["m"] * p["l"]
+    a, b, d = p["M"] + p["m"], ml * np.cos(th), p["J"] + ml * p["l"]
+    energy = 0.5 * a * v**2 + 0.5 * d * w**2 + b * v * w + ml * p["g"] * np.cos(th)
     momentum = a * v + b * w
     assert np.ptp(energy) < 1e-3 * np.abs(energy).max()
     assert np.ptp(momentum) < 1e-3

@@ -367,9 +367,6 @@ def combine_pushes(pa, pb, force, valid, *, route, max_condition=1e4):
         row1 = jnp.stack([zero, one, pa], axis=1)
     row2 = jnp.stack([pb, zero, -one], axis=1)
     w = valid.astype(pa.dtype)
-    pa_safe = jnp.where(valid, pa, 0.0)
-    pb_safe = jnp.where(valid, pb, 0.0)
-    del pa_safe, pb_safe
     a = jnp.concatenate([row1, row2])
     a = jnp.where(jnp.isfinite(a), a, 0.0)
     b = jnp.concatenate([force, zero])
@@ -510,8 +507,6 @@ def pad_pushes(pushes: Sequence, *, min_samples: int = 8, time_rtol: float = 1e-
       ValueError naming the push and the problem (too few samples, non-uniform or
       non-increasing time, NaN, mismatched lengths, mixed theta/no-theta).
     """
-    if isinstance(pushes, tuple) and len(pushes) in (3, 4) and np.ndim(pushes[0]) == 1:
-        pass  # could be one push given bare; require a sequence of pushes
     pushes = list(pushes)
     if not pushes:
         raise ValueError("pushes is empty: give at least two (t, x, force) pushes")
@@ -669,17 +664,11 @@ def _pad_push_axis(arrays, n_total):
 
 
 def _slice_pushes(res: FrictionResult, n: int) -> FrictionResult:
-    P = res.force.shape[0]
-
-    def cut(a):
-        return a[:n] if (np.ndim(a) >= 1 and a.shape[0] == P and P != 3) else a
-
     def cut_route(r: FrictionRoute) -> FrictionRoute:
         return r.replace(params=r.params[:n], offset=r.offset[:n],
                          pole_ratio=r.pole_ratio[:n], rms=r.rms[:n],
                          push_status=r.push_status[:n])
 
-    del cut
     return res.replace(
         transfer_function=cut_route(res.transfer_function),
         curve_fit=cut_route(res.curve_fit),
