@@ -116,10 +116,13 @@ def write_report(results: dict, out_dir: str) -> str:
         f"{ident['inertial_status']} (condition number {ident['xi_condition']:.3g}).",
         "Paper (real rig): [1.1814, 2.0417, 4.2638] and [1.1796, 0.0261, 0.0075].",
         "",
-        "| route | [M+m, F_c, k] |",
-        "| --- | --- |",
+        "| route | [M+m, F_c, k] | status |",
+        "| --- | --- | --- |",
     ]
-    lines += [f"| {name} | {_vec(v)} |" for name, v in ident["routes"].items()]
+    lines += [
+        f"| {name} | {_vec(v['kp'])} | {v['status']} |"
+        for name, v in ident["routes"].items()
+    ]
     lines += ["", f"![Fig. 6]({os.path.basename(fig['6'])})", ""]
     real = results.get("real_pushes")
     if real:
@@ -127,10 +130,13 @@ def write_report(results: dict, out_dir: str) -> str:
             "Real lab pushes (`shared/data/complexpendulum`, "
             f"{', '.join(real['files'])}; status {real['status']}):",
             "",
-            "| route | [M+m, F_c, k] |",
-            "| --- | --- |",
+            "| route | [M+m, F_c, k] | status |",
+            "| --- | --- | --- |",
         ]
-        lines += [f"| {name} | {_vec(v)} |" for name, v in real["routes"].items()]
+        lines += [
+            f"| {name} | {_vec(v['kp'])} | {v['status']} |"
+            for name, v in real["routes"].items()
+        ]
         lines.append("")
     lines += [
         "## 2. Model-based control (Sec. 3; Table 4)",
@@ -156,11 +162,14 @@ def write_report(results: dict, out_dir: str) -> str:
         f"![Fig. 7]({os.path.basename(fig['7'])})",
         f"![Fig. 8]({os.path.basename(fig['8'])})",
         "",
-        "Barriers (Fig. 9): max |x| "
-        f"{mb['barriers']['with']['max_abs_x']['max']:.3f} m with, "
-        f"{mb['barriers']['without']['max_abs_x']['max']:.3f} m without; success "
-        f"{_pct(mb['barriers']['with'])} with, {_pct(mb['barriers']['without'])} "
-        "without.",
+        "Barriers (Fig. 9), over the week-1 trials with lab sensing: median max |x| "
+        f"{mb['barriers']['with']['max_abs_x']['p50']:.3f} m with, "
+        f"{mb['barriers']['without']['max_abs_x']['p50']:.3f} m without; rail hits "
+        f"{mb['barriers']['with']['failure_counts']['rail_hit']} with, "
+        f"{mb['barriers']['without']['failure_counts']['rail_hit']} without (of "
+        f"{mb['barriers']['with']['n']}); success {_pct(mb['barriers']['with'])} with, "
+        f"{_pct(mb['barriers']['without'])} without. (The simulated rail has no end "
+        "stop: a trial that leaves it has failed, and its cart runs on.)",
         "",
         f"![Fig. 9]({os.path.basename(fig['9'])})",
         "",

@@ -168,9 +168,6 @@ def identify_rig(plant: CartPoleParams, key: jax.Array) -> dict:
         viscous=float(fr.viscous),
         differentiate=True,
     )
-    routes = {
-        name: [float(v) for v in np.asarray(r.kp)] for name, r in fr.routes().items()
-    }
     return {
         "true_kp": [
             float(xi(plant)[0]),
@@ -178,13 +175,24 @@ def identify_rig(plant: CartPoleParams, key: jax.Array) -> dict:
             float(plant.viscous_friction),
         ],
         "kp": [float(fr.total_mass), float(fr.coulomb), float(fr.viscous)],
-        "routes": routes,
+        "routes": _routes(fr),
         "friction_status": sysid.status_message(int(fr.status)),
         "true_xi": [float(v) for v in np.asarray(xi(plant))],
         "xi": [float(v) for v in np.asarray(inert.xi)],
         "xi_condition": float(inert.condition),
         "inertial_status": sysid.status_message(int(inert.status)),
         "push_plot": _push_plot(pushes, fr),
+    }
+
+
+def _routes(fr) -> dict:
+    """Each identification route's ``[M+m, F_c, k]`` and status message."""
+    return {
+        name: {
+            "kp": [float(v) for v in np.asarray(r.kp)],
+            "status": sysid.status_message(int(r.status)),
+        }
+        for name, r in fr.routes().items()
     }
 
 
@@ -226,10 +234,7 @@ def identify_real_pushes(data_dir: str | None) -> dict | None:
     return {
         "files": names,
         "kp": [float(fr.total_mass), float(fr.coulomb), float(fr.viscous)],
-        "routes": {
-            name: [float(v) for v in np.asarray(r.kp)]
-            for name, r in fr.routes().items()
-        },
+        "routes": _routes(fr),
         "status": sysid.status_message(int(fr.status)),
     }
 
@@ -272,7 +277,7 @@ def model_based(ident: dict, plant, cfg: StudyConfig, key) -> dict:
     with_b = _model_based(ident)
     without_b = _model_based(ident, barriers=False)
     out["barriers"] = {
-        "with": _score(with_b, trials, lab),
+        "with": out["week1"]["lab"],  # the same controller, trials and sensing
         "without": _score(without_b, trials, lab),
     }
     out["trajectory"] = _trajectory(with_b, plant, lab, k_traj)
