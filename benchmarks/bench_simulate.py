@@ -45,9 +45,17 @@ def _inputs(batch):
 
 
 def _rollout(plants, states, keys):
-    r = simulate_batch(plants, make_linear_feedback(GAIN), states, keys,
-                       n_steps=N_STEPS, dt=DT, method="rk4", friction="exact",
-                       record_observations=False)
+    r = simulate_batch(
+        plants,
+        make_linear_feedback(GAIN),
+        states,
+        keys,
+        n_steps=N_STEPS,
+        dt=DT,
+        method="rk4",
+        friction="exact",
+        record_observations=False,
+    )
     return r.states, r.forces, r.rail_hit
 
 
@@ -71,8 +79,9 @@ def bench_numpy(batch):
     final = {}
 
     def run():
-        final["s"] = simulate_linear_feedback(p, s0, GAIN.astype(np.float32), N_STEPS,
-                                              np.float32(DT))[:, -1]
+        final["s"] = simulate_linear_feedback(
+            p, s0, GAIN.astype(np.float32), N_STEPS, np.float32(DT)
+        )[:, -1]
 
     return median_time(run, repeats=3), final["s"]
 
@@ -89,18 +98,30 @@ def main(argv=None):
         np_s, np_final = bench_numpy(batch)
         one_s, one_c, _ = bench_jax(batch, sharded=False)
         all_s, all_c, jax_final = bench_jax(batch, sharded=True)
-        sps = lambda t: batch * N_STEPS / t  # noqa: E731
+        sps = lambda t, b=batch: b * N_STEPS / t  # noqa: E731
         agree = np.nanmax(np.abs(jax_final - np_final))
-        print(f"B={batch:6d}  numpy {sps(np_s):12.4g} steps/s | "
-              f"jax 1 device {sps(one_s):12.4g} steps/s (x{np_s / one_s:.2f}, compile "
-              f"{one_c:.1f}s) | jax {jax.device_count()} devices {sps(all_s):12.4g} "
-              f"steps/s (x{np_s / all_s:.2f}, compile {all_c:.1f}s) | "
-              f"max |final state diff| {agree:.2e}")
+        print(
+            f"B={batch:6d}  numpy {sps(np_s):12.4g} steps/s | "
+            f"jax 1 device {sps(one_s):12.4g} steps/s (x{np_s / one_s:.2f}, compile "
+            f"{one_c:.1f}s) | jax {jax.device_count()} devices {sps(all_s):12.4g} "
+            f"steps/s (x{np_s / all_s:.2f}, compile {all_c:.1f}s) | "
+            f"max |final state diff| {agree:.2e}"
+        )
         entries += [
-            entry(f"simulate_B{batch}_jax_sharded", sps(all_s), "plant-steps/s",
-                  "numpy_vectorised", sps(np_s)),
-            entry(f"simulate_B{batch}_jax_1device", sps(one_s), "plant-steps/s",
-                  "numpy_vectorised", sps(np_s)),
+            entry(
+                f"simulate_B{batch}_jax_sharded",
+                sps(all_s),
+                "plant-steps/s",
+                "numpy_vectorised",
+                sps(np_s),
+            ),
+            entry(
+                f"simulate_B{batch}_jax_1device",
+                sps(one_s),
+                "plant-steps/s",
+                "numpy_vectorised",
+                sps(np_s),
+            ),
             entry(f"simulate_B{batch}_compile", all_c, "s", "none", None),
         ]
     write_json(args.json, entries)

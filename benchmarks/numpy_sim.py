@@ -11,13 +11,21 @@ import numpy as np
 
 
 def _accel(p, s, force, direction):
-    M, m, l, J, g = p["cart_mass"], p["pole_mass"], p["pole_com"], p["pole_inertia"], p["gravity"]
+    M, m, l, J, g = (
+        p["cart_mass"],
+        p["pole_mass"],
+        p["pole_com"],
+        p["pole_inertia"],
+        p["gravity"],
+    )
     ml = m * l
     sin_t, cos_t = np.sin(s[:, 2]), np.cos(s[:, 2])
     drive = force + ml * s[:, 3] ** 2 * sin_t
     torque = ml * g * sin_t
     a, b, d = M + m, ml * cos_t, J + ml * l
-    rhs_x = drive - (p["viscous_friction"] * s[:, 1] + p["coulomb_friction"] * direction)
+    rhs_x = drive - (
+        p["viscous_friction"] * s[:, 1] + p["coulomb_friction"] * direction
+    )
     det = a * d - b * b
     x_dd = (d * rhs_x - b * torque) / det
     th_dd = (a * torque - b * rhs_x) / det
@@ -39,9 +47,10 @@ def _deriv(p, s, force, direction):
     return np.stack([s[:, 1], x_dd, s[:, 3], th_dd], axis=1)
 
 
-def simulate_linear_feedback(p: dict, s0: np.ndarray, gain: np.ndarray, n_steps: int,
-                             dt) -> np.ndarray:
-    """Roll out B plants (dict of (B,) arrays) from ``s0`` (B, 4); returns (B, N+1, 4)."""
+def simulate_linear_feedback(
+    p: dict, s0: np.ndarray, gain: np.ndarray, n_steps: int, dt
+) -> np.ndarray:
+    """Roll out B plants (dict of (B,) arrays) from ``s0`` (B, 4) -> (B, N+1, 4)."""
     s = s0.copy()
     traj = np.empty((s.shape[0], n_steps + 1, 4), s.dtype)
     traj[:, 0] = s
@@ -56,7 +65,9 @@ def simulate_linear_feedback(p: dict, s0: np.ndarray, gain: np.ndarray, n_steps:
         new = s + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
         rev = direction * new[:, 1] < 0
         denom = np.where(rev, s[:, 1] - new[:, 1], 1.0)
-        new[:, 0] = np.where(rev, s[:, 0] + 0.5 * s[:, 1] * dt * s[:, 1] / denom, new[:, 0])
+        new[:, 0] = np.where(
+            rev, s[:, 0] + 0.5 * s[:, 1] * dt * s[:, 1] / denom, new[:, 0]
+        )
         new[:, 1] = np.where(rev, 0.0, new[:, 1])
         s = new.astype(s0.dtype)
         traj[:, i + 1] = s

@@ -1,6 +1,6 @@
 """Run every benchmark script (bench_*.py) in its own process; merge their JSON.
 
-    python benchmarks/run_all.py [--json benchmarks/results.json] [--only NAME ...]
+python benchmarks/run_all.py [--json benchmarks/results.json] [--only NAME ...]
 """
 
 from __future__ import annotations
@@ -14,15 +14,15 @@ import sys
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--json", default=os.path.join(os.path.dirname(__file__),
-                                                   "results.json"))
+    ap.add_argument(
+        "--json", default=os.path.join(os.path.dirname(__file__), "results.json")
+    )
     ap.add_argument("--only", nargs="*", help="benchmark names, e.g. simulate sysid")
     args = ap.parse_args(argv)
     here = os.path.dirname(os.path.abspath(__file__))
     scripts = sorted(glob.glob(os.path.join(here, "bench_*.py")))
     if args.only:
-        scripts = [s for s in scripts
-                   if os.path.basename(s)[6:-3] in set(args.only)]
+        scripts = [s for s in scripts if os.path.basename(s)[6:-3] in set(args.only)]
     failed = []
     for script in scripts:
         print(f"== {os.path.basename(script)}", flush=True)

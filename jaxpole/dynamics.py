@@ -1,4 +1,4 @@
-"""Equations of motion of the cart-pole (Eq. 4) with cart friction (Eq. 5), and energies.
+"""Equations of motion of the cart-pole (Eq. 4) with cart friction (Eq. 5); energies.
 
 State ``[x, x_dot, theta, theta_dot]``: cart position [m] and velocity [m/s], pole angle
 [rad] (0 upright, pi hanging) and angular velocity [rad/s]. Force ``F`` [N] acts on the
@@ -13,12 +13,13 @@ Friction modes (a static string argument ``friction``):
 * ``"smooth"``: ``F_f = k x_d + F_c tanh(x_d / v_s)``; differentiable everywhere, for
   gradients through the simulator. ``v_s`` (``smoothing`` [m/s], default 0.01) sets how
   sharp the Coulomb term is; the smaller, the stiffer the ODE (explicit RK4 is stable
-  for roughly ``dt < 2.8 v_s (M+m) / F_c``, about 0.016 s at the defaults; use sub-steps).
+  for roughly ``dt < 2.8 v_s (M+m) / F_c``, about 0.016 s at the defaults: sub-step).
 * ``"exact"``: stick-slip of Eq. (5). A cart at rest (``x_d == 0``) stays at rest while
   the friction needed to hold it, ``|F_hold| <= F_c``; otherwise it slides with
   ``F_f = k x_d + F_c sign(x_d)`` (or ``F_c sign(F_hold)`` as it breaks away). Because
-  the pole is coupled to the cart, ``F_hold = F + ml th_d^2 sin(th) - ml cos(th) th_dd0``
-  with ``th_dd0 = mgl sin(th)/(J+ml^2)`` the pole's acceleration on a fixed cart; with the
+  the pole is coupled to the cart,
+  ``F_hold = F + ml th_d^2 sin(th) - ml cos(th) th_dd0`` with
+  ``th_dd0 = mgl sin(th)/(J+ml^2)`` the pole's acceleration on a fixed cart; with the
   pole at rest and hanging this is just ``F``. The integrators (``jaxpole.integrate``)
   complete the model: they freeze the Coulomb direction over each sub-step (so every
   Runge-Kutta stage sees the same smooth ODE), and a sub-step in which the cart's
@@ -92,7 +93,12 @@ def _solve(params, cos_t, rhs_x, rhs_t, stuck=None):
     ``th_dd = (rhs_t - ml cos(th) x_dd) / (J + ml^2)``, which also covers a stuck cart
     (``x_dd = 0``) without a second solve.
     """
-    M, m, l, J = params.cart_mass, params.pole_mass, params.pole_com, params.pole_inertia
+    M, m, l, J = (
+        params.cart_mass,
+        params.pole_mass,
+        params.pole_com,
+        params.pole_inertia,
+    )
     a, b, d = M + m, m * l * cos_t, J + m * l**2
     x_dd = (d * rhs_x - b * rhs_t) / (a * d - b * b)
     if stuck is not None:
@@ -156,7 +162,9 @@ def accelerations(
     if direction is None:
         direction = coulomb_direction(params, state, force)
     f_slide = params.viscous_friction * state[1] + params.coulomb_friction * direction
-    return _solve(params, cos_t, drive - f_slide, gravity_torque, stuck=direction == 0.0)
+    return _solve(
+        params, cos_t, drive - f_slide, gravity_torque, stuck=direction == 0.0
+    )
 
 
 def derivative(
@@ -241,7 +249,7 @@ def potential_energy(params: CartPoleParams, state) -> jax.Array:
 
 
 def total_energy(params: CartPoleParams, state) -> jax.Array:
-    """Total mechanical energy ``T + V`` [J] (Eqs. 2-3); conserved without F and friction."""
+    """Total mechanical energy ``T + V`` [J] (Eqs. 2-3), conserved when F = F_f = 0."""
     return kinetic_energy(params, state) + potential_energy(params, state)
 
 

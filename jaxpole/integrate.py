@@ -2,16 +2,16 @@
 
 Three explicit schemes (static choice ``method``): ``"euler"`` (order 1),
 ``"semi_implicit"`` (symplectic Euler: velocities first, then positions with the new
-velocities; order 1, bounded energy error) and ``"rk4"`` (classical Runge-Kutta, order 4,
-default). The force is held constant over the step ``dt`` [s], which is split into
-``substeps`` equal sub-steps (static).
+velocities; order 1, bounded energy error) and ``"rk4"`` (classical Runge-Kutta,
+order 4, default). The force is held constant over the step ``dt`` [s], which is split
+into ``substeps`` equal sub-steps (static).
 
 With ``friction="exact"`` the Coulomb direction is frozen over each sub-step
 (`jaxpole.dynamics.coulomb_direction`: the sign of the velocity, or at rest 0 while the
-cart sticks and the break-away direction otherwise), so every stage integrates one smooth
-ODE; if the velocity then changed sign within the sub-step, the cart ends it at rest
-where it stopped (linear interpolation of the velocity), so friction alone never reverses
-a moving cart. The next sub-step's stick test decides whether it breaks away.
+cart sticks and the break-away direction otherwise), so every stage integrates one
+smooth ODE; if the velocity then changed sign within the sub-step, the cart ends it at
+rest where it stopped (linear interpolation of the velocity), so friction alone never
+reverses a moving cart. The next sub-step's stick test decides whether it breaks away.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ import jax.numpy as jnp
 
 from jaxpole.dynamics import (
     DEFAULT_SMOOTHING,
+    accelerations,
     check_friction_mode,
     check_state,
-    accelerations,
     coulomb_direction,
 )
 from jaxpole.params import CartPoleParams
@@ -51,8 +51,14 @@ def _one_substep(params, state, force, h, method, friction, smoothing):
     direction = coulomb_direction(params, q, force) if friction == "exact" else None
 
     def f(s):
-        x_dd, th_dd = accelerations(params, s, force, friction=friction,
-                                    smoothing=smoothing, direction=direction)
+        x_dd, th_dd = accelerations(
+            params,
+            s,
+            force,
+            friction=friction,
+            smoothing=smoothing,
+            direction=direction,
+        )
         return (s[1], x_dd, s[3], th_dd)
 
     def axpy(a, k, s):
@@ -89,8 +95,12 @@ def _stop_on_reversal(old, new, h, direction):
     reversed_ = direction * v1 < 0.0
     tau = h * v0 / jnp.where(reversed_, v0 - v1, 1.0)
     x_stop = old[0] + 0.5 * v0 * tau
-    return (jnp.where(reversed_, x_stop, new[0]), jnp.where(reversed_, 0.0, v1),
-            new[2], new[3])
+    return (
+        jnp.where(reversed_, x_stop, new[0]),
+        jnp.where(reversed_, 0.0, v1),
+        new[2],
+        new[3],
+    )
 
 
 def step(

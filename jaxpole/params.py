@@ -223,10 +223,10 @@ def nominal() -> CartPoleParams:
 class ParamRanges:
     """Uniform ranges for some parameter fields, as data.
 
-    ``bounds`` maps a field name of `CartPoleParams` to ``(low, high)``; fields not named
-    are taken from the ``base`` plant given to `sample_params`. When ``pole_inertia`` is
-    not randomised and ``uniform_inertia`` is True (default), J follows the sampled m and
-    l as a uniform pole (``m l^2 / 3``), as the paper assumes.
+    ``bounds`` maps a field name of `CartPoleParams` to ``(low, high)``; fields not
+    named are taken from the ``base`` plant given to `sample_params`. When
+    ``pole_inertia`` is not randomised and ``uniform_inertia`` is True (default), J
+    follows the sampled m and l as a uniform pole (``m l^2 / 3``), as the paper assumes.
 
     The bounds are pytree leaves (so one jit serves different ranges); the set of names
     and ``uniform_inertia`` are static.
@@ -279,7 +279,8 @@ class ParamRanges:
                 rule == "nonnegative" and lo_f < 0
             ):
                 raise ValueError(
-                    f"ParamRanges[{name!r}] = ({lo_f}, {hi_f}) admits unphysical values: "
+                    f"ParamRanges[{name!r}] = ({lo_f}, {hi_f}) admits unphysical "
+                    "values: "
                     f"{name} must be {_ALLOWED[rule]}, so low must be too"
                 )
         return self
@@ -297,7 +298,8 @@ class ParamRanges:
         for name, width in half_widths.items():
             if name not in FIELD_NAMES:
                 raise ValueError(
-                    f"ParamRanges.around: unknown field {name!r}; allowed: {list(FIELD_NAMES)}"
+                    f"ParamRanges.around: unknown field {name!r}; "
+                    f"allowed: {list(FIELD_NAMES)}"
                 )
             c = float(getattr(center, name))
             bounds[name] = (c - width, c + width)

@@ -18,7 +18,7 @@ class Realism:
 
     Attributes:
       noise_std: ``(4,)`` standard deviations of zero-mean Gaussian noise added to the
-        measured ``[x, x_dot, theta, theta_dot]`` (the paper's variance 0.01 is std 0.1).
+        measured ``[x, x_dot, theta, theta_dot]`` (the paper's variance 0.01: std 0.1).
       quantisation: ``(4,)`` quantisation steps of the measurement (0 = none), e.g. the
         encoder resolutions [m, m/s, rad, rad/s]. Applied before the noise.
       delay_steps: static int, the commanded force reaches the plant this many control
@@ -41,7 +41,8 @@ class Realism:
                 )
             if not np.all(np.isfinite(arr)) or np.any(arr < 0):
                 raise ValueError(
-                    f"Realism.{name} = {arr.tolist()} is invalid: must be finite and >= 0"
+                    f"Realism.{name} = {arr.tolist()} is invalid: "
+                    "must be finite and >= 0"
                 )
         if not isinstance(self.delay_steps, int) or self.delay_steps < 0:
             raise ValueError(

@@ -111,7 +111,8 @@ def simulate(
     check_friction_mode(friction)
     if not isinstance(controller, Controller):
         raise TypeError(
-            f"controller must be a jaxpole Controller (init/act pair), got {type(controller)}"
+            "controller must be a jaxpole Controller (init/act pair), "
+            f"got {type(controller)}"
         )
     state0 = check_state(state0)
     if state0.ndim != 1:
@@ -159,8 +160,13 @@ def simulate(
         )
         dead = dead | ~jnp.all(jnp.isfinite(new)) | ~jnp.isfinite(cmd)
         new = jnp.where(dead, state, new)
-        out = (new, obs if record_observations else None, cmd,
-               jnp.where(dead, 0.0, applied), dead)
+        out = (
+            new,
+            obs if record_observations else None,
+            cmd,
+            jnp.where(dead, 0.0, applied),
+            dead,
+        )
         return (new, cstate, cmd, queue, dead), out
 
     dtype = state0.dtype

@@ -6,14 +6,47 @@ import sys
 import jaxpole
 
 PUBLIC = [
-    "CartPoleParams", "Controller", "EpisodeMetrics", "FAILURE_NAMES", "ParamRanges",
-    "Realism", "Rollout", "TrainConfig", "controllers", "derivative", "dynamics", "env",
-    "evaluate", "experiments", "identify_friction", "identify_inertial", "integrate",
-    "is_valid", "load_policy", "lqr_gain", "make_model_based", "make_switching",
-    "make_train", "model_based_from_params", "paper_sensor_noise", "parallel", "params",
-    "plant", "pseudo_energy", "rl", "sample_params", "simulate", "simulate_batch",
-    "stack_params", "step", "summarize", "sysid", "table3_ranges", "total_energy",
-    "wrap_angle", "xi",
+    "CartPoleParams",
+    "Controller",
+    "EpisodeMetrics",
+    "FAILURE_NAMES",
+    "ParamRanges",
+    "Realism",
+    "Rollout",
+    "TrainConfig",
+    "controllers",
+    "derivative",
+    "dynamics",
+    "env",
+    "evaluate",
+    "experiments",
+    "identify_friction",
+    "identify_inertial",
+    "integrate",
+    "is_valid",
+    "load_policy",
+    "lqr_gain",
+    "make_model_based",
+    "make_switching",
+    "make_train",
+    "model_based_from_params",
+    "paper_sensor_noise",
+    "parallel",
+    "params",
+    "plant",
+    "pseudo_energy",
+    "rl",
+    "sample_params",
+    "simulate",
+    "simulate_batch",
+    "stack_params",
+    "step",
+    "summarize",
+    "sysid",
+    "table3_ranges",
+    "total_energy",
+    "wrap_angle",
+    "xi",
 ]
 
 
@@ -38,16 +71,23 @@ def test_unknown_attribute_is_a_clear_error():
 
 def test_import_is_light():
     # the RL stack (optax, orbax) loads only when asked for
-    code = ("import sys, jaxpole; "
-            "print(int(any(m.startswith(('orbax', 'optax')) "
-            "for m in sys.modules)))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
+    code = (
+        "import sys, jaxpole; "
+        "print(int(any(m.startswith(('orbax', 'optax')) "
+        "for m in sys.modules)))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    )
     assert out.stdout.strip() == "0"
 
 
 def test_cli_lists_its_commands():
-    out = subprocess.run([sys.executable, "-m", "jaxpole", "--help"], capture_output=True,
-                         text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-m", "jaxpole", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     for command in ("identify", "evaluate", "train", "study"):
         assert command in out.stdout

@@ -54,7 +54,9 @@ def test_push_plot_models_are_eq10_with_the_fitted_parameters():
     assert d["force"] == pytest.approx(5.4)
     total, fc, k = 1.18, 2.04, 4.26  # the curves must track x(t) of Eq. (10) closely
     tau = d["t"]
-    x10 = (5.4 - fc) * (tau / k - total / k**2 + total / k**2 * np.exp(-k / total * tau))
+    x10 = (5.4 - fc) * (
+        tau / k - total / k**2 + total / k**2 * np.exp(-k / total * tau)
+    )
     x_meas = d["x"] - d["x"][0]
     for name in ("x_tf", "x_cf"):
         fitted = d[name] - d[name][0]
@@ -84,6 +86,12 @@ def test_tiny_study_writes_a_report(tmp_path):
     text = open(path).read()
     for needle in ("Table 4", "Table 5", "Identification", "week 2, re-identified"):
         assert needle in text
-    for fig in ("fig6_push.png", "fig8_model_based.png", "fig9_barriers.png",
-                "fig11_rl.png", "population.png", "results.json"):
+    for fig in (
+        "fig6_push.png",
+        "fig8_model_based.png",
+        "fig9_barriers.png",
+        "fig11_rl.png",
+        "population.png",
+        "results.json",
+    ):
         assert os.path.getsize(tmp_path / fig) > 0

@@ -38,8 +38,15 @@ def test_rollout_matches_manual_step_loop(x64):
 def test_lqr_gain_balances_and_force_is_bounded(x64):
     p = CartPoleParams()
     # frictionless: without the feed-forward of Fig. 2 friction defeats plain LQR
-    r = simulate(p, make_linear_feedback(K_NOMINAL), jnp.array([0.0, 0.0, 0.1, 0.0]),
-                 jax.random.key(0), n_steps=500, dt=0.01, friction="none")
+    r = simulate(
+        p,
+        make_linear_feedback(K_NOMINAL),
+        jnp.array([0.0, 0.0, 0.1, 0.0]),
+        jax.random.key(0),
+        n_steps=500,
+        dt=0.01,
+        friction="none",
+    )
     assert float(jnp.abs(r.states[-1, 2])) < 0.02
     assert float(jnp.max(jnp.abs(r.forces))) <= 6.0
     assert float(jnp.max(jnp.abs(r.commanded))) > 0.95 * 4.96  # = 49.6229 * 0.1
@@ -47,11 +54,19 @@ def test_lqr_gain_balances_and_force_is_bounded(x64):
 
 
 def test_rail_hit_flag():
-    r = simulate(CartPoleParams(), make_constant(6.0), HANGING, jax.random.key(0),
-                 n_steps=200, dt=0.01)
+    r = simulate(
+        CartPoleParams(),
+        make_constant(6.0),
+        HANGING,
+        jax.random.key(0),
+        n_steps=200,
+        dt=0.01,
+    )
     hit = np.asarray(r.rail_hit)
     first = int(np.argmax(hit))
-    assert hit.any() and float(r.states[first, 0]) > 0.2 >= float(r.states[first - 1, 0])
+    assert hit.any() and float(r.states[first, 0]) > 0.2 >= float(
+        r.states[first - 1, 0]
+    )
     assert np.all(hit[first:])
 
 
@@ -59,7 +74,9 @@ def test_period_holds_force_between_samples():
     def act(data, cs, obs, key):
         return cs + 1.0, cs + 1.0  # counts its own calls
 
-    ctrl = Controller(data=(), init_fn=lambda d, k: jnp.zeros(()), act_fn=act, period=0.03)
+    ctrl = Controller(
+        data=(), init_fn=lambda d, k: jnp.zeros(()), act_fn=act, period=0.03
+    )
     r = simulate(CartPoleParams(), ctrl, HANGING, jax.random.key(0), n_steps=9, dt=0.01)
     np.testing.assert_allclose(r.commanded, [1, 1, 1, 2, 2, 2, 3, 3, 3])
     with pytest.raises(ValueError, match="whole multiple"):
@@ -68,8 +85,15 @@ def test_period_holds_force_between_samples():
 
 def test_actuator_delay():
     ctrl = make_controller(lambda d, obs: 1.0 + 0.0 * obs[0])
-    r = simulate(CartPoleParams(), ctrl, HANGING, jax.random.key(0), n_steps=5, dt=0.01,
-                 realism=Realism(delay_steps=2))
+    r = simulate(
+        CartPoleParams(),
+        ctrl,
+        HANGING,
+        jax.random.key(0),
+        n_steps=5,
+        dt=0.01,
+        realism=Realism(delay_steps=2),
+    )
     np.testing.assert_allclose(r.forces, [0, 0, 1, 1, 1])
     np.testing.assert_allclose(r.commanded, [1, 1, 1, 1, 1])
 
@@ -77,8 +101,11 @@ def test_actuator_delay():
 def test_sensor_noise_is_seeded_and_has_the_paper_variance():
     p = CartPoleParams()
     ctrl = make_constant(0.0)
-    run = jax.jit(lambda k: simulate(p, ctrl, HANGING, k, n_steps=2000, dt=0.01,
-                                     realism=paper_sensor_noise()))
+    run = jax.jit(
+        lambda k: simulate(
+            p, ctrl, HANGING, k, n_steps=2000, dt=0.01, realism=paper_sensor_noise()
+        )
+    )
     a, b, c = run(jax.random.key(1)), run(jax.random.key(1)), run(jax.random.key(2))
     np.testing.assert_array_equal(a.observations, b.observations)
     assert not np.array_equal(a.observations, c.observations)
@@ -90,8 +117,15 @@ def test_sensor_noise_is_seeded_and_has_the_paper_variance():
 def test_quantisation():
     realism = Realism(quantisation=jnp.array([0.001, 0.0, 0.01, 0.0]))
     s0 = jnp.array([0.01234, 0.1, 3.1234, 0.0])
-    r = simulate(CartPoleParams(), make_constant(0.0), s0, jax.random.key(0), n_steps=1,
-                 dt=0.01, realism=realism)
+    r = simulate(
+        CartPoleParams(),
+        make_constant(0.0),
+        s0,
+        jax.random.key(0),
+        n_steps=1,
+        dt=0.01,
+        realism=realism,
+    )
     np.testing.assert_allclose(r.observations[0], [0.012, 0.1, 3.12, 0.0], atol=1e-6)
 
 
@@ -104,8 +138,11 @@ def test_nonfinite_element_is_flagged_not_propagated():
     plants = CartPoleParams().broadcast(4)
     s0 = jnp.tile(HANGING, (4, 1)).at[2, 0].set(0.06)
     s0 = s0.at[3, 3].set(jnp.inf)
-    r = jax.jit(lambda k: simulate_batch(plants, ctrl, s0, jax.random.split(k, 4),
-                                         n_steps=30, dt=0.01))(jax.random.key(0))
+    r = jax.jit(
+        lambda k: simulate_batch(
+            plants, ctrl, s0, jax.random.split(k, 4), n_steps=30, dt=0.01
+        )
+    )(jax.random.key(0))
     np.testing.assert_array_equal(r.any_nonfinite, [False, False, True, True])
     assert np.all(np.isfinite(r.states[:3]))
     np.testing.assert_array_equal(r.states[2], np.tile(s0[2], (31, 1)))  # frozen
@@ -118,7 +155,9 @@ def test_vmap_equals_loop_and_jit_equals_eager():
     s0 = jnp.tile(jnp.array([0.0, 0.0, 0.1, 0.0]), (6, 1))
     keys = jax.random.split(jax.random.key(1), 6)
     kw = dict(n_steps=100, dt=0.01, realism=paper_sensor_noise())
-    batch = jax.jit(lambda p, s, k: simulate_batch(p, ctrl, s, k, **kw))(plants, s0, keys)
+    batch = jax.jit(lambda p, s, k: simulate_batch(p, ctrl, s, k, **kw))(
+        plants, s0, keys
+    )
     for i in range(6):
         p = jax.tree_util.tree_map(lambda v, i=i: v[i], plants)
         one = simulate(p, ctrl, s0[i], keys[i], **kw)
@@ -130,8 +169,16 @@ def test_batch_of_controllers_vmaps():
     ctrl = make_linear_feedback(gains)
     plants = CartPoleParams().broadcast(2)
     s0 = jnp.tile(jnp.array([0.0, 0.0, 0.1, 0.0]), (2, 1))
-    r = simulate_batch(plants, ctrl, s0, jax.random.split(jax.random.key(0), 2),
-                       batched_controller=True, n_steps=300, dt=0.01, friction="none")
+    r = simulate_batch(
+        plants,
+        ctrl,
+        s0,
+        jax.random.split(jax.random.key(0), 2),
+        batched_controller=True,
+        n_steps=300,
+        dt=0.01,
+        friction="none",
+    )
     assert float(jnp.abs(r.states[0, -1, 2])) < 0.05  # balanced
     assert float(jnp.max(jnp.abs(r.states[1, :, 2]))) > 1.0  # fell
 
@@ -141,19 +188,29 @@ def test_grad_through_closed_loop_equals_finite_differences(x64):
 
     def cost(gain_scale, cart_mass):
         p = CartPoleParams(cart_mass=cart_mass)
-        r = simulate(p, make_linear_feedback(gain_scale * K_NOMINAL * 0.3), s0,
-                     jax.random.key(0), n_steps=100, dt=0.01, friction="smooth")
+        r = simulate(
+            p,
+            make_linear_feedback(gain_scale * K_NOMINAL * 0.3),
+            s0,
+            jax.random.key(0),
+            n_steps=100,
+            dt=0.01,
+            friction="smooth",
+        )
         return jnp.sum(r.states[:, 2] ** 2)
 
-    check_grads(cost, (1.0, 1.06), order=1, modes=("rev",), eps=1e-6, atol=1e-5,
-                rtol=1e-4)
+    check_grads(
+        cost, (1.0, 1.06), order=1, modes=("rev",), eps=1e-6, atol=1e-5, rtol=1e-4
+    )
 
 
 def test_no_retracing_for_new_plants_and_gains():
     @jax.jit
     @chex.assert_max_traces(n=1)
     def run(p, gain, key):
-        return simulate(p, make_linear_feedback(gain), HANGING, key, n_steps=20, dt=0.01)
+        return simulate(
+            p, make_linear_feedback(gain), HANGING, key, n_steps=20, dt=0.01
+        )
 
     chex.clear_trace_counter()
     for i in range(3):
@@ -165,7 +222,9 @@ def test_rebuilt_controllers_share_the_jit_cache():
     @jax.jit
     @chex.assert_max_traces(n=1)
     def run(ctrl, key):
-        return simulate(CartPoleParams(), ctrl, HANGING, key, n_steps=10, dt=0.01).states
+        return simulate(
+            CartPoleParams(), ctrl, HANGING, key, n_steps=10, dt=0.01
+        ).states
 
     chex.clear_trace_counter()
     for i in range(3):  # a new Controller object each time, same structure
@@ -199,8 +258,14 @@ def test_batched_rollout_matches_independent_vectorised_numpy(x64):
     plants = sample_params(jax.random.key(0), n=32)
     s0 = np.zeros((32, 4))
     s0[:, 2] = np.random.default_rng(0).uniform(-0.15, 0.15, 32)
-    r = simulate_batch(plants, make_linear_feedback(K_NOMINAL), jnp.asarray(s0),
-                       jax.random.split(jax.random.key(1), 32), n_steps=300, dt=0.01)
+    r = simulate_batch(
+        plants,
+        make_linear_feedback(K_NOMINAL),
+        jnp.asarray(s0),
+        jax.random.split(jax.random.key(1), 32),
+        n_steps=300,
+        dt=0.01,
+    )
     p = {k: np.asarray(v) for k, v in plants.asdict().items()}
     want = simulate_linear_feedback(p, s0, np.asarray(K_NOMINAL), 300, 0.01)
     np.testing.assert_allclose(r.states, want, rtol=1e-9, atol=1e-10)

@@ -5,8 +5,8 @@ A controller is a pair of pure functions (DESIGN.md, "Core contracts"):
     init(key) -> ctrl_state
     act(ctrl_state, obs, key) -> (force, ctrl_state)
 
-``obs`` is the *measured* state ``[x, x_dot, theta, theta_dot]`` (noisy, quantised as the
-sensors give it) and ``force`` [N] is what the controller commands, feed-forward
+``obs`` is the *measured* state ``[x, x_dot, theta, theta_dot]`` (noisy, quantised as
+the sensors give it) and ``force`` [N] is what the controller commands, feed-forward
 included; the rollout applies the force bound.
 
 `Controller` packages the pair as a pytree: its ``data`` (gains, an identified model,
@@ -17,7 +17,6 @@ axis, and ``jax.vmap`` maps over it like over any pytree.
 
 from __future__ import annotations
 
-import dataclasses
 import dataclasses
 from collections.abc import Callable
 from typing import Any
@@ -90,7 +89,10 @@ def make_controller(
     their jit cache: only ``data`` differs between them.
     """
     return Controller(
-        data=data, init_fn=_no_state, act_fn=_StatelessAct(act), period=period,
+        data=data,
+        init_fn=_no_state,
+        act_fn=_StatelessAct(act),
+        period=period,
         name=name,
     )
 
@@ -111,7 +113,7 @@ def _linear(data, obs):
 def make_linear_feedback(gain) -> Controller:
     """State feedback ``u = -K obs`` with ``gain`` K of shape ``(4,)``.
 
-    The paper's sign convention (Sec. 3.2): ``u = -K X`` with ``X = [x, x_d, th, th_d]``.
+    The paper's sign convention (Sec. 3.2): ``u = -K X``, ``X = [x, x_d, th, th_d]``.
     Works for a batch of gains under vmap.
     """
     gain = jnp.asarray(gain, dtype=float)

@@ -92,10 +92,12 @@ def write_report(results: dict, out_dir: str) -> str:
         "computed by this run (`results.json` holds them all).",
         "",
         f"Budget: {cfg['trials']} trials per cell, {cfg['population']} Table 3 plants, "
-        f"seed {cfg['seed']}, RL {'trained in this run' if rl['trained'] else 'shipped policy'}. "
+        f"seed {cfg['seed']}, RL "
+        f"{'trained in this run' if rl['trained'] else 'shipped policy'}. "
         f"Device: {results['device']}.",
         "",
-        "Scenario: week 1 is the Table 3 nominal rig; in week 2 its Coulomb friction is "
+        "Scenario: week 1 is the Table 3 nominal rig; in week 2 its Coulomb friction "
+        "is "
         f"x{scenario.WEEK2_COULOMB_FACTOR} and its viscous friction "
         f"x{scenario.WEEK2_VISCOUS_FACTOR}. A trial is a 20 s episode from the hanging "
         "pole (cart within +-3 cm, +-0.2 m/s). Success: the pole within 0.1 rad of "

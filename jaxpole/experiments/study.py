@@ -197,7 +197,7 @@ def _routes(fr) -> dict:
 
 
 def _push_plot(pushes, fr, force=5.4) -> dict:
-    """Data of Fig. 6: the push nearest ``force`` [N], measured and both routes' fits."""
+    """Data of Fig. 6: the push nearest ``force`` [N], measured, and both fits."""
     i = int(np.argmin(np.abs(np.asarray(pushes.force) - force)))
     mask = np.asarray(pushes.mask[i]) > 0
     t = np.asarray(pushes.t[i])[mask]
