@@ -27,10 +27,10 @@ static.
   same
   -200; the paper is silent on the rail there).
 * Crash rule (static ``crash_penalty``): ``"paper"`` is the penalty above, once.
-  ``"remaining"`` adds the worst-case return of the rest of the episode, ``-0.1 w pi^2``
-  per remaining step (``w`` = 10 or 5), so that ending an episode early is never cheaper
-  than hanging for the rest of it (with Eq. 40 alone, crashing at once, -1000, beats
-  hanging for 10 s, about -4935).
+  ``"remaining"`` adds the worst-case return of the rest of the episode,
+  ``-0.1 (w pi^2 + x_weight L^2)`` per remaining step (``w`` = 10 or 5), so that
+  ending an episode early is never cheaper than hanging for the rest of it (with
+  Eq. 40 alone, crashing at once, -1000, beats hanging for 10 s, about -4935).
 * Episodes end at termination (rail, or angle for balance: no bootstrapping) or after
   ``max_steps`` (truncation: bootstrap). On either, the environment resets itself; the
   observation of the final state is in ``info["final_obs"]``.
@@ -70,6 +70,9 @@ class EnvParams:
         rad/s]; theta measured from upright (pi = hanging).
       dt: control step h [s] (0.02).
       theta_limit: balance termination angle [rad] (0.35).
+      x_weight, x_dot_weight: weights of ``x^2`` and ``x_dot^2`` inside the
+        ``-0.1 (...)`` of Eq. (40)/(41): 1 and 0 in the paper (an option: a larger
+        ``x`` weight keeps a balancing cart from drifting into the rail over 20 s).
       task, max_steps, substeps, noise_space, crash_penalty, randomise: static.
     """
 
@@ -82,6 +85,8 @@ class EnvParams:
     theta_dot0: jax.Array
     dt: jax.Array
     theta_limit: jax.Array
+    x_weight: jax.Array = 1.0
+    x_dot_weight: jax.Array = 0.0
     task: str = struct.field(pytree_node=False, default="swingup")
     max_steps: int = struct.field(pytree_node=False, default=500)
     substeps: int = struct.field(pytree_node=False, default=2)
@@ -114,10 +119,17 @@ def make_env_params(
     randomise: bool = True,
     theta0=None,
     theta_dot0=None,
+    x0=None,
+    v0=None,
+    x_weight: float = 1.0,
+    x_dot_weight: float = 0.0,
 ) -> EnvParams:
     """Build `EnvParams` for the ``"swingup"`` or ``"balance"`` agent (Sec. 4.2.2).
 
-    ``noise_variance`` is a scalar or ``(5,)`` (per observation component). Raises
+    ``noise_variance`` is a scalar or ``(5,)`` (per observation component).
+    ``x0, v0, theta0, theta_dot0``: ``(lo, hi)`` initial-state ranges [m, m/s, rad,
+    rad/s]; ``None`` gives Sec. 5.3.1's (x0 (-0.03, 0.03), v0 (-0.2, 0.2); swing-up
+    theta0 = pi, theta_dot0 = 0; balance (-0.17, 0.17) and (-4, 4)). Raises
     ``ValueError`` on unknown names or invalid values, before any tracing.
     """
     if task not in TASKS:
@@ -135,6 +147,9 @@ def make_env_params(
         raise ValueError(
             f"noise_variance = {var.tolist()} is invalid: must be finite and >= 0"
         )
+    for name, v in (("x_weight", x_weight), ("x_dot_weight", x_dot_weight)):
+        if not (np.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} must be a finite value >= 0, got {v!r}")
     if not (dt > 0 and np.isfinite(dt)):
         raise ValueError(f"dt must be a finite value > 0 [s], got {dt!r}")
     max_steps = int(round(episode_seconds / dt))
@@ -152,12 +167,14 @@ def make_env_params(
         ranges=ranges if ranges is not None else table3_ranges(),
         base=base if base is not None else CartPoleParams(),
         noise_std=f32(np.sqrt(var)),
-        x0=f32((-0.03, 0.03)),
-        v0=f32((-0.2, 0.2)),
+        x0=f32((-0.03, 0.03) if x0 is None else x0),
+        v0=f32((-0.2, 0.2) if v0 is None else v0),
         theta0=f32(theta0),
         theta_dot0=f32(theta_dot0),
         dt=f32(dt),
         theta_limit=f32(0.35),
+        x_weight=f32(x_weight),
+        x_dot_weight=f32(x_dot_weight),
         task=task,
         max_steps=max_steps,
         substeps=int(substeps),
@@ -227,13 +244,17 @@ def reward_and_termination(state: jax.Array, t_next, p: EnvParams):
     w, penalty = _REWARD[p.task]
     x, th, thd = state[0], wrap_angle(state[2]), state[3]
     limit = p.base.rail_half_length
-    shaped = -0.1 * (w * th**2 + x**2 + 0.05 * thd**2)
+    shaped = -0.1 * (
+        w * th**2 + p.x_weight * x**2 + p.x_dot_weight * state[1] ** 2
+        + 0.05 * thd**2
+    )
     terminated = jnp.abs(x) > limit
     if p.task == "balance":
         terminated = terminated | (jnp.abs(th) > p.theta_limit)
     cost = penalty
     if p.crash_penalty == "remaining":
-        cost = penalty + 0.1 * w * np.pi**2 * (p.max_steps - t_next)
+        worst = w * np.pi**2 + p.x_weight * limit**2
+        cost = penalty + 0.1 * worst * (p.max_steps - t_next)
     return shaped - jnp.where(terminated, cost, 0.0), terminated
 
 

@@ -45,7 +45,7 @@ def test_remaining_crash_penalty_makes_crashing_no_cheaper_than_hanging():
     p = env.make_env_params("swingup", crash_penalty="remaining")
     t_next = 100
     r, term = env.reward_and_termination(jnp.array([0.25, 0.0, np.pi, 0.0]), t_next, p)
-    hang = -0.1 * 10 * np.pi**2
+    hang = -0.1 * (10 * np.pi**2 + 0.2**2)  # worst angle and worst x per step
     expected = -0.1 * (10 * np.pi**2 + 0.0625) - 1000 + hang * (500 - t_next)
     assert bool(term) and float(r) == pytest.approx(expected, rel=1e-5)
     # paper: crashing at once (-1000) beats hanging for the whole episode (~ -4935)

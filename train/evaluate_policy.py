@@ -1,9 +1,12 @@
-"""Score trained DDPG policies with jaxpole.evaluate (1000 Table-3 plants, 20 s from the
-hanging pole, paper sensor noise by default).
+"""Score trained DDPG policies with jaxpole.evaluate (Table-3 plants, 20 s from the
+hanging pole) under the sensing settings of `jaxpole.rl.evaluation`: "none" (exact),
+"lab" (encoder quantisation + small noise), "paper" (variance 0.01 on every state),
+or a numeric variance.
 
+    .venv/bin/python train/evaluate_policy.py --dir jaxpole/policies \
+        [--sensing none lab paper] [--n 1000] [--json out.json]
     .venv/bin/python train/evaluate_policy.py --swingup RUN/policy_seed0/swingup \
-        --balance RUN2/policy_seed0/balance [--noise 0.01] [--n 1000] [--latch]
-    .venv/bin/python train/evaluate_policy.py --dir jaxpole/policies
+        --balance RUN2/policy_seed0/balance --sensing 0.001
     .venv/bin/python train/evaluate_policy.py --balance P --only-balance   # from
         upright-ish states theta0 in (-0.17, 0.17), theta_dot0 in (-1, 1)
 """
@@ -22,7 +25,15 @@ import jax.numpy as jnp  # noqa: E402
 from jaxpole.evaluate import evaluate, summarize  # noqa: E402
 from jaxpole.params import sample_params  # noqa: E402
 from jaxpole.plant import paper_sensor_noise  # noqa: E402
+from jaxpole.rl.evaluation import SETTINGS, realism_for  # noqa: E402
 from jaxpole.rl.policy import controller_from_files, make_composite  # noqa: E402
+
+
+def _realism(name):
+    if name in SETTINGS:
+        return realism_for(name)
+    v = float(name)
+    return paper_sensor_noise(v) if v > 0 else None
 
 
 def main():
@@ -30,7 +41,7 @@ def main():
     ap.add_argument("--dir")
     ap.add_argument("--swingup")
     ap.add_argument("--balance")
-    ap.add_argument("--noise", type=float, nargs="+", default=[0.01])
+    ap.add_argument("--sensing", nargs="+", default=list(SETTINGS))
     ap.add_argument("--n", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=123)
     ap.add_argument("--latch", action="store_true")
@@ -41,12 +52,14 @@ def main():
     if a.dir:
         a.swingup = a.swingup or os.path.join(a.dir, "swingup")
         a.balance = a.balance or os.path.join(a.dir, "balance")
-    kp, ks, ke = jax.random.split(jax.random.key(a.seed), 3)
+    # same plants/keys as jaxpole.rl.evaluation.evaluate_pair for the composite
+    kp, ke = jax.random.split(jax.random.key(a.seed))
     plants = sample_params(kp, n=a.n)
     states0 = None
     if a.only_balance:
         ctrl = controller_from_files(a.balance)
-        u = jax.random.uniform(ks, (a.n, 4), minval=-1, maxval=1)
+        u = jax.random.uniform(jax.random.key(a.seed + 1), (a.n, 4), minval=-1,
+                               maxval=1)
         states0 = u * jnp.array([0.03, 0.2, 0.17, 1.0])
     elif a.only_swingup:
         ctrl = controller_from_files(a.swingup)
@@ -54,12 +67,12 @@ def main():
         ctrl = make_composite(controller_from_files(a.swingup),
                               controller_from_files(a.balance), latch=a.latch)
     out = {}
-    for v in a.noise:
-        realism = paper_sensor_noise(v) if v > 0 else None
-        m = evaluate(ctrl, plants, ke, states0=states0, realism=realism, shard=True)
+    for name in a.sensing:
+        m = evaluate(ctrl, plants, ke, states0=states0, realism=_realism(name),
+                     shard=True)
         s = summarize(m)
-        out[str(v)] = s
-        print(f"noise variance {v}: success {s['success_rate']:.3f} "
+        out[name] = s
+        print(f"sensing {name}: success {s['success_rate']:.3f} "
               f"failures {s['failure_counts']}", flush=True)
     if a.json:
         with open(a.json, "w") as f:

@@ -22,6 +22,8 @@ from typing import Any
 
 from jaxpole.env import CRASH_PENALTIES, NOISE_SPACES, TASKS
 
+INIT_FIELDS = ("init_x", "init_x_dot", "init_theta", "init_theta_dot")
+
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
@@ -57,19 +59,31 @@ class TrainConfig:
     target_noise: float = 0.0  # std of target-policy smoothing (normalised units)
     target_noise_clip: float = 0.5
     obs_history: int = 1  # policy/critic see the last k observations (noise filter)
+    n_step: int = 1  # n-step returns (bootstrapping only past termination-free steps)
+    policy_delay: int = 1  # TD3: actor + target updates every k critic updates
     # environment
     noise_variance: float | tuple[float, ...] = 0.01
     noise_space: str = "observation"
     crash_penalty: str = "paper"
+    x_weight: float = 1.0  # weight of x^2 in Eq. (40)/(41) (paper: 1)
+    x_dot_weight: float = 0.0  # weight of x_dot^2 (paper: 0, not in the reward)
     episode_seconds: float = 10.0
     dt: float = 0.02
     substeps: int = 2
+    # initial-state ranges (lo, hi) [m, m/s, rad, rad/s]; None = Sec. 5.3.1's
+    init_x: tuple[float, float] | None = None
+    init_x_dot: tuple[float, float] | None = None
+    init_theta: tuple[float, float] | None = None
+    init_theta_dot: tuple[float, float] | None = None
 
     def __post_init__(self):
         if isinstance(self.hidden, list):
             object.__setattr__(self, "hidden", tuple(self.hidden))
         if isinstance(self.noise_variance, list):
             object.__setattr__(self, "noise_variance", tuple(self.noise_variance))
+        for name in INIT_FIELDS:
+            if isinstance(getattr(self, name), list):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
         self.validate()
 
     def validate(self) -> TrainConfig:
@@ -96,6 +110,8 @@ class TrainConfig:
             "batch_size",
             "decay_every",
             "substeps",
+            "n_step",
+            "policy_delay",
         ):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
@@ -132,7 +148,14 @@ class TrainConfig:
         ):
             if real(name) <= 0:
                 bad(name, "must be > 0")
-        for name in ("noise_sigma", "target_noise", "target_noise_clip", "eps_end"):
+        for name in (
+            "noise_sigma",
+            "target_noise",
+            "target_noise_clip",
+            "eps_end",
+            "x_weight",
+            "x_dot_weight",
+        ):
             if real(name) < 0:
                 bad(name, "must be >= 0")
         if not 0.0 <= real("ou_theta") <= 1.0:
@@ -156,6 +179,23 @@ class TrainConfig:
                 f"TrainConfig.iterations = {self.iterations} is not a multiple of "
                 f"chunk_iterations = {self.chunk_iterations}"
             )
+        for name in INIT_FIELDS:
+            v = getattr(self, name)
+            if v is None:
+                continue
+            ok = (
+                isinstance(v, tuple)
+                and len(v) == 2
+                and all(
+                    isinstance(b, int | float)
+                    and not isinstance(b, bool)
+                    and math.isfinite(b)
+                    for b in v
+                )
+                and v[0] <= v[1]
+            )
+            if not ok:
+                bad(name, "must be None or a pair (lo, hi) of finite numbers, lo <= hi")
         if round(self.episode_seconds / self.dt) < 1:
             bad("episode_seconds", f"must be at least one step of dt = {self.dt}")
         return self

@@ -42,7 +42,8 @@ def critic_target(reward, terminated, q_next, gamma, reward_scale=1.0):
     """Eq. (36): ``y = s r + gamma (1 - terminated) Q'`` with ``Q' = min_k Q'_k``.
 
     ``q_next`` has shape ``(K, B)`` (K critics); truncated transitions have
-    ``terminated = 0`` and are bootstrapped.
+    ``terminated = 0`` and are bootstrapped. ``gamma`` may be ``(B,)`` (n-step
+    transitions: ``gamma ** steps``).
     """
     return reward_scale * reward + gamma * (1.0 - terminated) * jnp.min(q_next, axis=0)
 
@@ -63,8 +64,11 @@ def make_ddpg(config: TrainConfig):
     """``(init, update, act)`` of a DDPG agent with the settings of ``config``.
 
     * ``init(key) -> AgentState``
-    * ``update(agent, batch: Transition, key) -> (agent, metrics)``: one gradient step
-      of critic then actor, then the soft update. ``metrics``: critic_loss,
+    * ``update(agent, batch: Transition, key, actor_step=True) -> (agent, metrics)``:
+      one gradient step of the critic, then (when the traced bool ``actor_step`` is
+      true: TD3's delayed policy updates, ``config.policy_delay``) one of the actor
+      and the soft updates of both targets. With ``policy_delay == 1`` every update
+      is a full one (the paper's DDPG). ``metrics``: critic_loss,
       actor_loss, q_mean, finite (bool: both losses finite; if not, ``agent`` is
       returned unchanged).
     * ``act(actor_params, obs (..., 5)) -> (...,)`` normalised action.
@@ -98,15 +102,16 @@ def make_ddpg(config: TrainConfig):
     def act(actor_params, obs):
         return actor.apply(actor_params, obs)
 
-    def update(agent: AgentState, batch: Transition, key):
+    def update(agent: AgentState, batch: Transition, key, actor_step=True):
         next_a = actor.apply(agent.target_actor, batch.next_obs)
         if config.target_noise > 0:
             eps = config.target_noise * jax.random.normal(key, next_a.shape)
             eps = jnp.clip(eps, -config.target_noise_clip, config.target_noise_clip)
             next_a = jnp.clip(next_a + eps, -1.0, 1.0)
         q_next = q_all(agent.target_critic, batch.next_obs, next_a)
+        gamma = config.gamma if batch.steps is None else config.gamma**batch.steps
         y = critic_target(
-            batch.reward, batch.terminated, q_next, config.gamma, config.reward_scale
+            batch.reward, batch.terminated, q_next, gamma, config.reward_scale
         )
 
         def c_loss(cp):
@@ -121,17 +126,28 @@ def make_ddpg(config: TrainConfig):
         def a_loss(ap):
             return -jnp.mean(critic.apply(first, batch.obs, actor.apply(ap, batch.obs)))
 
-        al, ag = jax.value_and_grad(a_loss)(agent.actor)
-        au, a_opt = actor_tx.update(ag, agent.actor_opt, agent.actor)
-        a_new = optax.apply_updates(agent.actor, au)
-        new = AgentState(
-            actor=a_new,
-            critic=c_new,
-            target_actor=soft_update(agent.target_actor, a_new, config.tau),
-            target_critic=soft_update(agent.target_critic, c_new, config.tau),
-            actor_opt=a_opt,
-            critic_opt=c_opt,
-        )
+        def actor_part(_):
+            al, ag = jax.value_and_grad(a_loss)(agent.actor)
+            au, a_opt = actor_tx.update(ag, agent.actor_opt, agent.actor)
+            a_new = optax.apply_updates(agent.actor, au)
+            return al, AgentState(
+                actor=a_new,
+                critic=c_new,
+                target_actor=soft_update(agent.target_actor, a_new, config.tau),
+                target_critic=soft_update(agent.target_critic, c_new, config.tau),
+                actor_opt=a_opt,
+                critic_opt=c_opt,
+            )
+
+        def critic_only(_):
+            return jnp.zeros((), cl.dtype), agent.replace(
+                critic=c_new, critic_opt=c_opt
+            )
+
+        if config.policy_delay == 1:
+            al, new = actor_part(None)
+        else:
+            al, new = jax.lax.cond(actor_step, actor_part, critic_only, None)
         finite = jnp.isfinite(cl) & jnp.isfinite(al)
         new = jax.tree_util.tree_map(lambda n, o: jnp.where(finite, n, o), new, agent)
         return new, dict(

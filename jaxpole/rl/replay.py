@@ -19,7 +19,10 @@ class Transition(NamedTuple):
     """One transition (add a leading axis for a batch).
 
     obs (5,), action () normalised in [-1, 1], reward (), next_obs (5,),
-    terminated () float (1 = no bootstrapping from next_obs).
+    terminated () float (1 = no bootstrapping from next_obs), steps () float or None:
+    for an n-step transition (``TrainConfig.n_step > 1``) ``reward`` is the discounted
+    sum of ``steps`` rewards and ``next_obs`` the observation ``steps`` steps later,
+    so the target bootstraps with ``gamma ** steps``; ``None`` means one step.
     """
 
     obs: jax.Array
@@ -27,6 +30,7 @@ class Transition(NamedTuple):
     reward: jax.Array
     next_obs: jax.Array
     terminated: jax.Array
+    steps: Any = None
 
 
 @struct.dataclass

@@ -48,6 +48,52 @@ class TrainState:
     iteration: jax.Array  # int32 collection steps done
     updates: jax.Array  # int32 gradient updates done
     nonfinite_update: jax.Array  # int32, -1 = all finite so far
+    window: Any = None  # n-step: the last n one-step transitions per env (n_step > 1)
+
+
+class _Window(NamedTuple):
+    """The last ``n`` one-step transitions of every env, oldest first: leaves
+    ``(n, N, ...)``; ``done`` = terminated or truncated (the episode ended there)."""
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    terminated: jax.Array
+    done: jax.Array
+
+
+def n_step_transition(w: _Window, gamma: float) -> Transition:
+    """The n-step transition starting at the oldest step of the window ``w``.
+
+    ``reward = sum_k gamma^k r_k`` over the steps up to and including the first one
+    that ended its episode (or all n); ``next_obs``/``terminated`` are those of that
+    last step and ``steps`` its count, so the target bootstraps with
+    ``gamma ** steps`` unless the episode terminated (truncation bootstraps).
+    """
+    n = w.reward.shape[0]
+    not_done = 1.0 - w.done.astype(jnp.float32)
+    alive = jnp.concatenate(
+        [jnp.ones_like(not_done[:1]), jnp.cumprod(not_done, axis=0)[:-1]], axis=0
+    )  # 1 while no earlier step of the window ended the episode
+    disc = (gamma ** jnp.arange(n, dtype=jnp.float32)).reshape(
+        (n,) + (1,) * (w.reward.ndim - 1)
+    )
+    ret = jnp.sum(disc * alive * w.reward, axis=0)
+    last = jnp.where(jnp.arange(n).reshape(disc.shape) == n - 1, 1.0, 1.0 - not_done)
+    sel = alive * last  # one-hot over k: the step the return stops at
+    count = jnp.arange(1, n + 1, dtype=jnp.float32).reshape(disc.shape)
+    steps = jnp.sum(sel * count, axis=0)
+    next_obs = jnp.sum(sel[..., None] * w.next_obs, axis=0)
+    term = jnp.sum(sel * w.terminated, axis=0)
+    return Transition(
+        obs=w.obs[0],
+        action=w.action[0],
+        reward=ret,
+        next_obs=next_obs,
+        terminated=term,
+        steps=steps,
+    )
 
 
 class Trainer(NamedTuple):
@@ -68,6 +114,12 @@ def make_env_params(config: TrainConfig) -> envlib.EnvParams:
         substeps=config.substeps,
         noise_space=config.noise_space,
         crash_penalty=config.crash_penalty,
+        x0=config.init_x,
+        v0=config.init_x_dot,
+        theta0=config.init_theta,
+        theta_dot0=config.init_theta_dot,
+        x_weight=config.x_weight,
+        x_dot_weight=config.x_dot_weight,
     )
 
 
@@ -94,9 +146,26 @@ def make_train(
         obs, env_state = v_reset(jax.random.split(k_env, n), p)
         obs = jnp.tile(obs, (1, k_hist))
         z = jnp.zeros((), jnp.float32)
+        ns = config.n_step
         example = Transition(
-            obs=obs[0], action=z, reward=z, next_obs=obs[0], terminated=z
+            obs=obs[0],
+            action=z,
+            reward=z,
+            next_obs=obs[0],
+            terminated=z,
+            steps=z if ns > 1 else None,
         )
+        window = None
+        if ns > 1:
+            zn = jnp.zeros((ns, n), jnp.float32)
+            window = _Window(
+                obs=jnp.zeros((ns,) + obs.shape, jnp.float32),
+                action=zn,
+                reward=zn,
+                next_obs=jnp.zeros((ns,) + obs.shape, jnp.float32),
+                terminated=zn,
+                done=zn,
+            )
         i0 = jnp.zeros((), jnp.int32)
         return TrainState(
             agent=agent,
@@ -108,6 +177,7 @@ def make_train(
             iteration=i0,
             updates=i0,
             nonfinite_update=i0 - 1,
+            window=window,
         )
 
     def iteration(ts: TrainState, _):
@@ -141,20 +211,48 @@ def make_train(
             next_obs=next_obs,
             terminated=term.astype(jnp.float32),
         )
-        buffer = buf_add(ts.buffer, tr)
+        window = ts.window
+        if config.n_step > 1:
+            step_w = _Window(
+                obs=tr.obs,
+                action=tr.action,
+                reward=tr.reward,
+                next_obs=tr.next_obs,
+                terminated=tr.terminated,
+                done=done.astype(jnp.float32),
+            )
+            window = jax.tree_util.tree_map(
+                lambda w, x: jnp.concatenate([w[1:], x[None]], axis=0), window, step_w
+            )
+            full = ts.iteration >= config.n_step - 1
+            buffer = jax.lax.cond(
+                full,
+                lambda b: buf_add(b, n_step_transition(window, config.gamma)),
+                lambda b: b,
+                ts.buffer,
+            )
+        else:
+            buffer = buf_add(ts.buffer, tr)
 
-        def one_update(carry, k):
+        def one_update(carry, xs):
             agent, bad = carry
+            k, j = xs
             k_s, k_u = jax.random.split(k)
             batch = buf_sample(buffer, k_s, config.batch_size)
-            agent, m = agent_update(agent, batch, k_u)
+            actor_step = (ts.updates + j) % config.policy_delay == (
+                config.policy_delay - 1
+            )
+            agent, m = agent_update(agent, batch, k_u, actor_step)
             return (agent, bad | ~m["finite"]), m
 
         def do_updates(agent):
             (agent, bad), m = jax.lax.scan(
                 one_update,
                 (agent, jnp.zeros((), bool)),
-                jax.random.split(k_upd, config.updates_per_step),
+                (
+                    jax.random.split(k_upd, config.updates_per_step),
+                    jnp.arange(config.updates_per_step, dtype=jnp.int32),
+                ),
             )
             return agent, bad, jax.tree_util.tree_map(jnp.mean, m)
 
@@ -201,6 +299,7 @@ def make_train(
             iteration=ts.iteration + 1,
             updates=updates,
             nonfinite_update=nonfinite,
+            window=window,
         )
         return new, metrics
 

@@ -1,0 +1,68 @@
+"""Scoring a trained pair with `jaxpole.evaluate` under the three sensing settings.
+
+* ``"none"``: exact measurements;
+* ``"lab"``: the rig's encoders (`LAB_REALISM`: quantisation 5.74e-5 m and
+  1.53e-3 rad, noise std [5e-5 m, 0.01 m/s, 5e-4 rad, 0.05 rad/s]);
+* ``"paper"``: Sec. 4.3's zero-mean Gaussian noise of variance 0.01 on every
+  measured component (`jaxpole.plant.paper_sensor_noise`).
+
+`evaluate_pair(swingup, balance, ...)` runs the composite (swing-up, balancing at
+``abs(theta) < 0.17`` rad) from the hanging pole for 20 s on ``n`` Table-3 plants
+(``sample_params(key, n)``) and returns ``{setting: jaxpole.evaluate.summarize(...)}``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxpole.evaluate import evaluate, summarize
+from jaxpole.params import sample_params
+from jaxpole.plant import Realism, paper_sensor_noise
+from jaxpole.rl.policy import controller_from_files, make_composite
+
+SETTINGS = ("none", "lab", "paper")
+
+
+def lab_realism() -> Realism:
+    """The rig's sensing: encoder quantisation plus small noise (std per state)."""
+    return Realism(
+        noise_std=jnp.array([5e-5, 0.01, 5e-4, 0.05]),
+        quantisation=jnp.array([5.7373046875e-05, 0.0, 0.0015339807878856412, 0.0]),
+    )
+
+
+def realism_for(setting: str) -> Realism | None:
+    if setting == "none":
+        return None
+    if setting == "lab":
+        return lab_realism()
+    if setting == "paper":
+        return paper_sensor_noise(0.01)
+    raise ValueError(f"sensing setting must be one of {SETTINGS}, got {setting!r}")
+
+
+def evaluate_pair(
+    swingup: str,
+    balance: str,
+    *,
+    n: int = 1000,
+    seed: int = 123,
+    settings=SETTINGS,
+    shard: bool = True,
+) -> dict:
+    """Success of the composite of the actors at path prefixes ``swingup`` and
+    ``balance`` on ``n`` Table-3 plants (20 s from hanging), per sensing setting."""
+    for s in settings:
+        realism_for(s)  # validate before any compilation
+    ctrl = make_composite(
+        controller_from_files(swingup), controller_from_files(balance)
+    )
+    kp, ke = jax.random.split(jax.random.key(seed))
+    plants = sample_params(kp, n=n)
+    return {
+        s: summarize(
+            evaluate(ctrl, plants, ke, realism=realism_for(s), shard=shard)
+        )
+        for s in settings
+    }

@@ -1,0 +1,109 @@
+"""Train the paper's two agents (swing-up, balance) with the shipped recipe.
+
+`pair_configs(budget)` gives the two `TrainConfig` (the stabilised recipe documented
+in ``jaxpole/policies/README.md``; ``train/configs/pair_{task}.json`` hold the same
+values for the CLI). `train_pair(seed, out_dir)` trains both with
+`jaxpole.rl.cli.run_training` and returns where the actors are::
+
+    info = train_pair(0, "runs/pair0", budget="short")
+    ctrl = make_composite(controller_from_files(info["swingup"]),
+                          controller_from_files(info["balance"]))
+
+``budget="full"`` is the shipped pair's length; ``"short"`` about half of it (for the
+study's quick runs; expect lower success).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+
+from jaxpole.rl.config import TrainConfig, stable_config
+
+BUDGETS = ("short", "full")
+TASKS = ("swingup", "balance")
+
+# Fields shared by both agents: TD3-style stabilisers on top of Table 2.
+COMMON = dict(
+    num_envs=32,
+    updates_per_step=8,
+    warmup_steps=5000,
+    gamma=0.99,
+    actor_lr=3e-4,
+    critic_lr=1e-3,
+    tau=5e-3,
+    batch_size=256,
+    noise="ou",
+    noise_sigma=0.5,
+    decay_every=500,
+    n_step=3,
+    policy_delay=2,
+    noise_variance=0.0,
+)
+SWINGUP = dict(COMMON, task="swingup", chunk_iterations=500)
+BALANCE = dict(
+    COMMON,
+    task="balance",
+    chunk_iterations=500,
+    init_x=(-0.1, 0.1),
+    init_x_dot=(-0.5, 0.5),
+)
+ITERATIONS = {"swingup": {"short": 4000, "full": 8000},
+              "balance": {"short": 1500, "full": 3000}}
+
+
+def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
+    """``{"swingup": TrainConfig, "balance": TrainConfig}`` of the shipped recipe."""
+    if budget not in BUDGETS:
+        raise ValueError(f"budget must be one of {BUDGETS}, got {budget!r}")
+    return {
+        "swingup": stable_config(
+            **dict(SWINGUP, iterations=ITERATIONS["swingup"][budget])
+        ),
+        "balance": stable_config(
+            **dict(BALANCE, iterations=ITERATIONS["balance"][budget])
+        ),
+    }
+
+
+def _read_curves(path: str) -> dict[str, list[float]]:
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {}
+    return {k: [float(r[k]) for r in rows] for k in rows[0] if k != "seed"}
+
+
+def train_pair(
+    seed: int, out_dir: str, *, budget: str = "short", progress: bool = True
+) -> dict:
+    """Train the swing-up then the balance agent with ``seed``; write under
+    ``out_dir/{swingup,balance}`` (config log, curves, checkpoints, exported actor).
+
+    Returns ``{"swingup": prefix, "balance": prefix, "wall_s": {task: s},
+    "curves": {task: {column: [values per chunk]}}}`` where each prefix is an
+    exported actor, for `jaxpole.rl.policy.controller_from_files`. Raises
+    ``ValueError`` on an unknown budget and ``FileExistsError`` if ``out_dir``
+    already holds checkpoints of a run.
+    """
+    from jaxpole.rl.cli import run_training
+
+    configs = pair_configs(budget)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"seed must be an int, got {seed!r}")
+    out: dict = {"wall_s": {}, "curves": {}}
+    for task in TASKS:
+        task_dir = os.path.join(out_dir, task)
+        start = time.perf_counter()
+        run_training(
+            configs[task],
+            [seed],
+            task_dir,
+            progress=progress,
+            command=f"jaxpole.rl.train_pair({seed}, budget={budget!r})",
+        )
+        out["wall_s"][task] = time.perf_counter() - start
+        out["curves"][task] = _read_curves(os.path.join(task_dir, "curves.csv"))
+        out[task] = os.path.join(task_dir, f"policy_seed{seed}", task)
+    return out
