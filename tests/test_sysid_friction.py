@@ -140,7 +140,7 @@ def test_jaxpole_pushes_realistic_sensing_within_3_percent_vmapped(
     batched = batched_core(d.t, d.x, d.force, d.mask, d.theta)
     assert np.all(np.asarray(batched.status) == status.OK)
     err = np.abs(np.asarray(batched.kp) / TRUTH - 1)
-    assert err.max() < 0.03, err  # measured max 0.34 % (seeds 7/0, 7/1)
+    assert err.max() < 0.03, err  # measured max 0.13 % (these 2 seeds)
     # vmap == loop (the Python entry point pads differently: same numbers)
     one = identify_friction(jax.tree_util.tree_map(lambda a: a[1], d).as_pushes())
     np.testing.assert_allclose(batched.kp[1], one.kp, rtol=1e-7)

@@ -99,7 +99,8 @@ def test_clean_jaxpole_swing_within_2_percent_and_paper_rule_is_not(clean_swing,
     np.testing.assert_allclose(res.xi, truth, rtol=5e-4)  # measured 1.4e-4
     assert float(res.condition) < 10 and float(res.relative_residual) < 1e-3
     paper = run(d, method="paper")
-    assert np.abs(np.asarray(paper.xi) / truth - 1).max() > 0.2  # measured 62 %
+    # measured [5.7, 59.5, 64.0] %
+    assert np.abs(np.asarray(paper.xi) / truth - 1).max() > 0.2
     # without the restarts at reversals the stick-slip steps corrupt the integrals
     no_reset = run(d, reset_on_reversal=False)
     assert np.abs(np.asarray(no_reset.xi) / truth - 1).max() > 0.02
@@ -116,7 +117,7 @@ def test_realistic_sensing_within_5_percent_vmapped(truth):
     res = fit(d.t, d.measured, d.force, d.coulomb, d.viscous)
     assert np.all(np.asarray(res.status) == status.OK)
     err = np.abs(np.asarray(res.xi) / truth - 1)
-    assert err.max() < 0.05, err  # measured max 2.8 % over 6 seeds
+    assert err.max() < 0.05, err  # measured max 1.9 % (these 3 seeds)
     # vmap == loop (through the Python entry point)
     one = run(jax.tree_util.tree_map(lambda a: a[2], jax.device_get(d)),
               differentiate=True)

@@ -21,10 +21,18 @@ integrals ``I_B`` and ``I_C`` from samples every h:
   ``a = lambda h``, and ``W = (1 - e^{-a})/lambda`` for the held force. The local error
   is O(h^3) (trapezoidal accuracy with exact exponential weights), global O(h^2).
 
-Measured on the clean 2 s swing of `jaxpole.sysid.swing_experiment` at h = 0.01 s,
-lambda = 10 (see tests/test_sysid_inertial.py and the report): the exact
-discretisation recovers xi to about 1e-3 % (limited by the simulator's RK4 step), the
-paper's rectangle rule is off by several per cent to tens of per cent in ``J+ml^2``.
+Measured (tests/test_sysid_inertial.py), h = 0.01 s, lambda = 10:
+
+* filter integral of ``sin(6 t)`` against quadrature (max error / max |I|): exact
+  3.0e-4 (the O(h^2) hold error ``(w h)^2/12``), paper's rule 1.1e-1;
+* xi from the clean 200-sample swing of `jaxpole.sysid.swing_experiment` (RK4,
+  stick-slip friction, friction feed-forward): exact within 1.4e-4 relative
+  ([-0.014, +0.006, -0.011] %), the paper's rule [+5.7, +59.5, +64.0] %; lambda in
+  2..30 changes the exact estimate by < 0.2 % (frictionless swing);
+* realistic sensing (encoder quantisation, one-count noise, backward-difference
+  velocities) with ``differentiate=True``: within 1.9 % (3 seeds; 2.8 % over 6
+  in an earlier sweep); the lagging
+  backward differences used as they are: about -10 % in ``ml`` and ``J+ml^2``.
 
 Rows with ``t_k - t_0 < transient`` are discarded: they carry the filter's start-up
 (short integration windows, dominated by the initial-state term). Friction: ``force``
