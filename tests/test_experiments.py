@@ -41,6 +41,8 @@ def test_study_config_validation():
         StudyConfig(population=0)
     with pytest.raises(ValueError, match="f_max_sweep"):
         StudyConfig(f_max_sweep=(0.0,))
+    with pytest.raises(ValueError, match="rl_budget"):
+        StudyConfig(rl_budget="long")
 
 
 def test_push_plot_models_are_eq10_with_the_fitted_parameters():

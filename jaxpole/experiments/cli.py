@@ -17,8 +17,8 @@ def _main(args) -> int:
         changes["population"] = args.population
     if args.no_train:
         changes["train"] = False
-    if args.train_iterations is not None:
-        changes["train_iterations"] = args.train_iterations
+    if args.rl_budget is not None:
+        changes["rl_budget"] = args.rl_budget
     if args.seed is not None:
         changes["seed"] = args.seed
     if args.data_dir is not None:
@@ -53,9 +53,9 @@ def register(subparsers) -> None:
         help="score the shipped policy instead of training the agents",
     )
     p.add_argument(
-        "--train-iterations",
-        type=int,
-        help="collection iterations per agent (default: the config's)",
+        "--rl-budget",
+        choices=["short", "full"],
+        help="DDPG training length (default: the budget's; full = the shipped pair's)",
     )
     p.add_argument("--seed", type=int, help="root seed (default 0)")
     p.add_argument("--data-dir", help="folder holding complexpendulum/ (real pushes)")

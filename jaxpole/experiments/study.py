@@ -53,8 +53,8 @@ class StudyConfig:
       population: Table 3 plants in the robustness comparison.
       f_max_sweep: forces F_max [N] of the model-based sweep.
       train: train the two DDPG agents (True) or load the shipped pair (False).
-      train_iterations: collection iterations per agent when training (None: the
-        training configuration's own).
+      rl_budget: `jaxpole.rl.train_pair` budget, "short" or "full" (the shipped
+        pair's length).
       seed: the study's root seed.
       data_dir: where the real lab pushes are (None: ``../shared/data`` beside the
         repository, skipped when absent).
@@ -64,7 +64,7 @@ class StudyConfig:
     population: int = 1000
     f_max_sweep: tuple[float, ...] = (2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 6.0)
     train: bool = True
-    train_iterations: int | None = None
+    rl_budget: str = "short"
     seed: int = 0
     data_dir: str | None = None
 
@@ -76,6 +76,10 @@ class StudyConfig:
                     f"StudyConfig.{name} = {value!r} must be an even int >= 2 "
                     "(batches are split over the CPU devices)"
                 )
+        if self.rl_budget not in ("short", "full"):
+            raise ValueError(
+                f"StudyConfig.rl_budget = {self.rl_budget!r} must be 'short' or 'full'"
+            )
         if not self.f_max_sweep or min(self.f_max_sweep) <= 0:
             raise ValueError(
                 f"StudyConfig.f_max_sweep = {self.f_max_sweep!r} must be "
@@ -85,7 +89,7 @@ class StudyConfig:
 
 BUDGETS = {
     "short": StudyConfig(),
-    "full": StudyConfig(trials=500, population=4096, train_iterations=None),
+    "full": StudyConfig(trials=500, population=4096, rl_budget="full"),
 }
 
 
