@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
 import time
 
@@ -41,7 +40,12 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from common import device_report, entry, write_json  # noqa: E402
+from common import (  # noqa: E402
+    device_report,
+    entry,
+    first_and_median_time,
+    write_json,
+)
 from scipy.optimize import curve_fit  # noqa: E402
 
 from jaxpole.parallel import shard_batch  # noqa: E402
@@ -54,19 +58,6 @@ from jaxpole.sysid import (  # noqa: E402
     swing_experiment,
 )
 from jaxpole.sysid.inertial import identify_inertial_arrays  # noqa: E402
-
-
-def _time(fn, repeats):
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - t0)
-    return first, statistics.median(runs)
-
 
 # ------------------------------------------------------------------ NumPy/SciPy
 
@@ -93,8 +84,10 @@ def scipy_friction(t, x, force, mask):
     p12, p34 = np.array(p12), np.array(p34)
     one, zero = np.ones_like(force), np.zeros_like(force)
     out = []
-    for row1 in (np.stack([p12[:, 0] * force, one, zero], 1),
-                 np.stack([zero, one, p34[:, 0]], 1)):
+    for row1 in (
+        np.stack([p12[:, 0] * force, one, zero], 1),
+        np.stack([zero, one, p34[:, 0]], 1),
+    ):
         pb = p12[:, 1] if row1[0, 0] != 0 else p34[:, 1]
         a = np.concatenate([row1, np.stack([pb, zero, -one], 1)])
         b = np.concatenate([force, zero])
@@ -113,9 +106,13 @@ def numpy_inertial(t, s, f, coulomb, viscous, lam=10.0):
     c, sn = np.cos(th), np.sin(th)
     z = np.zeros_like(xd)
     A = np.stack([np.stack([xd, thd * c, z], -1), np.stack([z, xd * c, thd], -1)], 1)
-    B = np.stack([np.stack([lam * xd, lam * thd * c, z], -1),
-                  np.stack([z, lam * xd * c + 9.81 * sn - xd * thd * sn, lam * thd],
-                           -1)], 1)
+    B = np.stack(
+        [
+            np.stack([lam * xd, lam * thd * c, z], -1),
+            np.stack([z, lam * xd * c + 9.81 * sn - xd * thd * sn, lam * thd], -1),
+        ],
+        1,
+    )
     held = np.stack([f - coulomb * np.sign(xd), z], -1)
     smooth = np.stack([-viscous * xd, z], -1)
     sg = np.sign(xd)
@@ -141,11 +138,18 @@ def numpy_inertial(t, s, f, coulomb, viscous, lam=10.0):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=1024, help="experiments (default 1024)")
-    ap.add_argument("--baseline-n", type=int, default=128,
-                    help="experiments the looped baselines are timed on")
+    ap.add_argument(
+        "--baseline-n",
+        type=int,
+        default=128,
+        help="experiments the looped baselines are timed on",
+    )
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--shard", action="store_true",
-                    help="shard the batch over all CPU devices (default: one device)")
+    ap.add_argument(
+        "--shard",
+        action="store_true",
+        help="shard the batch over all CPU devices (default: one device)",
+    )
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     print(device_report())
@@ -154,12 +158,20 @@ def main(argv=None):
     plants = sample_params(key, n=n)
     keys = jax.random.split(jax.random.fold_in(key, 1), n)
     forces = jnp.array(PAPER_PUSH_FORCES)
-    sim = jax.jit(jax.vmap(lambda p, k: push_experiment(
-        p, forces, k, sensing=realistic_sensing())))
+    sim = jax.jit(
+        jax.vmap(
+            lambda p, k: push_experiment(p, forces, k, sensing=realistic_sensing())
+        )
+    )
     d = jax.block_until_ready(sim(plants, keys))
-    truth = np.stack([np.asarray(plants.cart_mass + plants.pole_mass),
-                      np.asarray(plants.coulomb_friction),
-                      np.asarray(plants.viscous_friction)], 1)
+    truth = np.stack(
+        [
+            np.asarray(plants.cart_mass + plants.pole_mass),
+            np.asarray(plants.coulomb_friction),
+            np.asarray(plants.viscous_friction),
+        ],
+        1,
+    )
     entries = []
 
     # ---- friction
@@ -168,8 +180,8 @@ def main(argv=None):
     place = shard_batch if args.shard else (lambda tree: tree)
     args_p = place((d.t, d.x, d.force, d.mask))
     args_c = place((d.t, d.x, d.force, d.mask, d.theta))
-    comp_p, run_p = _time(lambda: paper(*args_p), args.repeats)
-    comp_c, run_c = _time(lambda: corrected(*args_c), args.repeats)
+    comp_p, run_p = first_and_median_time(lambda: paper(*args_p), args.repeats)
+    comp_c, run_c = first_and_median_time(lambda: corrected(*args_c), args.repeats)
     res_p = paper(*args_p)
     res_c = corrected(*args_c)
     host = jax.device_get((d.t, d.x, d.force, d.mask))
@@ -179,34 +191,60 @@ def main(argv=None):
     base = np.array(base)
     jax_cf = np.asarray(res_p.curve_fit.kp)[:nb]
     jax_tf = np.asarray(res_p.transfer_function.kp)[:nb]
-    agree = max(np.abs(jax_cf / base[:, 1] - 1).max(),
-                np.abs(jax_tf / base[:, 0] - 1).max())
+    agree = max(
+        np.abs(jax_cf / base[:, 1] - 1).max(), np.abs(jax_tf / base[:, 0] - 1).max()
+    )
     err_c = np.abs(np.asarray(res_c.kp) / truth - 1)
     err_p = np.abs(np.asarray(res_p.curve_fit.kp) / truth - 1)
     print(f"friction, {n} experiments x 6 pushes (paper's two routes):")
-    print(f"  jax   compile {comp_p:.2f} s, run {run_p * 1e3:.1f} ms "
-          f"({n / run_p:.0f} experiments/s)")
-    print(f"  scipy curve_fit + lstsq loop {base_time:.2f} s "
-          f"(timed on {nb}, scaled) -> ratio {base_time / run_p:.1f}x")
+    print(
+        f"  jax   compile {comp_p:.2f} s, run {run_p * 1e3:.1f} ms "
+        f"({n / run_p:.0f} experiments/s)"
+    )
+    print(
+        f"  scipy curve_fit + lstsq loop {base_time:.2f} s "
+        f"(timed on {nb}, scaled) -> ratio {base_time / run_p:.1f}x"
+    )
     print(f"  jax vs scipy estimates: max relative difference {agree:.2e}")
-    print(f"  with pole correction: compile {comp_c:.2f} s, run {run_c * 1e3:.1f} ms;"
-          f" median |error| vs truth {np.median(err_c):.2e} (paper route "
-          f"{np.median(err_p):.2e}), max {err_c.max():.2e}, status ok "
-          f"{np.mean(np.asarray(res_c.status) == 0):.3f}")
-    entries.append(entry("sysid_friction_1024", n / run_p, "experiments/s",
-                         "scipy curve_fit+lstsq loop", n / base_time))
-    entries.append(entry("sysid_friction_corrected_1024", n / run_c, "experiments/s",
-                         "scipy curve_fit+lstsq loop (paper routes only)",
-                         n / base_time))
+    print(
+        f"  with pole correction: compile {comp_c:.2f} s, run {run_c * 1e3:.1f} ms;"
+        f" median |error| vs truth {np.median(err_c):.2e} (paper route "
+        f"{np.median(err_p):.2e}), max {err_c.max():.2e}, status ok "
+        f"{np.mean(np.asarray(res_c.status) == 0):.3f}"
+    )
+    entries.append(
+        entry(
+            "sysid_friction_1024",
+            n / run_p,
+            "experiments/s",
+            "scipy curve_fit+lstsq loop",
+            n / base_time,
+        )
+    )
+    entries.append(
+        entry(
+            "sysid_friction_corrected_1024",
+            n / run_c,
+            "experiments/s",
+            "scipy curve_fit+lstsq loop (paper routes only)",
+            n / base_time,
+        )
+    )
 
     # ---- inertial
-    swing = jax.jit(jax.vmap(lambda p, k: swing_experiment(
-        p, k, sensing=realistic_sensing())))
+    swing = jax.jit(
+        jax.vmap(lambda p, k: swing_experiment(p, k, sensing=realistic_sensing()))
+    )
     s = jax.block_until_ready(swing(plants, keys))
-    fit = jax.jit(jax.vmap(lambda t, st, f, c, v: identify_inertial_arrays(
-        t, st, f, coulomb=c, viscous=v)))
+    fit = jax.jit(
+        jax.vmap(
+            lambda t, st, f, c, v: identify_inertial_arrays(
+                t, st, f, coulomb=c, viscous=v
+            )
+        )
+    )
     args_i = place((s.t, s.measured, s.force, s.coulomb, s.viscous))
-    comp_i, run_i = _time(lambda: fit(*args_i), args.repeats)
+    comp_i, run_i = first_and_median_time(lambda: fit(*args_i), args.repeats)
     res_i = fit(*args_i)
     hs = jax.device_get((s.t, s.measured, s.force, s.coulomb, s.viscous))
     t0 = time.perf_counter()
@@ -215,10 +253,19 @@ def main(argv=None):
     agree_i = np.abs(np.asarray(res_i.xi)[:nb] / base_i - 1).max()
     print(f"inertial, {n} swings x 200 samples:")
     print(f"  jax   compile {comp_i:.2f} s, run {run_i * 1e3:.1f} ms")
-    print(f"  numpy loop + lstsq {base_i_time:.2f} s (timed on {nb}, scaled) -> "
-          f"ratio {base_i_time / run_i:.1f}x; max relative difference {agree_i:.2e}")
-    entries.append(entry("sysid_inertial_1024", n / run_i, "experiments/s",
-                         "numpy loop + lstsq", n / base_i_time))
+    print(
+        f"  numpy loop + lstsq {base_i_time:.2f} s (timed on {nb}, scaled) -> "
+        f"ratio {base_i_time / run_i:.1f}x; max relative difference {agree_i:.2e}"
+    )
+    entries.append(
+        entry(
+            "sysid_inertial_1024",
+            n / run_i,
+            "experiments/s",
+            "numpy loop + lstsq",
+            n / base_i_time,
+        )
+    )
     write_json(args.json, entries)
     return entries
 

@@ -39,9 +39,14 @@ def _time(fn, arg, repeats):
 
 
 def bench_envs(n, iters, ups, repeats):
-    cfg = TrainConfig(num_envs=n, iterations=iters, chunk_iterations=iters,
-                      updates_per_step=ups, warmup_steps=0, buffer_size=max(
-                          100_000, 4 * n))
+    cfg = TrainConfig(
+        num_envs=n,
+        iterations=iters,
+        chunk_iterations=iters,
+        updates_per_step=ups,
+        warmup_steps=0,
+        buffer_size=max(100_000, 4 * n),
+    )
     tr = make_train(cfg)
     ts = jax.jit(tr.init)(jax.random.key(0))
     chunk = jax.jit(tr.chunk)
@@ -58,13 +63,23 @@ def bench_envs(n, iters, ups, repeats):
         times.append(time.perf_counter() - t)
         assert int(ts.updates) - u0 == ups * iters
     t = statistics.median(times)
-    return dict(compile_s=compile_s, chunk_s=t, env_steps_per_s=n * iters / t,
-                updates_per_s=ups * iters / t)
+    return dict(
+        compile_s=compile_s,
+        chunk_s=t,
+        env_steps_per_s=n * iters / t,
+        updates_per_s=ups * iters / t,
+    )
 
 
 def bench_seeds(n_seeds, repeats):
-    cfg = TrainConfig(num_envs=64, iterations=100, chunk_iterations=100,
-                      updates_per_step=1, warmup_steps=0, buffer_size=20_000)
+    cfg = TrainConfig(
+        num_envs=64,
+        iterations=100,
+        chunk_iterations=100,
+        updates_per_step=1,
+        warmup_steps=0,
+        buffer_size=20_000,
+    )
     tr = make_train(cfg)
     keys = jnp.stack([jax.random.key(i) for i in range(n_seeds)])
     ts_b = jax.jit(jax.vmap(tr.init))(keys)  # 64 envs x 100 steps fill the batch
@@ -73,8 +88,13 @@ def bench_seeds(n_seeds, repeats):
     chunk = jax.jit(tr.chunk)
     ts1 = jax.jit(tr.init)(keys[0])
     cs, t1 = _time(chunk, ts1, repeats)
-    return dict(vmapped_s=tb, sequential_s=n_seeds * t1, speedup=n_seeds * t1 / tb,
-                compile_vmapped_s=cb, compile_single_s=cs)
+    return dict(
+        vmapped_s=tb,
+        sequential_s=n_seeds * t1,
+        speedup=n_seeds * t1 / tb,
+        compile_vmapped_s=cb,
+        compile_single_s=cs,
+    )
 
 
 def main():
@@ -89,26 +109,53 @@ def main():
     print("devices:", jax.devices())
     entries = []
     base = None
-    print(f"{'envs':>6} {'env steps/s':>12} {'updates/s':>10} {'chunk s':>8} "
-          f"{'compile s':>9} {'ratio':>7}")
+    print(
+        f"{'envs':>6} {'env steps/s':>12} {'updates/s':>10} {'chunk s':>8} "
+        f"{'compile s':>9} {'ratio':>7}"
+    )
     for n in a.envs:
         r = bench_envs(n, a.iters, a.updates, a.repeats)
         base = base or r["env_steps_per_s"]
         ratio = r["env_steps_per_s"] / base
-        print(f"{n:>6} {r['env_steps_per_s']:>12,.0f} {r['updates_per_s']:>10,.0f} "
-              f"{r['chunk_s']:>8.3f} {r['compile_s']:>9.1f} {ratio:>7.1f}")
-        entries.append(dict(name=f"env_steps_per_s[num_envs={n}]",
-                            value=r["env_steps_per_s"], unit="steps/s",
-                            baseline="num_envs=1", baseline_value=base, ratio=ratio))
-        entries.append(dict(name=f"updates_per_s[num_envs={n}]",
-                            value=r["updates_per_s"], unit="updates/s",
-                            baseline=None, baseline_value=None, ratio=None))
+        print(
+            f"{n:>6} {r['env_steps_per_s']:>12,.0f} {r['updates_per_s']:>10,.0f} "
+            f"{r['chunk_s']:>8.3f} {r['compile_s']:>9.1f} {ratio:>7.1f}"
+        )
+        entries.append(
+            dict(
+                name=f"env_steps_per_s[num_envs={n}]",
+                value=r["env_steps_per_s"],
+                unit="steps/s",
+                baseline="num_envs=1",
+                baseline_value=base,
+                ratio=ratio,
+            )
+        )
+        entries.append(
+            dict(
+                name=f"updates_per_s[num_envs={n}]",
+                value=r["updates_per_s"],
+                unit="updates/s",
+                baseline=None,
+                baseline_value=None,
+                ratio=None,
+            )
+        )
     s = bench_seeds(a.seeds, a.repeats)
-    print(f"{a.seeds} seeds: vmapped {s['vmapped_s']:.3f} s, sequential "
-          f"{s['sequential_s']:.3f} s, speed-up {s['speedup']:.2f}x")
-    entries.append(dict(name=f"train_{a.seeds}_seeds_vmapped", value=s["vmapped_s"],
-                        unit="s", baseline="sequential", baseline_value=s[
-                            "sequential_s"], ratio=s["speedup"]))
+    print(
+        f"{a.seeds} seeds: vmapped {s['vmapped_s']:.3f} s, sequential "
+        f"{s['sequential_s']:.3f} s, speed-up {s['speedup']:.2f}x"
+    )
+    entries.append(
+        dict(
+            name=f"train_{a.seeds}_seeds_vmapped",
+            value=s["vmapped_s"],
+            unit="s",
+            baseline="sequential",
+            baseline_value=s["sequential_s"],
+            ratio=s["speedup"],
+        )
+    )
     if a.json:
         with open(a.json, "w") as f:
             json.dump(entries, f, indent=2)

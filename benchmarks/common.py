@@ -21,6 +21,19 @@ def median_time(fn: Callable[[], Any], repeats: int = 3) -> float:
     return statistics.median(times)
 
 
+def first_and_median_time(
+    fn: Callable[[], Any], repeats: int = 3
+) -> tuple[float, float]:
+    """Wall time [s] of the first ``fn()`` (compile included) and the median of
+    ``repeats`` further calls; results are blocked on (``jax.block_until_ready``)."""
+    import jax
+
+    start = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - start
+    return first, median_time(lambda: jax.block_until_ready(fn()), repeats)
+
+
 def device_report() -> str:
     import jax
 
