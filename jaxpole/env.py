@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxpole.dynamics import wrap_angle
+from jaxpole.dynamics import pseudo_energy, wrap_angle
 from jaxpole.integrate import step as integrate_step
 from jaxpole.params import CartPoleParams, ParamRanges, sample_params, table3_ranges
 
@@ -73,6 +73,11 @@ class EnvParams:
       x_weight, x_dot_weight: weights of ``x^2`` and ``x_dot^2`` inside the
         ``-0.1 (...)`` of Eq. (40)/(41): 1 and 0 in the paper (an option: a larger
         ``x`` weight keeps a balancing cart from drifting into the rail over 20 s).
+      energy_weight: weight ``w_E`` of an optional shaping term
+        ``-0.1 w_E (E_p / (m g l))^2`` with E_p the pseudo-energy of Eq. (28) of the
+        episode's plant (0 upright at rest, -2 hanging): 0 in the paper; > 0 makes
+        the swing-up agent pump exactly the upright energy, so it arrives slowly
+        instead of spinning the pole through the top.
       task, max_steps, substeps, noise_space, crash_penalty, randomise: static.
     """
 
@@ -87,6 +92,7 @@ class EnvParams:
     theta_limit: jax.Array
     x_weight: jax.Array = 1.0
     x_dot_weight: jax.Array = 0.0
+    energy_weight: jax.Array = 0.0
     task: str = struct.field(pytree_node=False, default="swingup")
     max_steps: int = struct.field(pytree_node=False, default=500)
     substeps: int = struct.field(pytree_node=False, default=2)
@@ -123,6 +129,7 @@ def make_env_params(
     v0=None,
     x_weight: float = 1.0,
     x_dot_weight: float = 0.0,
+    energy_weight: float = 0.0,
 ) -> EnvParams:
     """Build `EnvParams` for the ``"swingup"`` or ``"balance"`` agent (Sec. 4.2.2).
 
@@ -147,7 +154,11 @@ def make_env_params(
         raise ValueError(
             f"noise_variance = {var.tolist()} is invalid: must be finite and >= 0"
         )
-    for name, v in (("x_weight", x_weight), ("x_dot_weight", x_dot_weight)):
+    for name, v in (
+        ("x_weight", x_weight),
+        ("x_dot_weight", x_dot_weight),
+        ("energy_weight", energy_weight),
+    ):
         if not (np.isfinite(v) and v >= 0):
             raise ValueError(f"{name} must be a finite value >= 0, got {v!r}")
     if not (dt > 0 and np.isfinite(dt)):
@@ -175,6 +186,7 @@ def make_env_params(
         theta_limit=f32(0.35),
         x_weight=f32(x_weight),
         x_dot_weight=f32(x_dot_weight),
+        energy_weight=f32(energy_weight),
         task=task,
         max_steps=max_steps,
         substeps=int(substeps),
@@ -236,10 +248,12 @@ def reset(key: jax.Array, p: EnvParams) -> tuple[jax.Array, EnvState]:
     return observe(ko, s0, p), st
 
 
-def reward_and_termination(state: jax.Array, t_next, p: EnvParams):
+def reward_and_termination(state: jax.Array, t_next, p: EnvParams, plant=None):
     """Reward of Eq. (40)/(41) on the post-step ``state`` and the termination flag.
 
-    ``t_next`` is the episode step count after this step (for ``"remaining"``).
+    ``t_next`` is the episode step count after this step (for ``"remaining"``);
+    ``plant`` (the episode's `CartPoleParams`) is needed for the optional energy term
+    (``p.energy_weight``; without ``plant`` the term is left out).
     """
     w, penalty = _REWARD[p.task]
     x, th, thd = state[0], wrap_angle(state[2]), state[3]
@@ -248,6 +262,10 @@ def reward_and_termination(state: jax.Array, t_next, p: EnvParams):
         w * th**2 + p.x_weight * x**2 + p.x_dot_weight * state[1] ** 2
         + 0.05 * thd**2
     )
+    if plant is not None:
+        mgl = plant.pole_mass * plant.gravity * plant.pole_com
+        e = pseudo_energy(plant, state) / mgl
+        shaped = shaped - 0.1 * p.energy_weight * e**2
     terminated = jnp.abs(x) > limit
     if p.task == "balance":
         terminated = terminated | (jnp.abs(th) > p.theta_limit)
@@ -283,7 +301,7 @@ def step(key: jax.Array, st: EnvState, action, p: EnvParams):
     nonfinite = ~jnp.all(jnp.isfinite(new))
     new = jnp.where(nonfinite, st.state, new)
     t_next = st.t + 1
-    reward, terminated = reward_and_termination(new, t_next, p)
+    reward, terminated = reward_and_termination(new, t_next, p, st.plant)
     terminated = terminated | nonfinite
     truncated = (t_next >= p.max_steps) & ~terminated
     done = terminated | truncated

@@ -160,7 +160,8 @@ def test_public_api_of_jaxpole_rl():
     import jaxpole.rl as rl
 
     assert set(rl.__all__) >= {"load_policy", "make_train", "TrainConfig",
-                               "paper_config", "stable_config", "make_replay"}
+                               "paper_config", "stable_config", "make_replay",
+                               "train_pair", "pair_configs", "evaluate_pair"}
     for name in rl.__all__:
         assert hasattr(rl, name), name
     ctrl = rl.load_policy()

@@ -152,3 +152,64 @@ def test_pair_configs_match_cli_files_and_budgets():
         assert json.load(open(path))["preset"] == "stable"
     with pytest.raises(ValueError, match="budget must be one of"):
         pair_configs("long")
+
+
+def test_train_pair_rejects_bad_arguments(tmp_path):
+    from jaxpole.rl.pair import train_pair
+
+    with pytest.raises(ValueError, match="budget must be one of"):
+        train_pair(0, str(tmp_path), budget="huge")
+    with pytest.raises(ValueError, match="seed must be an int"):
+        train_pair("0", str(tmp_path))
+
+
+@pytest.mark.slow
+def test_train_pair_reproduces_the_shipped_pair(tmp_path):
+    """train_pair(3, budget="full") (~5 min) gives a pair scoring like the shipped one
+    (jaxpole/policies/evaluation.json) on the same 1000 Table-3 plants."""
+    import json
+    import os
+
+    from jaxpole.rl.evaluation import evaluate_pair
+    from jaxpole.rl.pair import train_pair
+    from jaxpole.rl.policy import SHIPPED
+
+    info = train_pair(3, str(tmp_path), budget="full", progress=False)
+    assert set(info["wall_s"]) == {"swingup", "balance"}
+    assert len(info["curves"]["swingup"]["mean_return"]) == 10
+    res = evaluate_pair(info["swingup"], info["balance"], settings=("none",))
+    with open(os.path.join(SHIPPED, "evaluation.json")) as f:
+        shipped = json.load(f)["success"]["none"]
+    assert abs(res["none"]["success_rate"] - shipped) < 0.03
+
+
+def test_energy_shaping_term_hand_values():
+    from jaxpole import env
+    from jaxpole.params import CartPoleParams
+
+    plant = CartPoleParams()
+    p0 = env.make_env_params("swingup")
+    p1 = env.make_env_params("swingup", energy_weight=2.0)
+    hang = jnp.array([0.0, 0.0, np.pi, 0.0])
+    r0, _ = env.reward_and_termination(hang, 1, p0, plant)
+    r1, _ = env.reward_and_termination(hang, 1, p1, plant)
+    # hanging at rest: E_p / (m g l) = -2, so the term is -0.1 * 2 * 4
+    assert float(r1 - r0) == pytest.approx(-0.8, rel=1e-5)
+    up = jnp.array([0.0, 0.0, 0.0, 0.0])
+    r0, _ = env.reward_and_termination(up, 1, p0, plant)
+    r1, _ = env.reward_and_termination(up, 1, p1, plant)
+    assert float(r1) == float(r0) == 0.0
+    with pytest.raises(ValueError, match="energy_weight must be a finite value"):
+        env.make_env_params("swingup", energy_weight=-1.0)
+
+
+def test_x_and_x_dot_weights_hand_values():
+    from jaxpole import env
+
+    s = jnp.array([0.1, 0.5, 0.0, 0.0])
+    r0, _ = env.reward_and_termination(s, 1, env.make_env_params("balance"))
+    r1, _ = env.reward_and_termination(
+        s, 1, env.make_env_params("balance", x_weight=20.0, x_dot_weight=0.5)
+    )
+    assert float(r0) == pytest.approx(-0.1 * 0.01, rel=1e-5)
+    assert float(r1) == pytest.approx(-0.1 * (20 * 0.01 + 0.5 * 0.25), rel=1e-5)

@@ -9,6 +9,8 @@ from jaxpole.rl.checkpoint import (
 )
 from jaxpole.rl.config import TrainConfig, paper_config, stable_config
 from jaxpole.rl.ddpg import critic_target, make_ddpg, soft_update, td_loss
+from jaxpole.rl.evaluation import evaluate_pair, lab_realism
+from jaxpole.rl.pair import pair_configs, train_pair
 from jaxpole.rl.policy import (
     controller_from_files,
     load_policy,
@@ -16,7 +18,7 @@ from jaxpole.rl.policy import (
     make_policy_controller,
 )
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
-from jaxpole.rl.train import TrainState, check_finite, make_train
+from jaxpole.rl.train import TrainState, check_finite, make_train, n_step_transition
 
 __all__ = [
     "ReplayBuffer",
@@ -26,7 +28,9 @@ __all__ = [
     "check_finite",
     "controller_from_files",
     "critic_target",
+    "evaluate_pair",
     "export_policy",
+    "lab_realism",
     "load_actor",
     "load_policy",
     "make_composite",
@@ -34,10 +38,13 @@ __all__ = [
     "make_policy_controller",
     "make_replay",
     "make_train",
+    "n_step_transition",
+    "pair_configs",
     "paper_config",
     "restore_checkpoint",
     "save_checkpoint",
     "soft_update",
     "stable_config",
     "td_loss",
+    "train_pair",
 ]

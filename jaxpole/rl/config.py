@@ -67,6 +67,7 @@ class TrainConfig:
     crash_penalty: str = "paper"
     x_weight: float = 1.0  # weight of x^2 in Eq. (40)/(41) (paper: 1)
     x_dot_weight: float = 0.0  # weight of x_dot^2 (paper: 0, not in the reward)
+    energy_weight: float = 0.0  # pseudo-energy shaping (env.py; paper: 0)
     episode_seconds: float = 10.0
     dt: float = 0.02
     substeps: int = 2
@@ -155,6 +156,7 @@ class TrainConfig:
             "eps_end",
             "x_weight",
             "x_dot_weight",
+            "energy_weight",
         ):
             if real(name) < 0:
                 bad(name, "must be >= 0")

@@ -9,8 +9,9 @@ values for the CLI). `train_pair(seed, out_dir)` trains both with
     ctrl = make_composite(controller_from_files(info["swingup"]),
                           controller_from_files(info["balance"]))
 
-``budget="full"`` is the shipped pair's length; ``"short"`` about half of it (for the
-study's quick runs; expect lower success).
+``budget="full"`` is the shipped pair's length (5000 + 3000 iterations of 32
+environments, 8 updates each); ``"short"`` 3000 + 1500 (for the study's quick runs;
+expect lower success).
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ from jaxpole.rl.config import TrainConfig, stable_config
 BUDGETS = ("short", "full")
 TASKS = ("swingup", "balance")
 
-# Fields shared by both agents: TD3-style stabilisers on top of Table 2.
+# Fields shared by both agents: TD3-style stabilisers on top of Table 2 (twin
+# critics, layer norm and target smoothing come from `stable_config`).
 COMMON = dict(
     num_envs=32,
     updates_per_step=8,
@@ -34,23 +36,43 @@ COMMON = dict(
     critic_lr=1e-3,
     tau=5e-3,
     batch_size=256,
-    noise="ou",
-    noise_sigma=0.5,
     decay_every=500,
     n_step=3,
     policy_delay=2,
     noise_variance=0.0,
 )
-SWINGUP = dict(COMMON, task="swingup", chunk_iterations=500)
+# Swing-up: Eq. (40) with the paper's one-off -1000 at the rail; exploring starts
+# (theta0 anywhere on the circle, theta_dot0 in (-1, 1)) so the agent also learns to
+# arrive slowly and hold the top instead of spinning the pole through it; OU noise.
+SWINGUP = dict(
+    COMMON,
+    task="swingup",
+    chunk_iterations=500,
+    noise="ou",
+    noise_sigma=0.5,
+    crash_penalty="paper",
+    init_theta=(-3.14159, 3.14159),
+    init_theta_dot=(-1.0, 1.0),
+)
+# Balance: Eq. (41) with x^2 weighted 20 (not 1) and 0.5 x_dot^2 added so the cart
+# does not drift into the rail over 20 s, and the "remaining" crash penalty (with the
+# paper's -200 once, falling is the better deal at gamma 0.99: 5 % success).
 BALANCE = dict(
     COMMON,
     task="balance",
     chunk_iterations=500,
+    noise="gaussian",
+    noise_sigma=0.3,
+    crash_penalty="remaining",
+    x_weight=20.0,
+    x_dot_weight=0.5,
     init_x=(-0.1, 0.1),
     init_x_dot=(-0.5, 0.5),
 )
-ITERATIONS = {"swingup": {"short": 4000, "full": 8000},
-              "balance": {"short": 1500, "full": 3000}}
+ITERATIONS = {
+    "swingup": {"short": 3000, "full": 5000},
+    "balance": {"short": 1500, "full": 3000},
+}
 
 
 def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
@@ -107,3 +129,42 @@ def train_pair(
         out["curves"][task] = _read_curves(os.path.join(task_dir, "curves.csv"))
         out[task] = os.path.join(task_dir, f"policy_seed{seed}", task)
     return out
+
+
+def main(argv=None) -> int:
+    """``python -m jaxpole.rl.pair SEED OUT [--budget full] [--n 1000]``: train the
+    pair, copy both actors to ``OUT/policy/`` and score them (none/lab/paper sensing)
+    into ``OUT/policy/evaluation.json``."""
+    import argparse
+    import json
+    import shutil
+
+    ap = argparse.ArgumentParser(prog="python -m jaxpole.rl.pair")
+    ap.add_argument("seed", type=int)
+    ap.add_argument("out")
+    ap.add_argument("--budget", choices=BUDGETS, default="full")
+    ap.add_argument("--n", type=int, default=1000, help="plants to score on (0: skip)")
+    a = ap.parse_args(argv)
+    info = train_pair(a.seed, a.out, budget=a.budget)
+    pol = os.path.join(a.out, "policy")
+    os.makedirs(pol, exist_ok=True)
+    for task in TASKS:
+        for ext in (".npz", ".json"):
+            shutil.copyfile(info[task] + ext, os.path.join(pol, task + ext))
+    summary = {"seed": a.seed, "budget": a.budget, "wall_s": info["wall_s"]}
+    if a.n:
+        from jaxpole.rl.evaluation import evaluate_pair
+
+        res = evaluate_pair(
+            os.path.join(pol, "swingup"), os.path.join(pol, "balance"), n=a.n
+        )
+        summary["success"] = {k: v["success_rate"] for k, v in res.items()}
+        summary["failures"] = {k: v["failure_counts"] for k, v in res.items()}
+    with open(os.path.join(pol, "evaluation.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -120,6 +120,7 @@ def make_env_params(config: TrainConfig) -> envlib.EnvParams:
         theta_dot0=config.init_theta_dot,
         x_weight=config.x_weight,
         x_dot_weight=config.x_dot_weight,
+        energy_weight=config.energy_weight,
     )
 
 

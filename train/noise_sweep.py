@@ -1,0 +1,61 @@
+"""Success against sensor-noise variance (same noise on all four measured states, as
+Sec. 4.3 of the paper): a DDPG pair and the model-based controller with exact plant
+parameters, on the same Table-3 plants (20 s from hanging, jaxpole.evaluate).
+
+    .venv/bin/python train/noise_sweep.py --dir jaxpole/policies --n 1000 \
+        --variances 0 1e-4 1e-3 3e-3 1e-2 [--json out.json]
+"""
+
+from jaxpole.parallel import use_all_cpu_cores
+
+use_all_cpu_cores()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+
+import jax  # noqa: E402
+
+from jaxpole.controllers import model_based_from_params  # noqa: E402
+from jaxpole.evaluate import evaluate, summarize  # noqa: E402
+from jaxpole.params import sample_params  # noqa: E402
+from jaxpole.plant import paper_sensor_noise  # noqa: E402
+from jaxpole.rl.policy import controller_from_files, make_composite  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dir", default=None)
+    ap.add_argument("--n", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=123)
+    ap.add_argument("--variances", type=float, nargs="+",
+                    default=[0.0, 1e-4, 1e-3, 3e-3, 1e-2])
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    from jaxpole.rl.policy import SHIPPED
+
+    d = a.dir or SHIPPED
+    rl = make_composite(controller_from_files(os.path.join(d, "swingup")),
+                        controller_from_files(os.path.join(d, "balance")))
+    kp, ke = jax.random.split(jax.random.key(a.seed))
+    plants = sample_params(kp, n=a.n)
+    mb = model_based_from_params(plants)
+    rows = []
+    for v in a.variances:
+        realism = paper_sensor_noise(v) if v > 0 else None
+        r = summarize(evaluate(rl, plants, ke, realism=realism, shard=True))
+        m = summarize(evaluate(mb, plants, ke, realism=realism,
+                               batched_controller=True, shard=True))
+        rows.append(dict(variance=v, ddpg=r["success_rate"],
+                         model_based=m["success_rate"],
+                         ddpg_failures=r["failure_counts"],
+                         model_based_failures=m["failure_counts"]))
+        print(f"variance {v:g}: ddpg {r['success_rate']:.3f}  model-based "
+              f"{m['success_rate']:.3f}", flush=True)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(rows, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
