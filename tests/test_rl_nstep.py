@@ -165,8 +165,9 @@ def test_train_pair_rejects_bad_arguments(tmp_path):
 
 @pytest.mark.slow
 def test_train_pair_reproduces_the_shipped_pair(tmp_path):
-    """train_pair(3, budget="full") (~5 min) gives a pair scoring like the shipped one
-    (jaxpole/policies/evaluation.json) on the same 1000 Table-3 plants."""
+    """train_pair(seed, budget="full") (~6 min) with the shipped seed gives a pair
+    scoring like the shipped one (jaxpole/policies/evaluation.json) on the same 1000
+    Table-3 plants."""
     import json
     import os
 
@@ -174,9 +175,11 @@ def test_train_pair_reproduces_the_shipped_pair(tmp_path):
     from jaxpole.rl.pair import train_pair
     from jaxpole.rl.policy import SHIPPED
 
-    info = train_pair(3, str(tmp_path), budget="full", progress=False)
+    with open(os.path.join(SHIPPED, "swingup.json")) as f:
+        seed = json.load(f)["seed"]
+    info = train_pair(seed, str(tmp_path), budget="full", progress=False)
     assert set(info["wall_s"]) == {"swingup", "balance"}
-    assert len(info["curves"]["swingup"]["mean_return"]) == 10
+    assert len(info["curves"]["swingup"]["mean_return"]) == 16
     res = evaluate_pair(info["swingup"], info["balance"], settings=("none",))
     with open(os.path.join(SHIPPED, "evaluation.json")) as f:
         shipped = json.load(f)["success"]["none"]

@@ -9,9 +9,10 @@ values for the CLI). `train_pair(seed, out_dir)` trains both with
     ctrl = make_composite(controller_from_files(info["swingup"]),
                           controller_from_files(info["balance"]))
 
-``budget="full"`` is the shipped pair's length (5000 + 3000 iterations of 32
-environments, 8 updates each); ``"short"`` 3000 + 1500 (for the study's quick runs;
-expect lower success).
+``budget="full"`` is the shipped pair's length (8000 + 3000 iterations of 32
+environments, 8 updates each; ~4 + 2 min on 2 cores); ``"short"`` 5000 + 3000
+(~3 + 2 min; measured 4-59 % noise-free success over seeds 0-4 against 28-84 % for
+"full", see ``jaxpole/policies/README.md``).
 """
 
 from __future__ import annotations
@@ -70,8 +71,8 @@ BALANCE = dict(
     init_x_dot=(-0.5, 0.5),
 )
 ITERATIONS = {
-    "swingup": {"short": 3000, "full": 5000},
-    "balance": {"short": 1500, "full": 3000},
+    "swingup": {"short": 5000, "full": 8000},
+    "balance": {"short": 3000, "full": 3000},
 }
 
 
