@@ -42,6 +42,8 @@ _LAZY = {
     "identify_friction": "jaxpole.sysid",
     "identify_inertial": "jaxpole.sysid",
     "load_policy": "jaxpole.rl",
+    "train_pair": "jaxpole.rl",
+    "evaluate_pair": "jaxpole.rl",
     "make_train": "jaxpole.rl",
     "TrainConfig": "jaxpole.rl",
 }

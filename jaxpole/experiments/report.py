@@ -199,13 +199,21 @@ def write_report(results: dict, out_dir: str) -> str:
             for task, t in rl["training"].items()
         ]
         lines += ["", f"![Fig. 10]({os.path.basename(fig['10'])})", ""]
-    sc = rl["scores"]
+    rows = [("trained in this run" if rl["trained"] else "shipped pair", rl["scores"])]
+    if rl.get("shipped_scores"):
+        rows.append(("shipped pair (same recipe, full budget)", rl["shipped_scores"]))
     lines += [
-        "| | lab sensing | paper noise |",
-        "| --- | --- | --- |",
-        f"| week 1 | {_pct(sc['week1']['lab'])} | {_pct(sc['week1']['paper_noise'])} |",
-        f"| week 2 (no retraining) | {_pct(sc['week2']['lab'])} | "
-        f"{_pct(sc['week2']['paper_noise'])} |",
+        "| policy | week 1, lab | week 1, paper noise | week 2, lab | "
+        "week 2, paper noise |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for label, sc in rows:
+        lines.append(
+            f"| {label} | {_pct(sc['week1']['lab'])} | "
+            f"{_pct(sc['week1']['paper_noise'])} | {_pct(sc['week2']['lab'])} | "
+            f"{_pct(sc['week2']['paper_noise'])} |"
+        )
+    lines += [
         "",
         "Paper (10 trials each on the real rig): 100 %, 100 %.",
         "",

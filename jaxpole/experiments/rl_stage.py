@@ -50,6 +50,8 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
             controller_from_files(info["balance"], "ddpg_balance"),
         )
         out["policy"] = rl_dir
+        # the shipped pair (the same recipe, full budget) is scored beside it
+        out["shipped_scores"] = score_everywhere(load_policy(), cfg, key)
     else:
         controller = load_policy()
         out["policy"] = "shipped (jaxpole/policies)"
@@ -59,4 +61,5 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         controller, scenario.week1_plant(), scenario.lab_sensing(), k_traj
     )
     out["controller"] = controller
+    out["shipped_controller"] = load_policy() if cfg.train else None
     return out

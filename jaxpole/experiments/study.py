@@ -339,7 +339,7 @@ def score_everywhere(controller: Controller, cfg: StudyConfig, key) -> dict:
 
 
 def population(
-    cfg: StudyConfig, key, rl_controller: Controller | None, ident: dict
+    cfg: StudyConfig, key, rl_controllers: dict[str, Controller], ident: dict
 ) -> dict:
     """Success over Table 3 plants: model-based with exact / nominal / identified
     parameters, and the RL composite."""
@@ -352,8 +352,8 @@ def population(
         "model_based_nominal": (model_based_from_params(CartPoleParams()), False),
         "model_based_identified": (_model_based(ident), False),
     }
-    if rl_controller is not None:
-        controllers["rl_composite"] = (rl_controller, False)
+    for name, ctrl in rl_controllers.items():
+        controllers[name] = (ctrl, False)
     out = {}
     for name, (ctrl, batched) in controllers.items():
         out[name] = {
@@ -364,6 +364,12 @@ def population(
 
 
 # ---------------------------------------------------------------------------------
+
+
+def _rl_controllers(rl: dict) -> dict[str, Controller]:
+    if rl.get("shipped_controller") is None:
+        return {"rl_composite": rl["controller"]}
+    return {"rl_trained_now": rl["controller"], "rl_shipped": rl["shipped_controller"]}
 
 
 def run_study(
@@ -421,8 +427,9 @@ def run_study(
         population,
         cfg,
         keys["pop"],
-        rl.get("controller"),
+        _rl_controllers(rl),
         results["identification"],
     )
     rl.pop("controller", None)
+    rl.pop("shipped_controller", None)
     return results
