@@ -51,7 +51,8 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         )
         out["policy"] = rl_dir
         # the shipped pair (the same recipe, full budget) is scored beside it
-        out["shipped_scores"] = score_everywhere(load_policy(), cfg, key)
+        shipped = load_policy()
+        out["shipped_scores"] = score_everywhere(shipped, cfg, key)
     else:
         controller = load_policy()
         out["policy"] = "shipped (jaxpole/policies)"
@@ -61,5 +62,5 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         controller, scenario.week1_plant(), scenario.lab_sensing(), k_traj
     )
     out["controller"] = controller
-    out["shipped_controller"] = load_policy() if cfg.train else None
+    out["shipped_controller"] = shipped if cfg.train else None
     return out

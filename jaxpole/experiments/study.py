@@ -254,7 +254,7 @@ def _default_data_dir() -> str:
 
 
 def _model_based(ident: dict, **kw) -> Controller:
-    total, coulomb, viscous = ident["kp"]
+    _, coulomb, viscous = ident["kp"]
     return make_model_based(jnp.asarray(ident["xi"]), coulomb, viscous, **kw)
 
 
