@@ -19,6 +19,7 @@ PUBLIC = [
     "dynamics",
     "env",
     "evaluate",
+    "evaluate_pair",
     "experiments",
     "identify_friction",
     "identify_inertial",
@@ -45,6 +46,7 @@ PUBLIC = [
     "sysid",
     "table3_ranges",
     "total_energy",
+    "train_pair",
     "wrap_angle",
     "xi",
 ]
