@@ -17,6 +17,14 @@ def x64():
         yield
 
 
+@pytest.fixture(scope="module")
+def x64_module():
+    """Float64 for a whole test module, module-scoped fixtures included; use with
+    ``pytestmark = pytest.mark.usefixtures("x64_module")``."""
+    with jax.enable_x64(True):
+        yield
+
+
 @pytest.fixture(scope="session")
 def shared_data_dir():
     """``../shared/data`` beside the checkout (skips the test when absent)."""

@@ -26,10 +26,7 @@ from tests import test_sysid_reference as ref
 TRUTH = np.array([1.18, 2.04, 4.26])  # [M+m, F_c, k] of the nominal plant
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _x64():
-    with jax.enable_x64(True):
-        yield
+pytestmark = pytest.mark.usefixtures("x64_module")
 
 
 @pytest.fixture(scope="module")

@@ -19,10 +19,7 @@ from jaxpole.sysid.inertial import identify_inertial
 PLANT = CartPoleParams()
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _x64():
-    with jax.enable_x64(True):
-        yield
+pytestmark = pytest.mark.usefixtures("x64_module")
 
 
 @pytest.fixture(scope="module")

@@ -17,10 +17,7 @@ from tests import test_sysid_reference as ref
 PLANT = CartPoleParams()
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _x64():
-    with jax.enable_x64(True):
-        yield
+pytestmark = pytest.mark.usefixtures("x64_module")
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,6 @@ import json
 import os
 import re
 
-import jax
 import numpy as np
 import pytest
 
@@ -16,10 +15,7 @@ from tests import test_sysid_reference as ref
 FILES = ("Beschl006.csv", "Beschl008.csv", "Beschl.csv", "Beschl012.csv")
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _x64():
-    with jax.enable_x64(True):
-        yield
+pytestmark = pytest.mark.usefixtures("x64_module")
 
 
 @pytest.fixture(scope="module")
