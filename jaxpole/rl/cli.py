@@ -11,6 +11,10 @@ seeds), ``curves.csv`` (per chunk: iteration, env steps, episodes, mean episode 
 success and crash rates, losses, epsilon, wall time), ``curves.png`` (return per
 episode, as Fig. 10), ``checkpoints/`` (whole training state, resumed with
 ``--resume``) and, per seed, the exported actor ``policy_seed<k>/<task>.npz/.json``.
+With ``validation_plants > 0`` that actor is the best one by greedy validation
+(`jaxpole.rl.validation`; its iteration and score are in the JSON under
+``selected``), the last one is exported beside it as ``<task>_last``, and the curves
+carry ``validation_success`` per chunk.
 """
 
 from __future__ import annotations
@@ -140,11 +144,16 @@ def run_training(
         if progress:
             sps = (it * config.num_envs - steps0) * len(seeds) / max(wall, 1e-9)
             s0 = per_seed[0]
+            greedy = (
+                f"greedy {s0['validation_success']:.2f} "
+                if "validation_success" in s0
+                else ""
+            )
             print(
                 f"[{config.task}] iter {it}/{config.iterations} "
                 f"episodes {s0['episodes']:.0f} return {s0['mean_return']:.1f} "
                 f"success {s0['success_rate']:.2f} crash {s0['crash_rate']:.2f} "
-                f"eps {s0['epsilon']:.3f} steps/s {sps:,.0f} ({wall:.0f} s)",
+                f"{greedy}eps {s0['epsilon']:.3f} steps/s {sps:,.0f} ({wall:.0f} s)",
                 file=sys.stderr,
                 flush=True,
             )
@@ -154,16 +163,22 @@ def run_training(
             save_checkpoint(ckpt_dir, ts, config)
         _write_curves(curves_path, rows)
     for i, s in enumerate(seeds):
-        actor = (
-            jax.tree_util.tree_map(lambda x, i=i: x[i], ts.agent.actor)
-            if many
-            else ts.agent.actor
+        pick = (lambda x, i=i: x[i]) if many else (lambda x: x)
+        prefix = os.path.join(out_dir, f"policy_seed{int(s)}", config.task)
+        meta = policy_meta(config, int(s), command)
+        last = jax.tree_util.tree_map(pick, ts.agent.actor)
+        if ts.best is None:
+            export_policy(prefix, last, meta)
+            continue
+        best = jax.tree_util.tree_map(pick, ts.best)
+        meta["selected"] = dict(
+            iteration=int(best.iteration),
+            validation_success=float(best.score),
+            validation_plants=config.validation_plants,
+            validation_seed=config.validation_seed,
         )
-        export_policy(
-            os.path.join(out_dir, f"policy_seed{int(s)}", config.task),
-            actor,
-            policy_meta(config, int(s), command),
-        )
+        export_policy(prefix, best.actor, meta)
+        export_policy(prefix + "_last", last, dict(meta, selected=None))
     _plot_curves(os.path.join(out_dir, "curves.png"), rows, config.task)
     return ts, rows
 
@@ -208,14 +223,23 @@ def _plot_curves(path, rows, task):
         rs = [r for r in rows if int(r["seed"]) == seed]
         x = [float(r["env_steps"]) / 500 for r in rs]  # 10 s episodes' worth of steps
         ax[0].plot(x, [float(r["mean_return"]) for r in rs], label=f"seed {seed}")
-        ax[1].plot(x, [float(r["success_rate"]) for r in rs])
+        line = ax[1].plot(x, [float(r["success_rate"]) for r in rs])[0]
+        if "validation_success" in rs[0]:
+            ax[1].plot(
+                x,
+                [float(r["validation_success"]) for r in rs],
+                ls="--",
+                color=line.get_color(),
+            )
     ax[0].set(
         xlabel="episodes (env steps / 500)",
         ylabel="mean total reward per episode",
         title=f"{task} (cf. Fig. 10)",
     )
     ax[1].set(
-        xlabel="episodes (env steps / 500)", ylabel="success rate", ylim=(-0.02, 1.02)
+        xlabel="episodes (env steps / 500)",
+        ylabel="success rate (dashed: greedy validation)",
+        ylim=(-0.02, 1.02),
     )
     ax[0].legend(fontsize=7)
     fig.tight_layout()

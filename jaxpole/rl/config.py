@@ -5,8 +5,9 @@ gamma 0.95, tau 1e-3, epsilon 1 -> 0.01 with decay 0.005) and the options that m
 DDPG more robust (all off by default): ``twin_critic`` (clipped double Q, Fujimoto et
 al.), ``layer_norm`` critics/actors, ``target_noise`` (target-policy smoothing),
 ``per_env_noise``, ``updates_per_step`` above 1 (higher update-to-data ratio), and the
-environment's ``crash_penalty="remaining"``. `paper_config` and `stable_config` give the
-two configurations trained and reported side by side.
+environment's ``crash_penalty="remaining"``; ``validation_plants`` keeps the actor that
+scores best greedily on a validation set (`jaxpole.rl.validation`). `paper_config`
+and `stable_config` give the two configurations trained and reported side by side.
 
 Sizes and loop lengths are static (they shape the jitted program); rates, gamma and tau
 are plain floats baked into the trace. ``config.validate()`` runs in ``__post_init__``
@@ -61,6 +62,9 @@ class TrainConfig:
     obs_history: int = 1  # policy/critic see the last k observations (noise filter)
     n_step: int = 1  # n-step returns (bootstrapping only past termination-free steps)
     policy_delay: int = 1  # TD3: actor + target updates every k critic updates
+    # model selection (validation.py): greedy score after every chunk, keep the best
+    validation_plants: int = 0  # Table-3 plants per validation (0: off, keep last)
+    validation_seed: int = 2024  # key of the validation plants (scoring uses 123)
     # environment
     noise_variance: float | tuple[float, ...] = 0.01
     noise_space: str = "observation"
@@ -117,9 +121,10 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
                 bad(name, "must be a positive int")
-        v = self.warmup_steps
-        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-            bad("warmup_steps", "must be an int >= 0")
+        for name in ("warmup_steps", "validation_plants", "validation_seed"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                bad(name, "must be an int >= 0")
         if not self.hidden or any(
             (not isinstance(h, int)) or h <= 0 for h in self.hidden
         ):

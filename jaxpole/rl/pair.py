@@ -55,24 +55,25 @@ SWINGUP = dict(
     init_theta=(-3.14159, 3.14159),
     init_theta_dot=(-1.0, 1.0),
 )
-# Balance: Eq. (41) with x^2 weighted 20 (not 1) and 0.5 x_dot^2 added so the cart
-# does not drift into the rail over 20 s, and the "remaining" crash penalty (with the
-# paper's -200 once, falling is the better deal at gamma 0.99: 5 % success).
+# Balance: Eq. (41) as written (the paper's -200 once at |theta| > 0.35 or the rail),
+# gamma 0.98 (0.99 lets the cart drift, 0.95 catches less), the paper's initial angle
+# and rate ranges with x0 in (-0.1, 0.1), v0 in (-0.5, 0.5), Gaussian noise. No
+# validation selection: the balance-only score picks actors that catch more but
+# lose the cart in the composite (seed 0: 82 % against 93 % for the last actor).
 BALANCE = dict(
     COMMON,
     task="balance",
     chunk_iterations=500,
     noise="gaussian",
     noise_sigma=0.3,
-    crash_penalty="remaining",
-    x_weight=20.0,
-    x_dot_weight=0.5,
+    gamma=0.98,
+    crash_penalty="paper",
     init_x=(-0.1, 0.1),
     init_x_dot=(-0.5, 0.5),
 )
 ITERATIONS = {
     "swingup": {"short": 5000, "full": 8000},
-    "balance": {"short": 3000, "full": 3000},
+    "balance": {"short": 3000, "full": 4000},
 }
 
 

@@ -8,7 +8,10 @@
   of a ``lax.scan``; each iteration steps all N environments once with the noisy
   policy, writes N transitions to the buffer and does ``updates_per_step`` gradient
   updates (once the buffer holds ``warmup_steps``). ``metrics`` are per-iteration
-  arrays ``(chunk_iterations,)``;
+  arrays ``(chunk_iterations,)``. With ``config.validation_plants > 0`` the chunk
+  ends by scoring the greedy actor on the validation set (`jaxpole.rl.validation`;
+  ``metrics["validation_success"]``) and keeping the best actor so far in
+  ``state.best`` (a `Best`), which is what `run_training` exports;
 * ``trainer.train(key) -> (state, metrics)``: init plus all chunks, one pure function:
   ``jax.jit(trainer.train)(key)`` or ``jax.jit(jax.vmap(trainer.train))(keys)`` for
   several seeds in one call.
@@ -35,6 +38,7 @@ from jaxpole.rl import noise as noiselib
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.ddpg import AgentState, make_ddpg
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
+from jaxpole.rl.validation import make_validation
 
 
 @struct.dataclass
@@ -49,6 +53,16 @@ class TrainState:
     updates: jax.Array  # int32 gradient updates done
     nonfinite_update: jax.Array  # int32, -1 = all finite so far
     window: Any = None  # n-step: the last n one-step transitions per env (n_step > 1)
+    best: Any = None  # `Best` when the config validates (validation_plants > 0)
+
+
+@struct.dataclass
+class Best:
+    """The best actor by greedy validation so far (`jaxpole.rl.validation`)."""
+
+    actor: Any  # flax params
+    score: jax.Array  # float32 validation success rate, -1 before the first chunk
+    iteration: jax.Array  # int32 iteration at which it was scored
 
 
 class _Window(NamedTuple):
@@ -125,9 +139,17 @@ def make_env_params(config: TrainConfig) -> envlib.EnvParams:
 
 
 def make_train(
-    config: TrainConfig, env_params: envlib.EnvParams | None = None
+    config: TrainConfig,
+    env_params: envlib.EnvParams | None = None,
+    validate=None,
 ) -> Trainer:
-    """Build the training functions for ``config`` (see the module docstring)."""
+    """Build the training functions for ``config`` (see the module docstring).
+
+    ``env_params`` replaces the environment built from ``config``; ``validate``, a
+    traceable ``score(actor_params) -> scalar`` (higher is better), replaces the
+    validation of `jaxpole.rl.validation` (used when ``config.validation_plants >
+    0``) for keeping the best actor.
+    """
     if not isinstance(config, TrainConfig):
         raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
     config.validate()
@@ -140,6 +162,7 @@ def make_train(
     scales = noiselib.env_scales(n, config.per_env_noise)
     force_limit = p.base.force_limit
     k_hist = config.obs_history
+    validate = validate if validate is not None else make_validation(config)
 
     def init(key) -> TrainState:
         k_agent, k_env, k_run = jax.random.split(key, 3)
@@ -179,6 +202,9 @@ def make_train(
             updates=i0,
             nonfinite_update=i0 - 1,
             window=window,
+            best=None
+            if validate is None
+            else Best(actor=agent.actor, score=jnp.float32(-1.0), iteration=i0),
         )
 
     def iteration(ts: TrainState, _):
@@ -301,11 +327,25 @@ def make_train(
             updates=updates,
             nonfinite_update=nonfinite,
             window=window,
+            best=ts.best,
         )
         return new, metrics
 
+    def keep_best(ts: TrainState, m: dict):
+        score = validate(ts.agent.actor)
+        better = score >= ts.best.score  # a tie goes to the longer-trained actor
+        pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
+        best = Best(
+            actor=jax.tree_util.tree_map(pick, ts.agent.actor, ts.best.actor),
+            score=pick(score, ts.best.score),
+            iteration=pick(ts.iteration, ts.best.iteration),
+        )
+        m = dict(m, validation_success=jnp.full((config.chunk_iterations,), score))
+        return ts.replace(best=best), m
+
     def chunk(ts: TrainState):
-        return jax.lax.scan(iteration, ts, None, length=config.chunk_iterations)
+        ts, m = jax.lax.scan(iteration, ts, None, length=config.chunk_iterations)
+        return keep_best(ts, m) if validate is not None else (ts, m)
 
     def train(key):
         ts = init(key)
@@ -352,4 +392,9 @@ def summarize_chunk(m: dict) -> dict:
         epsilon=float(np.asarray(m["epsilon"])[-1]),
         critic_loss=float(np.mean(m["critic_loss"])),
         actor_loss=float(np.mean(m["actor_loss"])),
+        **(
+            {"validation_success": float(np.asarray(m["validation_success"])[-1])}
+            if "validation_success" in m
+            else {}
+        ),
     )

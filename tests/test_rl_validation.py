@@ -1,0 +1,113 @@
+"""Greedy validation and keep-best selection during DDPG training
+(`jaxpole.rl.validation`, `jaxpole.rl.train.Best`)."""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from jaxpole.evaluate import evaluate
+from jaxpole.rl.config import TrainConfig, stable_config
+from jaxpole.rl.policy import SHIPPED, controller_from_files
+from jaxpole.rl.train import make_train
+from jaxpole.rl.validation import make_validation, validation_set
+
+TINY = dict(num_envs=4, iterations=40, chunk_iterations=10, buffer_size=512,
+            warmup_steps=16, batch_size=8, hidden=(16, 16))
+
+
+def _leaves_equal(a, b):
+    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    return len(la) == len(lb) and all(
+        np.array_equal(x, y) for x, y in zip(la, lb, strict=True)
+    )
+
+
+def test_validation_does_not_change_what_is_trained():
+    key = jax.random.key(5)
+    plain, _ = jax.jit(make_train(TrainConfig(**TINY)).train)(key)
+    with_val, m = jax.jit(
+        make_train(TrainConfig(**TINY, validation_plants=4)).train
+    )(key)
+    assert plain.best is None
+    assert _leaves_equal(plain.agent, with_val.agent)
+    assert m["validation_success"].shape == (TINY["iterations"],)
+    assert 0.0 <= float(with_val.best.score) <= 1.0
+
+
+def test_best_actor_is_the_argmax_over_chunks_last_on_ties():
+    # A synthetic score that varies from chunk to chunk: the kept actor must be the
+    # one recorded at the highest score (the latest of equal scores).
+    def score(actor):
+        total = sum(jax.numpy.sum(x) for x in jax.tree_util.tree_leaves(actor))
+        return jax.numpy.round(jax.numpy.sin(1e4 * total) * 2.0) / 2.0
+
+    cfg = TrainConfig(**TINY)
+    tr = make_train(cfg, validate=score)
+    chunk = jax.jit(tr.chunk)
+    ts = jax.jit(tr.init)(jax.random.key(0))
+    actors, scores = [], []
+    for _ in range(cfg.num_chunks):
+        ts, m = chunk(ts)
+        actors.append(ts.agent.actor)
+        scores.append(float(m["validation_success"][-1]))
+        assert float(score(ts.agent.actor)) == scores[-1]
+    best = max(range(len(scores)), key=lambda i: (scores[i], i))
+    assert float(ts.best.score) == scores[best]
+    assert int(ts.best.iteration) == (best + 1) * cfg.chunk_iterations
+    assert _leaves_equal(ts.best.actor, actors[best])
+    assert len(set(scores)) > 1, "the synthetic score should vary across chunks"
+
+
+@pytest.mark.parametrize("task", ["swingup", "balance"])
+def test_validation_score_equals_jaxpole_evaluate(task):
+    # The shipped actors give non-trivial scores; the in-training validation must
+    # agree with the public evaluation of the same actor on the same episodes.
+    cfg = stable_config(task=task, validation_plants=12)
+    score = make_validation(cfg)
+    prefix = os.path.join(SHIPPED, task)
+    from jaxpole.rl.checkpoint import load_actor
+
+    params, _ = load_actor(prefix)
+    plants, states0, _ = validation_set(cfg)
+    duration = 20.0 if task == "swingup" else 10.0
+    m = evaluate(controller_from_files(prefix), plants, jax.random.key(0),
+                 states0=states0, duration=duration)
+    expected = float(np.mean(np.asarray(m.success)))
+    assert float(jax.jit(score)(params)) == pytest.approx(expected, abs=1e-6)
+    assert 0.0 < expected  # the check is not vacuous
+
+
+def test_validation_set_is_fixed_and_apart_from_training_seed():
+    a = validation_set(TrainConfig(**TINY, validation_plants=4))
+    b = validation_set(TrainConfig(**TINY, validation_plants=4))
+    c = validation_set(TrainConfig(**TINY, validation_plants=4, validation_seed=7))
+    assert _leaves_equal(a[0], b[0])
+    assert not _leaves_equal(a[0], c[0])
+
+
+@pytest.mark.parametrize("field,value", [("validation_plants", -1),
+                                         ("validation_plants", 2.5),
+                                         ("validation_seed", -3),
+                                         ("validation_plants", True)])
+def test_bad_validation_settings_are_rejected(field, value):
+    with pytest.raises(ValueError, match=f"TrainConfig.{field}"):
+        TrainConfig(**{field: value})
+
+
+def test_cli_exports_the_best_and_the_last_actor(tmp_path):
+    from jaxpole.rl.cli import run_training
+
+    cfg = TrainConfig(**TINY, validation_plants=4)
+    ts, rows = run_training(cfg, [0], str(tmp_path), progress=False)
+    pol = tmp_path / "policy_seed0"
+    meta = json.loads((pol / "swingup.json").read_text())
+    assert meta["selected"]["iteration"] == int(ts.best.iteration)
+    assert meta["selected"]["validation_success"] == pytest.approx(
+        float(ts.best.score))
+    assert (pol / "swingup_last.npz").is_file()
+    assert "validation_success" in rows[-1]
+    header = (tmp_path / "curves.csv").read_text().splitlines()[0]
+    assert "validation_success" in header
