@@ -54,6 +54,8 @@ TASKS = ("swingup", "balance")
 CRASH_PENALTIES = ("paper", "remaining")
 NOISE_SPACES = ("observation", "state")
 OBS_SIZE = 5
+# Near-top starts of ``top_start_fraction`` of the episodes: theta0, theta_dot0 ranges.
+TOP_START = ((-0.17, 0.17), (-1.0, 1.0))
 # Eq. (40)/(41): (angle weight, terminal penalty)
 _REWARD = {"swingup": (10.0, 1000.0), "balance": (5.0, 200.0)}
 
@@ -78,6 +80,10 @@ class EnvParams:
         episode's plant (0 upright at rest, -2 hanging): 0 in the paper; > 0 makes
         the swing-up agent pump exactly the upright energy, so it arrives slowly
         instead of spinning the pole through the top.
+      top_start_fraction: probability that an episode starts near the top instead,
+        theta0 in (-0.17, 0.17) rad and theta_dot0 in (-1, 1) rad/s (`TOP_START`;
+        x0, v0 as configured): 0 in the paper. It gives a swing-up agent enough
+        experience of holding the pole up.
       task, max_steps, substeps, noise_space, crash_penalty, randomise: static.
     """
 
@@ -93,6 +99,7 @@ class EnvParams:
     x_weight: jax.Array = 1.0
     x_dot_weight: jax.Array = 0.0
     energy_weight: jax.Array = 0.0
+    top_start_fraction: jax.Array = 0.0
     task: str = struct.field(pytree_node=False, default="swingup")
     max_steps: int = struct.field(pytree_node=False, default=500)
     substeps: int = struct.field(pytree_node=False, default=2)
@@ -130,6 +137,7 @@ def make_env_params(
     x_weight: float = 1.0,
     x_dot_weight: float = 0.0,
     energy_weight: float = 0.0,
+    top_start_fraction: float = 0.0,
 ) -> EnvParams:
     """Build `EnvParams` for the ``"swingup"`` or ``"balance"`` agent (Sec. 4.2.2).
 
@@ -161,6 +169,10 @@ def make_env_params(
     ):
         if not (np.isfinite(v) and v >= 0):
             raise ValueError(f"{name} must be a finite value >= 0, got {v!r}")
+    if not (np.isfinite(top_start_fraction) and 0 <= top_start_fraction <= 1):
+        raise ValueError(
+            f"top_start_fraction must lie in [0, 1], got {top_start_fraction!r}"
+        )
     if not (dt > 0 and np.isfinite(dt)):
         raise ValueError(f"dt must be a finite value > 0 [s], got {dt!r}")
     max_steps = int(round(episode_seconds / dt))
@@ -187,6 +199,7 @@ def make_env_params(
         x_weight=f32(x_weight),
         x_dot_weight=f32(x_dot_weight),
         energy_weight=f32(energy_weight),
+        top_start_fraction=f32(top_start_fraction),
         task=task,
         max_steps=max_steps,
         substeps=int(substeps),
@@ -231,14 +244,15 @@ def reset(key: jax.Array, p: EnvParams) -> tuple[jax.Array, EnvState]:
         plant = sample_params(kp, p.ranges, None, p.base)
     else:
         plant = jax.tree_util.tree_map(lambda v: jnp.asarray(v, jnp.float32), p.base)
-    s0 = jnp.stack(
-        [
-            _uniform(kx, p.x0),
-            _uniform(kv, p.v0),
-            _uniform(kt, p.theta0),
-            _uniform(kw, p.theta_dot0),
-        ]
+    theta, theta_dot = _uniform(kt, p.theta0), _uniform(kw, p.theta_dot0)
+    # A fraction of episodes starts near the top (keys folded in, so that with
+    # fraction 0 every other draw is the same as without the option).
+    top = jax.random.uniform(jax.random.fold_in(key, 1)) < p.top_start_fraction
+    theta = jnp.where(top, _uniform(jax.random.fold_in(key, 2), TOP_START[0]), theta)
+    theta_dot = jnp.where(
+        top, _uniform(jax.random.fold_in(key, 3), TOP_START[1]), theta_dot
     )
+    s0 = jnp.stack([_uniform(kx, p.x0), _uniform(kv, p.v0), theta, theta_dot])
     st = EnvState(
         state=s0,
         plant=plant,

@@ -132,3 +132,26 @@ def test_bad_arguments_raise_clear_errors():
         env.make_env_params(crash_penalty="none")
     with pytest.raises(ValueError, match="dt must be"):
         env.make_env_params(dt=0.0)
+
+
+def test_top_start_fraction_starts_that_share_near_the_top_only():
+    ks = jax.random.split(jax.random.key(0), 4000)
+    reset = jax.vmap(env.reset, in_axes=(0, None))
+    _, s0 = reset(ks, env.make_env_params("swingup"))
+    _, s1 = reset(ks, env.make_env_params("swingup", top_start_fraction=0.3))
+    th0, th1 = np.asarray(s0.state[:, 2]), np.asarray(s1.state[:, 2])
+    assert np.all(th0 == np.float32(np.pi))
+    top = np.abs(th1) < 0.17 + 1e-6
+    # binomial(4000, 0.3): std 0.0072
+    assert abs(top.mean() - 0.3) < 0.03
+    assert np.all(np.abs(np.asarray(s1.state[top, 3])) <= 1.0)
+    # every other draw is unchanged: same plants, same x0, v0; the rest hang
+    np.testing.assert_array_equal(np.asarray(s0.state[~top]),
+                                  np.asarray(s1.state[~top]))
+    np.testing.assert_array_equal(np.asarray(s0.state[:, :2]),
+                                  np.asarray(s1.state[:, :2]))
+    np.testing.assert_array_equal(np.asarray(s0.plant.cart_mass),
+                                  np.asarray(s1.plant.cart_mass))
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="top_start_fraction must lie in"):
+            env.make_env_params("swingup", top_start_fraction=bad)

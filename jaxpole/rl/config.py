@@ -72,6 +72,7 @@ class TrainConfig:
     x_weight: float = 1.0  # weight of x^2 in Eq. (40)/(41) (paper: 1)
     x_dot_weight: float = 0.0  # weight of x_dot^2 (paper: 0, not in the reward)
     energy_weight: float = 0.0  # pseudo-energy shaping (env.py; paper: 0)
+    top_start_fraction: float = 0.0  # episodes started near the top (env.py; paper: 0)
     episode_seconds: float = 10.0
     dt: float = 0.02
     substeps: int = 2
@@ -165,6 +166,8 @@ class TrainConfig:
         ):
             if real(name) < 0:
                 bad(name, "must be >= 0")
+        if not 0.0 <= real("top_start_fraction") <= 1.0:
+            bad("top_start_fraction", "must lie in [0, 1]")
         if not 0.0 <= real("ou_theta") <= 1.0:
             bad("ou_theta", "must lie in [0, 1]")
         if not 0.0 <= real("eps_decay") < 1.0:

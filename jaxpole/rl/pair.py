@@ -43,8 +43,10 @@ COMMON = dict(
     noise_variance=0.0,
 )
 # Swing-up: Eq. (40) with the paper's one-off -1000 at the rail; exploring starts
-# (theta0 anywhere on the circle, theta_dot0 in (-1, 1)) so the agent also learns to
-# arrive slowly and hold the top instead of spinning the pole through it; OU noise.
+# (theta0 anywhere on the circle, theta_dot0 in (-1, 1)) and 30 % of the episodes
+# started near the top, so the agent also learns to arrive slowly and hold the pole
+# instead of spinning it through the top; OU noise; the exported actor is the best
+# of the run by greedy swing-up validation on 128 plants (`jaxpole.rl.validation`).
 SWINGUP = dict(
     COMMON,
     task="swingup",
@@ -54,6 +56,8 @@ SWINGUP = dict(
     crash_penalty="paper",
     init_theta=(-3.14159, 3.14159),
     init_theta_dot=(-1.0, 1.0),
+    top_start_fraction=0.3,
+    validation_plants=128,
 )
 # Balance: Eq. (41) as written (the paper's -200 once at |theta| > 0.35 or the rail),
 # gamma 0.98 (0.99 lets the cart drift, 0.95 catches less), the paper's initial angle

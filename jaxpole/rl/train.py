@@ -135,6 +135,7 @@ def make_env_params(config: TrainConfig) -> envlib.EnvParams:
         x_weight=config.x_weight,
         x_dot_weight=config.x_dot_weight,
         energy_weight=config.energy_weight,
+        top_start_fraction=config.top_start_fraction,
     )
 
 
