@@ -111,3 +111,36 @@ def test_cli_exports_the_best_and_the_last_actor(tmp_path):
     assert "validation_success" in rows[-1]
     header = (tmp_path / "curves.csv").read_text().splitlines()[0]
     assert "validation_success" in header
+
+
+def test_actor_force_feedforward_hand_values():
+    from jaxpole.rl.networks import actor_force
+
+    a = jax.numpy.array([-1.0, -0.5, -0.05, 0.0, 0.01, 0.05, 0.5, 1.0])
+    got = np.asarray(actor_force(a, 6.0, 2.0))
+    want = np.clip(6.0 * np.asarray(a) + 2.0 * np.tanh(np.asarray(a) / 0.05), -6, 6)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    assert got[3] == 0.0 and got[0] == -6.0 and got[-1] == 6.0
+    # a = 0.05 commands 0.3 + 2 tanh(1) = 1.823 N: beyond a 1.8 N Coulomb friction
+    assert got[5] == pytest.approx(0.3 + 2.0 * np.tanh(1.0), rel=1e-6)
+    np.testing.assert_array_equal(np.asarray(actor_force(a, 6.0)), 6.0 * np.asarray(a))
+
+
+def test_exported_policy_applies_its_feedforward(tmp_path):
+    from jaxpole.env import features
+    from jaxpole.rl.checkpoint import export_policy
+    from jaxpole.rl.networks import Actor, actor_force
+
+    actor = Actor(hidden=(16, 16))
+    p = actor.init(jax.random.key(0), jax.numpy.zeros(5))
+    export_policy(str(tmp_path / "swingup"), p,
+                  dict(task="swingup", hidden=[16, 16], layer_norm=False,
+                       action_friction=1.5))
+    ctrl = controller_from_files(str(tmp_path / "swingup"))
+    obs = jax.numpy.array([0.01, 0.0, 3.0, 0.1])
+    f, _ = ctrl.act(ctrl.init(jax.random.key(0)), obs, jax.random.key(1))
+    a = actor.apply(p, features(obs))
+    assert float(f) == pytest.approx(float(actor_force(a, 6.0, 1.5)), rel=1e-5)
+    assert float(f) != pytest.approx(float(6.0 * a), rel=1e-3)
+    with pytest.raises(ValueError, match="TrainConfig.action_friction"):
+        TrainConfig(action_friction=-1.0)

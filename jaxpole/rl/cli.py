@@ -192,6 +192,7 @@ def policy_meta(config, seed, command=None):
         layer_norm=config.layer_norm,
         obs_scale=list(DEFAULT_OBS_SCALE),
         obs_history=config.obs_history,
+        action_friction=config.action_friction,
         force_limit=6.0,
         period=config.dt,
         seed=seed,

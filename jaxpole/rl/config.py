@@ -73,6 +73,7 @@ class TrainConfig:
     x_dot_weight: float = 0.0  # weight of x_dot^2 (paper: 0, not in the reward)
     energy_weight: float = 0.0  # pseudo-energy shaping (env.py; paper: 0)
     top_start_fraction: float = 0.0  # episodes started near the top (env.py; paper: 0)
+    action_friction: float = 0.0  # [N] Coulomb feed-forward (networks.actor_force)
     episode_seconds: float = 10.0
     dt: float = 0.02
     substeps: int = 2
@@ -163,6 +164,7 @@ class TrainConfig:
             "x_weight",
             "x_dot_weight",
             "energy_weight",
+            "action_friction",
         ):
             if real(name) < 0:
                 bad(name, "must be >= 0")

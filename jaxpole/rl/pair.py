@@ -9,10 +9,10 @@ values for the CLI). `train_pair(seed, out_dir)` trains both with
     ctrl = make_composite(controller_from_files(info["swingup"]),
                           controller_from_files(info["balance"]))
 
-``budget="full"`` is the shipped pair's length (8000 + 3000 iterations of 32
-environments, 8 updates each; ~4 + 2 min on 2 cores); ``"short"`` 5000 + 3000
-(~3 + 2 min; measured 4-59 % noise-free success over seeds 0-4 against 28-84 % for
-"full", see ``jaxpole/policies/README.md``).
+``budget="full"`` is the shipped pair's length (8000 + 4000 iterations of 32
+environments, 8 updates each; about 5.5 + 2.5 min on 2 cores); ``"short"`` 5000 +
+3000, for the study's default budget. Scores of five seeds are in
+``jaxpole/policies/README.md``.
 """
 
 from __future__ import annotations
@@ -43,10 +43,10 @@ COMMON = dict(
     noise_variance=0.0,
 )
 # Swing-up: Eq. (40) with the paper's one-off -1000 at the rail; exploring starts
-# (theta0 anywhere on the circle, theta_dot0 in (-1, 1)) and 30 % of the episodes
-# started near the top, so the agent also learns to arrive slowly and hold the pole
-# instead of spinning it through the top; OU noise; the exported actor is the best
-# of the run by greedy swing-up validation on 128 plants (`jaxpole.rl.validation`).
+# (theta0 anywhere on the circle, theta_dot0 in (-1, 1)) so the agent also learns to
+# arrive slowly and hold the top instead of spinning the pole through it; OU noise.
+# (30 % near-top starts with keep-best validation helped the weakest seed, 39 -> 71 %,
+# but cost the best ones 10 points: not in the recipe; jaxpole/policies/README.md.)
 SWINGUP = dict(
     COMMON,
     task="swingup",
@@ -56,8 +56,6 @@ SWINGUP = dict(
     crash_penalty="paper",
     init_theta=(-3.14159, 3.14159),
     init_theta_dot=(-1.0, 1.0),
-    top_start_fraction=0.3,
-    validation_plants=128,
 )
 # Balance: Eq. (41) as written (the paper's -200 once at |theta| > 0.35 or the rail),
 # gamma 0.98 (0.99 lets the cart drift, 0.95 catches less), the paper's initial angle

@@ -27,7 +27,7 @@ from jaxpole.controllers.base import Controller
 from jaxpole.dynamics import wrap_angle
 from jaxpole.env import features
 from jaxpole.rl.checkpoint import load_actor
-from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor
+from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, actor_force
 
 SHIPPED = os.path.join(os.path.dirname(os.path.dirname(__file__)), "policies")
 POLICY_PERIOD = 0.02  # [s]
@@ -56,6 +56,7 @@ class _PolicyAct:
     layer_norm: bool
     obs_scale: tuple
     history: int = 1
+    friction: float = 0.0  # [N] feed-forward of `actor_force`
 
     def net(self):
         return Actor(
@@ -67,7 +68,8 @@ class _PolicyAct:
     def __call__(self, data: PolicyData, state, obs, key):
         del key
         hist = _push(state, features(jnp.asarray(obs, jnp.float32)), self.history)
-        force = self.net().apply(data.actor, hist) * data.force_limit
+        a = self.net().apply(data.actor, hist)
+        force = actor_force(a, data.force_limit, self.friction)
         return force, (hist, jnp.zeros((), bool))
 
 
@@ -89,6 +91,7 @@ def make_policy_controller(
     force_limit=6.0,
     period=POLICY_PERIOD,
     history=1,
+    friction=0.0,
     name="ddpg",
 ) -> Controller:
     """A `Controller` running one actor on ``[x, x_dot, theta, theta_dot]``.
@@ -101,6 +104,7 @@ def make_policy_controller(
         layer_norm=bool(layer_norm),
         obs_scale=tuple(float(s) for s in obs_scale),
         history=int(history),
+        friction=float(friction),
     )
     data = PolicyData(
         actor=actor_params, force_limit=jnp.asarray(force_limit, jnp.float32)
@@ -124,6 +128,7 @@ def controller_from_files(path_prefix: str, name: str | None = None) -> Controll
         force_limit=float(meta.get("force_limit", 6.0)),
         period=float(meta.get("period", POLICY_PERIOD)),
         history=int(meta.get("obs_history", 1)),
+        friction=float(meta.get("action_friction", 0.0)),
         name=name or f"ddpg_{meta.get('task', 'policy')}",
     )
 
@@ -144,7 +149,9 @@ class _SharedHistoryAct:
         f_b = self.balance.net().apply(data["balance"].actor, hist[:n_b])
         near = jnp.abs(wrap_angle(obs[2])) < data["threshold"]
         force = jnp.where(
-            near, f_b * data["balance"].force_limit, f_s * data["swing"].force_limit
+            near,
+            actor_force(f_b, data["balance"].force_limit, self.balance.friction),
+            actor_force(f_s, data["swing"].force_limit, self.swing.friction),
         )
         return force, (hist, jnp.zeros((), bool))
 

@@ -37,6 +37,7 @@ from jaxpole import env as envlib
 from jaxpole.rl import noise as noiselib
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.ddpg import AgentState, make_ddpg
+from jaxpole.rl.networks import actor_force
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
 from jaxpole.rl.validation import make_validation
 
@@ -218,7 +219,10 @@ def make_train(
         mu = act(ts.agent.actor, ts.obs)
         action = jnp.clip(mu + eps * scales * unit, -1.0, 1.0)
         obs, env_state, reward, term, trunc, info = v_step(
-            jax.random.split(k_env, n), ts.env_state, action * force_limit, p
+            jax.random.split(k_env, n),
+            ts.env_state,
+            actor_force(action, force_limit, config.action_friction),
+            p,
         )
         done = term | trunc
         if k_hist > 1:  # newest first; a new episode starts with a filled history

@@ -73,6 +73,7 @@ def make_validation(config: TrainConfig):
             force_limit=plants.force_limit[0],
             period=config.dt,
             history=config.obs_history,
+            friction=config.action_friction,
         )
         rollouts = simulate_batch(
             plants, ctrl, states0, keys, n_steps=n_steps, dt=DT,
