@@ -46,7 +46,9 @@ COMMON = dict(
 # (theta0 anywhere on the circle, theta_dot0 in (-1, 1)) so the agent also learns to
 # arrive slowly and hold the top instead of spinning the pole through it; OU noise.
 # (30 % near-top starts with keep-best validation helped the weakest seed, 39 -> 71 %,
-# but cost the best ones 10 points: not in the recipe; jaxpole/policies/README.md.)
+# but cost the best ones 10 points; a Coulomb feed-forward on the actor's force,
+# `action_friction`, rescued seed 4 but not seeds 1 and 2 and cost seed 3: neither is
+# in the recipe; jaxpole/policies/README.md.)
 SWINGUP = dict(
     COMMON,
     task="swingup",
