@@ -144,3 +144,61 @@ def test_exported_policy_applies_its_feedforward(tmp_path):
     assert float(f) != pytest.approx(float(6.0 * a), rel=1e-3)
     with pytest.raises(ValueError, match="TrainConfig.action_friction"):
         TrainConfig(action_friction=-1.0)
+
+
+def _export_constant_actor(path, a):
+    """An exported actor whose output is tanh(b) = a everywhere (zero weights)."""
+    from jaxpole.rl.checkpoint import export_policy
+    from jaxpole.rl.networks import Actor
+
+    actor = Actor(hidden=(8, 8))
+    p = actor.init(jax.random.key(0), jax.numpy.zeros(5))
+    p = jax.tree_util.tree_map(jax.numpy.zeros_like, p)
+    p["params"]["Dense_2"]["bias"] = jax.numpy.full_like(
+        p["params"]["Dense_2"]["bias"], np.arctanh(a))
+    export_policy(str(path), p, dict(task="balance", hidden=[8, 8], layer_norm=False))
+    return str(path)
+
+
+def test_handover_actor_drives_the_env_near_the_top_only(tmp_path):
+    from jaxpole import env as envlib
+
+    bal = _export_constant_actor(tmp_path / "balance", 0.25)  # 1.5 N
+    cfg = TrainConfig(**{**TINY, "iterations": 1, "chunk_iterations": 1},
+                      handover=bal, noise_variance=0.0)
+    tr = make_train(cfg)
+    ts = jax.jit(tr.init)(jax.random.key(2))
+    # envs 0, 1 near the top, 2, 3 hanging with the cart moving (kinetic friction)
+    states = jax.numpy.array([[0.0, 0.0, 0.1, 0.0], [0.05, 0.1, -0.12, 0.5],
+                              [0.0, 0.5, 3.0, 0.0], [0.0, -0.5, -3.0, 1.0]])
+    ts = ts.replace(env_state=ts.env_state.replace(state=states),
+                    obs=envlib.features(states))
+    ts1, _ = jax.jit(tr.chunk)(ts)
+    # replay the step by hand with the trainer's key split
+    _, k_noise, k_env, _ = jax.random.split(ts.key, 4)
+    step = jax.vmap(envlib.step, in_axes=(0, 0, 0, None))
+    keys = jax.random.split(k_env, 4)
+    near = np.array([True, True, False, False])
+    out_bal = step(keys, ts.env_state, jax.numpy.full((4,), 1.5), tr.env_params)
+    np.testing.assert_allclose(np.asarray(ts1.env_state.state)[near],
+                               np.asarray(out_bal[1].state)[near], rtol=1e-6)
+    # away from the top the agent's (noisy) action drives it, not the balancer
+    assert not np.allclose(np.asarray(ts1.env_state.state)[~near],
+                           np.asarray(out_bal[1].state)[~near])
+    with pytest.raises(ValueError, match="TrainConfig.handover"):
+        TrainConfig(handover=str(tmp_path / "missing"))
+
+
+def test_train_pair_trains_the_balancer_first_and_hands_over_to_it(tmp_path,
+                                                                   monkeypatch):
+    from jaxpole.rl import pair
+
+    tiny = {t: TrainConfig(**TINY, task=t) for t in ("swingup", "balance")}
+    monkeypatch.setattr(pair, "pair_configs", lambda budget: tiny)
+    info = pair.train_pair(0, str(tmp_path), budget="short", progress=False)
+    log = json.loads((tmp_path / "swingup" / "config.json").read_text())
+    assert log["config"]["handover"] == info["balance"]
+    assert os.path.isfile(info["balance"] + ".npz")
+    assert os.path.isfile(info["swingup"] + ".npz")
+    assert json.loads((tmp_path / "balance" / "config.json").read_text())[
+        "config"]["handover"] is None

@@ -6,8 +6,14 @@ DDPG more robust (all off by default): ``twin_critic`` (clipped double Q, Fujimo
 al.), ``layer_norm`` critics/actors, ``target_noise`` (target-policy smoothing),
 ``per_env_noise``, ``updates_per_step`` above 1 (higher update-to-data ratio), and the
 environment's ``crash_penalty="remaining"``; ``validation_plants`` keeps the actor that
-scores best greedily on a validation set (`jaxpole.rl.validation`). `paper_config`
-and `stable_config` give the two configurations trained and reported side by side.
+scores best greedily on a validation set (`jaxpole.rl.validation`);
+``top_start_fraction`` starts a share of the episodes near the top;
+``action_friction`` adds a Coulomb feed-forward to the actor's force;
+``handover`` trains the swing-up agent with a frozen, exported balancing actor in the
+loop (it acts at ``|theta| < handover_threshold``, as in the composite controller, so
+the swing-up agent learns to deliver the pole where that balancer can hold it).
+`paper_config` and `stable_config` give the two configurations trained and reported
+side by side.
 
 Sizes and loop lengths are static (they shape the jitted program); rates, gamma and tau
 are plain floats baked into the trace. ``config.validate()`` runs in ``__post_init__``
@@ -19,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 from typing import Any
 
 from jaxpole.env import CRASH_PENALTIES, NOISE_SPACES, TASKS
@@ -74,6 +81,11 @@ class TrainConfig:
     energy_weight: float = 0.0  # pseudo-energy shaping (env.py; paper: 0)
     top_start_fraction: float = 0.0  # episodes started near the top (env.py; paper: 0)
     action_friction: float = 0.0  # [N] Coulomb feed-forward (networks.actor_force)
+    # swing-up with a frozen balancer in the loop: path prefix of an exported actor
+    # that takes over at |theta| < handover_threshold (None: the paper's separate
+    # training)
+    handover: str | None = None
+    handover_threshold: float = 0.17  # [rad]
     episode_seconds: float = 10.0
     dt: float = 0.02
     substeps: int = 2
@@ -208,6 +220,15 @@ class TrainConfig:
             )
             if not ok:
                 bad(name, "must be None or a pair (lo, hi) of finite numbers, lo <= hi")
+        if real("handover_threshold") <= 0:
+            bad("handover_threshold", "must be > 0 [rad]")
+        if self.handover is not None:
+            if not isinstance(self.handover, str):
+                bad("handover", "must be None or the path prefix of an exported actor")
+            for ext in (".npz", ".json"):
+                if not os.path.isfile(self.handover + ext):
+                    bad("handover", f"no exported actor there ({self.handover + ext!r} "
+                        "not found); export one with `jaxpole train`")
         if round(self.episode_seconds / self.dt) < 1:
             bad("episode_seconds", f"must be at least one step of dt = {self.dt}")
         return self

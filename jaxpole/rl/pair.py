@@ -43,12 +43,13 @@ COMMON = dict(
     noise_variance=0.0,
 )
 # Swing-up: Eq. (40) with the paper's one-off -1000 at the rail; exploring starts
-# (theta0 anywhere on the circle, theta_dot0 in (-1, 1)) so the agent also learns to
-# arrive slowly and hold the top instead of spinning the pole through it; OU noise.
-# (30 % near-top starts with keep-best validation helped the weakest seed, 39 -> 71 %,
-# but cost the best ones 10 points; a Coulomb feed-forward on the actor's force,
-# `action_friction`, rescued seed 4 but not seeds 1 and 2 and cost seed 3: neither is
-# in the recipe; jaxpole/policies/README.md.)
+# (theta0 anywhere on the circle, theta_dot0 in (-1, 1)); OU noise; trained with the
+# frozen balancer in the loop (`train_pair` sets `handover`), so it learns to deliver
+# the pole where that balancer holds it; the exported actor is the best of the run by
+# greedy validation of the composite on 128 plants (`jaxpole.rl.validation`).
+# (Tried and left out: 30 % near-top starts, and a Coulomb feed-forward on the
+# actor's force, `action_friction`: each rescued one weak seed and cost others;
+# jaxpole/policies/README.md.)
 SWINGUP = dict(
     COMMON,
     task="swingup",
@@ -58,6 +59,7 @@ SWINGUP = dict(
     crash_penalty="paper",
     init_theta=(-3.14159, 3.14159),
     init_theta_dot=(-1.0, 1.0),
+    validation_plants=128,
 )
 # Balance: Eq. (41) as written (the paper's -200 once at |theta| > 0.35 or the rail),
 # gamma 0.98 (0.99 lets the cart drift, 0.95 catches less), the paper's initial angle
@@ -106,8 +108,9 @@ def _read_curves(path: str) -> dict[str, list[float]]:
 def train_pair(
     seed: int, out_dir: str, *, budget: str = "short", progress: bool = True
 ) -> dict:
-    """Train the swing-up then the balance agent with ``seed``; write under
-    ``out_dir/{swingup,balance}`` (config log, curves, checkpoints, exported actor).
+    """Train the balance agent, then the swing-up agent with that balancer frozen in
+    the loop (`TrainConfig.handover`), both with ``seed``; write under
+    ``out_dir/{balance,swingup}`` (config log, curves, checkpoints, exported actor).
 
     Returns ``{"swingup": prefix, "balance": prefix, "wall_s": {task: s},
     "curves": {task: {column: [values per chunk]}}}`` where each prefix is an
@@ -121,11 +124,14 @@ def train_pair(
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ValueError(f"seed must be an int, got {seed!r}")
     out: dict = {"wall_s": {}, "curves": {}}
-    for task in TASKS:
+    for task in ("balance", "swingup"):
         task_dir = os.path.join(out_dir, task)
+        config = configs[task]
+        if task == "swingup":
+            config = config.replace(handover=out["balance"])
         start = time.perf_counter()
         run_training(
-            configs[task],
+            config,
             [seed],
             task_dir,
             progress=progress,

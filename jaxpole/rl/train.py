@@ -165,6 +165,16 @@ def make_train(
     force_limit = p.base.force_limit
     k_hist = config.obs_history
     validate = validate if validate is not None else make_validation(config)
+    handover = None
+    if config.handover is not None:
+        from jaxpole.rl.policy import load_force_fn
+
+        handover, k_handover = load_force_fn(config.handover)
+        if k_handover > k_hist:
+            raise ValueError(
+                f"TrainConfig.handover: the actor needs obs_history = {k_handover}, "
+                f"more than this run's {k_hist}"
+            )
 
     def init(key) -> TrainState:
         k_agent, k_env, k_run = jax.random.split(key, 3)
@@ -218,11 +228,14 @@ def make_train(
         )
         mu = act(ts.agent.actor, ts.obs)
         action = jnp.clip(mu + eps * scales * unit, -1.0, 1.0)
+        force = actor_force(action, force_limit, config.action_friction)
+        if handover is not None:  # the frozen balancer acts near the top
+            newest = ts.obs[:, : envlib.OBS_SIZE]
+            theta = jnp.arctan2(newest[:, 2], newest[:, 3])
+            near = jnp.abs(theta) < config.handover_threshold
+            force = jnp.where(near, handover(ts.obs[:, : 5 * k_handover]), force)
         obs, env_state, reward, term, trunc, info = v_step(
-            jax.random.split(k_env, n),
-            ts.env_state,
-            actor_force(action, force_limit, config.action_friction),
-            p,
+            jax.random.split(k_env, n), ts.env_state, force, p
         )
         done = term | trunc
         if k_hist > 1:  # newest first; a new episode starts with a filled history

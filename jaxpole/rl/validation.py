@@ -32,7 +32,11 @@ from jaxpole.evaluate import episode_metrics, hanging_states
 from jaxpole.params import sample_params
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE
-from jaxpole.rl.policy import make_policy_controller
+from jaxpole.rl.policy import (
+    controller_from_files,
+    make_composite,
+    make_policy_controller,
+)
 from jaxpole.simulate import simulate_batch
 
 DT = 0.01  # [s] simulation step of the validation rollouts (as jaxpole.evaluate)
@@ -75,6 +79,10 @@ def make_validation(config: TrainConfig):
             history=config.obs_history,
             friction=config.action_friction,
         )
+        if config.handover is not None:
+            ctrl = make_composite(
+                ctrl, controller_from_files(config.handover), config.handover_threshold
+            )
         rollouts = simulate_batch(
             plants, ctrl, states0, keys, n_steps=n_steps, dt=DT,
             record_observations=False,
