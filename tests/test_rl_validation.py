@@ -64,17 +64,21 @@ def test_best_actor_is_the_argmax_over_chunks_last_on_ties():
 @pytest.mark.parametrize("task", ["swingup", "balance"])
 def test_validation_score_equals_jaxpole_evaluate(task):
     # The shipped actors give non-trivial scores; the in-training validation must
-    # agree with the public evaluation of the same actor on the same episodes.
-    cfg = stable_config(task=task, validation_plants=12)
-    score = make_validation(cfg)
-    prefix = os.path.join(SHIPPED, task)
+    # agree with the public evaluation of the same controller on the same episodes:
+    # the balancer alone, and the swing-up agent with the balancer handed over to
+    # (the composite, `load_policy()`).
     from jaxpole.rl.checkpoint import load_actor
+    from jaxpole.rl.policy import load_policy
 
-    params, _ = load_actor(prefix)
+    balance = os.path.join(SHIPPED, "balance")
+    handover = balance if task == "swingup" else None
+    cfg = stable_config(task=task, validation_plants=12, handover=handover)
+    score = make_validation(cfg)
+    params, _ = load_actor(os.path.join(SHIPPED, task))
     plants, states0, _ = validation_set(cfg)
     duration = 20.0 if task == "swingup" else 10.0
-    m = evaluate(controller_from_files(prefix), plants, jax.random.key(0),
-                 states0=states0, duration=duration)
+    ctrl = load_policy() if task == "swingup" else controller_from_files(balance)
+    m = evaluate(ctrl, plants, jax.random.key(0), states0=states0, duration=duration)
     expected = float(np.mean(np.asarray(m.success)))
     assert float(jax.jit(score)(params)) == pytest.approx(expected, abs=1e-6)
     assert 0.0 < expected  # the check is not vacuous
