@@ -13,12 +13,12 @@ from jaxpole.parallel import use_all_cpu_cores
 use_all_cpu_cores()
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+from common import write_json  # noqa: E402
 
 from jaxpole.rl.config import TrainConfig  # noqa: E402
 from jaxpole.rl.train import make_train  # noqa: E402
@@ -156,9 +156,7 @@ def main():
             ratio=s["speedup"],
         )
     )
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump(entries, f, indent=2)
+    write_json(a.json, entries)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,60 @@
+"""Cost of keep-best validation (`jaxpole.rl.validation`) beside the training it rides
+on: one 500-iteration chunk of the shipped swing-up recipe (32 envs, 8 updates per
+step, the balancer in the loop) against the greedy composite validation after it
+(``--plants`` Table-3 plants x 20 s), as a ratio in the same process.
+
+    .venv/bin/python benchmarks/bench_validation.py [--plants 128] [--json out]
+
+Compile time is excluded (one warm-up call each); medians of ``--repeats``.
+"""
+
+from jaxpole.parallel import use_all_cpu_cores
+
+use_all_cpu_cores()
+
+import argparse  # noqa: E402
+import os  # noqa: E402
+
+import jax  # noqa: E402
+from common import device_report, entry, median_time, write_json  # noqa: E402
+
+from jaxpole.rl.pair import pair_configs  # noqa: E402
+from jaxpole.rl.policy import SHIPPED  # noqa: E402
+from jaxpole.rl.train import make_train  # noqa: E402
+from jaxpole.rl.validation import make_validation  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--plants", type=int, default=128)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args()
+    cfg = pair_configs("full")["swingup"].replace(
+        handover=os.path.join(SHIPPED, "balance"), validation_plants=a.plants
+    )
+    score = jax.jit(make_validation(cfg))
+    trainer = make_train(cfg.replace(validation_plants=0))
+    chunk = jax.jit(trainer.chunk)
+    state = {"ts": jax.jit(trainer.init)(jax.random.key(0))}
+    for _ in range(2):  # compile, then fill the buffer past warm-up
+        state["ts"] = jax.block_until_ready(chunk(state["ts"])[0])
+
+    def one_chunk():
+        state["ts"] = jax.block_until_ready(chunk(state["ts"])[0])
+
+    chunk_s = median_time(one_chunk, a.repeats)
+    actor = state["ts"].agent.actor
+    jax.block_until_ready(score(actor))
+    val_s = median_time(lambda: jax.block_until_ready(score(actor)), a.repeats)
+    print(device_report())
+    print(f"training chunk ({cfg.chunk_iterations} iterations x {cfg.num_envs} envs, "
+          f"{cfg.updates_per_step} updates/step): {chunk_s:.2f} s; validation "
+          f"({a.plants} plants x 20 s, composite): {val_s:.3f} s; "
+          f"overhead {val_s / chunk_s:.1%}")
+    write_json(a.json, [entry(f"validation_{a.plants}_plants_per_chunk", val_s, "s",
+                              "one training chunk", chunk_s)])
+
+
+if __name__ == "__main__":
+    main()
