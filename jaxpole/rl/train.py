@@ -11,7 +11,12 @@
   arrays ``(chunk_iterations,)``. With ``config.validation_plants > 0`` the chunk
   ends by scoring the greedy actor on the validation set (`jaxpole.rl.validation`;
   ``metrics["validation_success"]``) and keeping the best actor so far in
-  ``state.best`` (a `Best`), which is what `run_training` exports;
+  ``state.best`` (a `Best`), which is what `run_training` exports. With
+  ``config.handover`` (a frozen, exported balancing actor) the environments are
+  driven by that actor whenever the newest observation has ``|theta| <
+  handover_threshold``, as in the composite controller; the agent's action is then
+  ignored by the environment, so its Q-value there does not depend on the action and
+  bootstrapping stays consistent;
 * ``trainer.train(key) -> (state, metrics)``: init plus all chunks, one pure function:
   ``jax.jit(trainer.train)(key)`` or ``jax.jit(jax.vmap(trainer.train))(keys)`` for
   several seeds in one call.
