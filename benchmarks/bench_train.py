@@ -18,7 +18,7 @@ import time  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-from common import write_json  # noqa: E402
+from common import entry, write_json  # noqa: E402
 
 from jaxpole.rl.config import TrainConfig  # noqa: E402
 from jaxpole.rl.train import make_train  # noqa: E402
@@ -121,26 +121,10 @@ def main():
             f"{n:>6} {r['env_steps_per_s']:>12,.0f} {r['updates_per_s']:>10,.0f} "
             f"{r['chunk_s']:>8.3f} {r['compile_s']:>9.1f} {ratio:>7.1f}"
         )
-        entries.append(
-            dict(
-                name=f"env_steps_per_s[num_envs={n}]",
-                value=r["env_steps_per_s"],
-                unit="steps/s",
-                baseline="num_envs=1",
-                baseline_value=base,
-                ratio=ratio,
-            )
-        )
-        entries.append(
-            dict(
-                name=f"updates_per_s[num_envs={n}]",
-                value=r["updates_per_s"],
-                unit="updates/s",
-                baseline=None,
-                baseline_value=None,
-                ratio=None,
-            )
-        )
+        entries.append(entry(f"env_steps_per_s[num_envs={n}]", r["env_steps_per_s"],
+                             "steps/s", "num_envs=1", base))
+        entries.append(entry(f"updates_per_s[num_envs={n}]", r["updates_per_s"],
+                             "updates/s", None, None))
     s = bench_seeds(a.seeds, a.repeats)
     print(
         f"{a.seeds} seeds: vmapped {s['vmapped_s']:.3f} s, sequential "

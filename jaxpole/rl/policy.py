@@ -137,18 +137,12 @@ def load_force_fn(path_prefix: str):
     """``(force, history)``: ``force(feats)`` maps observation features ``(..., 5 k)``
     (newest first, ``k = history``) to the exported actor's force [N]; for running a
     frozen policy inside training (`TrainConfig.handover`)."""
-    params, meta = load_actor(path_prefix)
-    act = _PolicyAct(
-        hidden=tuple(meta.get("hidden", (128, 200))),
-        layer_norm=bool(meta.get("layer_norm", False)),
-        obs_scale=tuple(meta.get("obs_scale", DEFAULT_OBS_SCALE)),
-        history=int(meta.get("obs_history", 1)),
-        friction=float(meta.get("action_friction", 0.0)),
-    )
-    limit = float(meta.get("force_limit", 6.0))
+    ctrl = controller_from_files(path_prefix)
+    act, data = ctrl.act_fn, ctrl.data
 
     def force(feats):
-        return actor_force(act.net().apply(params, feats), limit, act.friction)
+        return actor_force(act.net().apply(data.actor, feats), data.force_limit,
+                           act.friction)
 
     return force, act.history
 
