@@ -61,6 +61,27 @@ def test_latch_keeps_balance():
     assert float(c2.act(cs2, _obs(1.0), KEY)[0]) == -1.0
 
 
+def test_release_hysteresis_hands_back_only_past_the_release_angle():
+    sw, bal = make_constant(-1.0), make_constant(1.0)
+    c = make_switching(sw, bal, 0.17, release=0.35)
+    # (angle, expected force): enters at 0.1, keeps balancing up to 0.35, hands back
+    # at 0.36, and does not re-engage at 0.3 (outside the 0.17 entry threshold).
+    path = [(0.5, -1.0), (0.3, -1.0), (0.1, 1.0), (0.3, 1.0), (-0.34, 1.0),
+            (0.36, -1.0), (0.3, -1.0), (-0.16, 1.0), (2 * np.pi - 0.3, 1.0)]
+    cs = c.init(KEY)
+    for theta, expect in path:
+        f, cs = c.act(cs, _obs(theta), KEY)
+        assert float(f) == expect, theta
+        assert bool(cs.balancing) == (expect == 1.0)
+    # release = threshold (the default) is the memoryless switch, state by state.
+    memoryless, same = _pair(), make_switching(sw, bal, 0.17, release=0.17)
+    cs1, cs2 = memoryless.init(KEY), same.init(KEY)
+    for theta, _ in path:
+        f1, cs1 = memoryless.act(cs1, _obs(theta), KEY)
+        f2, cs2 = same.act(cs2, _obs(theta), KEY)
+        assert float(f1) == float(f2) and bool(cs1.balancing) == bool(cs2.balancing)
+
+
 def _counter(step):
     def init(data, key):
         return jnp.zeros((), jnp.int32)
@@ -124,6 +145,9 @@ def test_bad_inputs():
         make_switching(sw, "lqr")
     with pytest.raises(TypeError, match="latch"):
         make_switching(sw, bal, latch=1)
+    for bad in (0.1, np.inf, 4.0):
+        with pytest.raises(ValueError, match="release"):
+            make_switching(sw, bal, 0.17, release=bad)
     slow = sw.replace(period=0.02)
     with pytest.raises(ValueError, match="period"):
         make_switching(slow, bal)

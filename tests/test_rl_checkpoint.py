@@ -46,6 +46,24 @@ def test_round_trip_and_resume_equals_uninterrupted(trainer, tmp_path):
     _leaves_equal(uninterrupted, resumed)
 
 
+def test_a_run_extended_on_resume_equals_the_longer_run(trainer, tmp_path):
+    tr, init, chunk = trainer
+    short, longer = CFG.replace(iterations=20), CFG.replace(iterations=40)
+    ts = init(jax.random.key(3))
+    for _ in range(2):
+        ts, _ = chunk(ts)
+    save_checkpoint(str(tmp_path), ts, short)
+    straight = ts
+    for _ in range(2):
+        straight, _ = chunk(straight)
+    resumed = restore_checkpoint(str(tmp_path), init(jax.random.key(9)), longer)
+    for _ in range(2):
+        resumed, _ = chunk(resumed)
+    _leaves_equal(straight, resumed)
+    with pytest.raises(ValueError, match=r"\['gamma'\].*only \['iterations'\]"):
+        restore_checkpoint(str(tmp_path), ts, longer.replace(gamma=0.9))
+
+
 def test_missing_and_corrupt_checkpoints_give_clear_errors(trainer, tmp_path):
     tr, init, chunk = trainer
     ts = init(jax.random.key(0))

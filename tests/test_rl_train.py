@@ -221,6 +221,35 @@ def test_history_policy_sees_newest_first_and_composite_shares_history(tmp_path)
     g1, cs = comp.act(cs, o1, jax.random.key(1))
     g2, cs = comp.act(cs, o2, jax.random.key(1))
     assert float(g2) == pytest.approx(float(f2), rel=1e-5)
+    with pytest.raises(ValueError, match="memoryless"):
+        make_composite(c, c, release=0.35)
+
+
+def test_load_policy_passes_the_switch_options_on():
+    from jaxpole.rl.policy import load_policy
+
+    default, hyst = load_policy(), load_policy(release=0.35)
+    assert float(default.data.release) == pytest.approx(0.17)
+    assert float(hyst.data.release) == pytest.approx(0.35)
+    # an overshoot to 0.25 rad after balancing: memoryless hands back, hysteresis not
+    obs_in, obs_out = jnp.array([0.0, 0.0, 0.1, 0.0]), jnp.array([0.0, 0.0, 0.25, 3.0])
+    bal = _shipped_actor("balance")
+    for ctrl, expect_balance in ((default, False), (hyst, True)):
+        cs = ctrl.init(jax.random.key(0))
+        _, cs = ctrl.act(cs, obs_in, jax.random.key(1))
+        f, cs = ctrl.act(cs, obs_out, jax.random.key(1))
+        assert bool(cs.balancing) == expect_balance
+        if expect_balance:
+            fb, _ = bal.act(bal.init(jax.random.key(0)), obs_out, jax.random.key(1))
+            assert float(f) == float(fb)
+
+
+def _shipped_actor(task):
+    import os
+
+    from jaxpole.rl.policy import SHIPPED, controller_from_files
+
+    return controller_from_files(os.path.join(SHIPPED, task))
 
 
 def test_obs_history_training_runs_and_buffer_shapes():

@@ -35,11 +35,15 @@ class SwitchingData:
       balance: the `Controller` used when ``abs(wrap(theta)) < threshold``.
       threshold: switching angle [rad] (traced: sweepable; scalar, or ``(B,)`` in a
         batch of switching controllers).
+      release: hand-back angle [rad] >= threshold: once balancing, the balance
+        controller keeps acting while ``abs(wrap(theta)) < release``. Equal to
+        ``threshold`` (the paper's memoryless switch) unless set.
     """
 
     swing_up: Controller
     balance: Controller
     threshold: jax.Array
+    release: jax.Array
 
 
 @struct.dataclass
@@ -75,8 +79,10 @@ class _SwitchAct:
 
     def __call__(self, data: SwitchingData, state: SwitchingState, obs, key):
         k_s, k_b = jax.random.split(key)
-        near = jnp.abs(wrap_angle(obs[2])) < data.threshold
-        use_balance = (near | state.balancing) if self.latch else near
+        err = jnp.abs(wrap_angle(obs[2]))
+        near = err < data.threshold
+        kept = state.balancing if self.latch else state.balancing & (err < data.release)
+        use_balance = near | kept
         f_s, s_s = data.swing_up.act(state.swing_up, obs, k_s)
         f_b, s_b = data.balance.act(state.balance, obs, k_b)
         force = jnp.where(use_balance, jnp.asarray(f_b), jnp.asarray(f_s))
@@ -114,6 +120,7 @@ def make_switching(
     threshold: float = DEFAULT_THRESHOLD,
     *,
     latch: bool = False,
+    release: float | None = None,
     name: str = "switching",
 ) -> Controller:
     """Swing-up away from upright, balance near it (the paper's hard switch).
@@ -131,6 +138,11 @@ def make_switching(
       latch: static, opt-in. When True, once the balance controller has acted it keeps
         acting for the rest of the episode (no switching back). The paper's switch is
         memoryless (default False).
+      release: opt-in hysteresis [rad], ``threshold <= release <= pi``: once the
+        balance controller acts, it keeps acting until ``abs(theta) >= release``
+        (e.g. 0.35, the balancing agent's training limit), so an overshoot past
+        ``threshold`` is not handed back to the swing-up controller. None (default)
+        is ``threshold``: the paper's memoryless switch, bit for bit.
       name: label for reports.
     Returns:
       A `Controller` whose ``ctrl_state`` is a `SwitchingState`; only the active
@@ -153,9 +165,21 @@ def make_switching(
                 f"make_switching: threshold = {thr.tolist()!r} is invalid; it must be "
                 "a finite angle in (0, pi] rad"
             )
+    if release is None:
+        release = threshold
+    elif not isinstance(release, jax.core.Tracer):
+        rel = np.asarray(release, dtype=float)
+        if (not isinstance(threshold, jax.core.Tracer)
+                and (not np.all(np.isfinite(rel)) or np.any(rel < thr)
+                     or np.any(rel > np.pi))):
+            raise ValueError(
+                f"make_switching: release = {rel.tolist()!r} is invalid; it must be "
+                f"an angle in [threshold, pi] = [{thr.tolist()!r}, pi] rad"
+            )
     period = _common_period(swing_up, balance)
     data = SwitchingData(
-        swing_up=swing_up, balance=balance, threshold=jnp.asarray(threshold, float)
+        swing_up=swing_up, balance=balance, threshold=jnp.asarray(threshold, float),
+        release=jnp.asarray(release, float),
     )
     return Controller(
         data=data,

@@ -47,6 +47,12 @@ def _manager(directory, max_to_keep=2, create=True):
     )
 
 
+# Fields a resumed run may change: nothing in a chunk depends on the total length
+# (exploration decays per env step), so extending ``iterations`` continues the run
+# exactly as a longer one from the start would have gone.
+EXTENDABLE = ("iterations",)
+
+
 def save_checkpoint(directory: str, ts, config: TrainConfig, *, max_to_keep: int = 2):
     """Save ``ts`` (a `TrainState`, possibly batched over seeds) at its iteration."""
     step = int(np.max(jax.device_get(ts.iteration)))
@@ -97,13 +103,18 @@ def restore_checkpoint(
                 f"checkpoint {directory!r} step {step} is corrupt or does not match "
                 f"this training state: {type(err).__name__}: {err}"
             ) from err
-    if config is not None and out["config"] != json.loads(config.to_json()):
-        saved = out["config"]
-        diff = sorted(k for k in saved if saved.get(k) != config.to_dict().get(k))
-        raise ValueError(
-            f"checkpoint {directory!r} step {step} was written with a different "
-            f"configuration (fields {diff} differ); resume with the same config"
+    if config is not None:
+        saved, now = out["config"], json.loads(config.to_json())
+        diff = sorted(
+            k for k in set(saved) | set(now)
+            if k not in EXTENDABLE and saved.get(k) != now.get(k)
         )
+        if diff:
+            raise ValueError(
+                f"checkpoint {directory!r} step {step} was written with a different "
+                f"configuration (fields {diff} differ); resume with the same config "
+                f"(only {list(EXTENDABLE)} may change, to extend a run)"
+            )
     return _from_saveable(out["state"])
 
 

@@ -175,22 +175,29 @@ def make_composite(
     balance: Controller,
     threshold: float = 0.17,
     latch: bool = False,
+    release: float | None = None,
 ) -> Controller:
     """Swing-up policy, balancing policy at ``abs(theta) < threshold`` (Sec. 4.2.2).
 
-    Memoryless policies go through `jaxpole.controllers.switching.make_switching`;
-    policies with an observation history share one history (so the balancing policy
-    sees the recent past when it takes over), with the same memoryless switch.
+    Memoryless policies go through `jaxpole.controllers.switching.make_switching`
+    (``latch`` and the hysteresis angle ``release`` are its options; the default is
+    the paper's memoryless switch); policies with an observation history share one
+    history (so the balancing policy sees the recent past when it takes over), with
+    the memoryless switch only.
     """
     from jaxpole.controllers.switching import make_switching
 
     hs, hb = swing_up.act_fn.history, balance.act_fn.history
     if hs == 1 and hb == 1:
         return make_switching(
-            swing_up, balance, threshold, latch=latch, name="ddpg_composite"
+            swing_up, balance, threshold, latch=latch, release=release,
+            name="ddpg_composite",
         )
-    if latch:
-        raise ValueError("latch=True is only available for memoryless policies")
+    if latch or release is not None:
+        raise ValueError(
+            "latch and release are only available for memoryless policies "
+            "(obs_history = 1)"
+        )
     data = dict(
         swing=swing_up.data,
         balance=balance.data,
@@ -206,12 +213,17 @@ def make_composite(
 
 
 def load_policy(
-    path: str | None = None, *, threshold: float = 0.17, latch: bool = False
+    path: str | None = None,
+    *,
+    threshold: float = 0.17,
+    latch: bool = False,
+    release: float | None = None,
 ) -> Controller:
-    """The composite DDPG controller from ``path`` (default: the shipped pair)."""
+    """The composite DDPG controller from ``path`` (default: the shipped pair);
+    ``threshold``, ``latch``, ``release`` as in `make_composite`."""
     path = SHIPPED if path is None else path
     if not os.path.isdir(path):
         raise FileNotFoundError(f"policy directory {path!r} not found")
     swing = controller_from_files(os.path.join(path, "swingup"), "ddpg_swingup")
     bal = controller_from_files(os.path.join(path, "balance"), "ddpg_balance")
-    return make_composite(swing, bal, threshold, latch)
+    return make_composite(swing, bal, threshold, latch, release)
