@@ -84,6 +84,11 @@ class EnvParams:
         theta0 in (-0.17, 0.17) rad and theta_dot0 in (-1, 1) rad/s (`TOP_START`;
         x0, v0 as configured): 0 in the paper. It gives a swing-up agent enough
         experience of holding the pole up.
+      start_states: optional ``(K, 4)`` bank of initial states
+        ``[x, x_dot, theta, theta_dot]`` (e.g. where a swing-up agent hands the pole
+        over, `jaxpole.rl.arrivals`); None (default) uses the ranges only.
+      start_states_fraction: probability that an episode starts from a state drawn
+        uniformly from ``start_states`` instead of the ranges.
       task, max_steps, substeps, noise_space, crash_penalty, randomise: static.
     """
 
@@ -100,6 +105,8 @@ class EnvParams:
     x_dot_weight: jax.Array = 0.0
     energy_weight: jax.Array = 0.0
     top_start_fraction: jax.Array = 0.0
+    start_states: jax.Array | None = None
+    start_states_fraction: jax.Array = 0.0
     task: str = struct.field(pytree_node=False, default="swingup")
     max_steps: int = struct.field(pytree_node=False, default=500)
     substeps: int = struct.field(pytree_node=False, default=2)
@@ -138,6 +145,8 @@ def make_env_params(
     x_dot_weight: float = 0.0,
     energy_weight: float = 0.0,
     top_start_fraction: float = 0.0,
+    start_states=None,
+    start_states_fraction: float = 0.0,
 ) -> EnvParams:
     """Build `EnvParams` for the ``"swingup"`` or ``"balance"`` agent (Sec. 4.2.2).
 
@@ -145,7 +154,9 @@ def make_env_params(
     ``x0, v0, theta0, theta_dot0``: ``(lo, hi)`` initial-state ranges [m, m/s, rad,
     rad/s]; ``None`` gives Sec. 5.3.1's (x0 (-0.03, 0.03), v0 (-0.2, 0.2); swing-up
     theta0 = pi, theta_dot0 = 0; balance (-0.17, 0.17) and (-4, 4)). Raises
-    ``ValueError`` on unknown names or invalid values, before any tracing.
+    ``start_states`` ``(K, 4)`` and ``start_states_fraction`` in [0, 1]: see
+    `EnvParams`. Raises ``ValueError`` on unknown names or invalid values, before any
+    tracing.
     """
     if task not in TASKS:
         raise ValueError(f"task must be one of {TASKS}, got {task!r}")
@@ -173,6 +184,20 @@ def make_env_params(
         raise ValueError(
             f"top_start_fraction must lie in [0, 1], got {top_start_fraction!r}"
         )
+    if not (np.isfinite(start_states_fraction) and 0 <= start_states_fraction <= 1):
+        raise ValueError(
+            "start_states_fraction must lie in [0, 1], got "
+            f"{start_states_fraction!r}"
+        )
+    if start_states is not None:
+        bank = np.asarray(start_states, dtype=float)
+        if bank.ndim != 2 or bank.shape[0] < 1 or bank.shape[1] != 4:
+            raise ValueError(
+                "start_states must have shape (K, 4) with K >= 1 "
+                f"([x, x_dot, theta, theta_dot] per row), got shape {bank.shape}"
+            )
+        if not np.all(np.isfinite(bank)):
+            raise ValueError("start_states holds non-finite values")
     if not (dt > 0 and np.isfinite(dt)):
         raise ValueError(f"dt must be a finite value > 0 [s], got {dt!r}")
     max_steps = int(round(episode_seconds / dt))
@@ -200,6 +225,8 @@ def make_env_params(
         x_dot_weight=f32(x_dot_weight),
         energy_weight=f32(energy_weight),
         top_start_fraction=f32(top_start_fraction),
+        start_states=None if start_states is None else f32(start_states),
+        start_states_fraction=f32(start_states_fraction),
         task=task,
         max_steps=max_steps,
         substeps=int(substeps),
@@ -253,6 +280,13 @@ def reset(key: jax.Array, p: EnvParams) -> tuple[jax.Array, EnvState]:
         top, _uniform(jax.random.fold_in(key, 3), TOP_START[1]), theta_dot
     )
     s0 = jnp.stack([_uniform(kx, p.x0), _uniform(kv, p.v0), theta, theta_dot])
+    if p.start_states is not None:
+        u = jax.random.uniform(jax.random.fold_in(key, 4))
+        banked = u < p.start_states_fraction
+        row = jax.random.randint(
+            jax.random.fold_in(key, 5), (), 0, p.start_states.shape[0]
+        )
+        s0 = jnp.where(banked, p.start_states[row].astype(s0.dtype), s0)
     st = EnvState(
         state=s0,
         plant=plant,

@@ -155,3 +155,31 @@ def test_top_start_fraction_starts_that_share_near_the_top_only():
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(ValueError, match="top_start_fraction must lie in"):
             env.make_env_params("swingup", top_start_fraction=bad)
+
+
+def test_start_states_start_that_share_from_bank_rows():
+    bank = np.array([[0.05, -0.3, 0.16, -2.0], [-0.08, 0.4, -0.15, 3.0],
+                     [0.1, 0.0, 0.12, -1.0]], np.float32)
+    ks = jax.random.split(jax.random.key(1), 4000)
+    reset = jax.vmap(env.reset, in_axes=(0, None))
+    _, s0 = reset(ks, env.make_env_params("balance"))
+    _, s1 = reset(ks, env.make_env_params("balance", start_states=bank,
+                                          start_states_fraction=0.4))
+    _, s_none = reset(ks, env.make_env_params("balance", start_states=bank,
+                                              start_states_fraction=0.0))
+    a, b = np.asarray(s0.state), np.asarray(s1.state)
+    from_bank = np.any(np.all(b[:, None, :] == bank[None], axis=-1), axis=1)
+    assert abs(from_bank.mean() - 0.4) < 0.03  # binomial std 0.008
+    rows = np.argmax(np.all(b[from_bank][:, None, :] == bank[None], axis=-1), axis=1)
+    assert np.all(np.bincount(rows, minlength=3) > 400)  # every row is drawn
+    # the other episodes, the plants, and fraction 0 are draws without the bank
+    np.testing.assert_array_equal(a[~from_bank], b[~from_bank])
+    np.testing.assert_array_equal(a, np.asarray(s_none.state))
+    np.testing.assert_array_equal(np.asarray(s0.plant.pole_com),
+                                  np.asarray(s1.plant.pole_com))
+    for bad, match in ((np.zeros((3, 5)), "shape"), (np.zeros((0, 4)), "shape"),
+                       (np.full((2, 4), np.nan), "non-finite")):
+        with pytest.raises(ValueError, match=match):
+            env.make_env_params("balance", start_states=bad)
+    with pytest.raises(ValueError, match="start_states_fraction must lie in"):
+        env.make_env_params("balance", start_states=bank, start_states_fraction=2.0)

@@ -126,6 +126,9 @@ def test_networks_shapes_bound_and_action_at_second_layer():
         ("batch_size", 2000, "batch_size = 2000 is larger than buffer_size = 1000"),
         ("noise", "pink", "noise = 'pink' is invalid: must be one of"),
         ("actor_lr", float("nan"), "actor_lr = nan is invalid"),
+        ("lr_decay", (10, 5), r"lr_decay = \(10, 5\) is invalid: must be None or"),
+        ("lr_decay", (0.5, 5), "lr_decay"),
+        ("lr_final_fraction", 0.0, r"lr_final_fraction = 0.0 is invalid"),
     ],
 )
 def test_config_validation_messages(field, value, match):
@@ -166,3 +169,33 @@ def test_public_api_of_jaxpole_rl():
         assert hasattr(rl, name), name
     ctrl = rl.load_policy()
     assert ctrl.period == pytest.approx(0.02)
+
+
+def test_lr_decay_schedule_hand_values_and_exact_adam_scaling():
+    from jaxpole.rl.ddpg import lr_multiplier, make_ddpg
+
+    cfg = TrainConfig(num_envs=4, buffer_size=64, batch_size=4, hidden=(8, 8),
+                      lr_decay=(100, 300), lr_final_fraction=0.2)
+    got = [float(lr_multiplier(cfg, jnp.int32(i))) for i in (0, 100, 200, 300, 900)]
+    np.testing.assert_allclose(got, [1.0, 1.0, 0.6, 0.2, 0.2], rtol=1e-6)
+    assert float(lr_multiplier(cfg.replace(lr_decay=None), jnp.int32(500))) == 1.0
+    init, update, _ = make_ddpg(cfg)
+    agent = init(jax.random.key(0))
+    batch = _tr([0.1, -0.2, 0.3, 0.4])
+    full, _ = update(agent, batch, jax.random.key(1), True, 1.0)
+    half, _ = update(agent, batch, jax.random.key(1), True, 0.5)
+    for new_full, new_half, old in (
+        (full.actor, half.actor, agent.actor),
+        (full.critic, half.critic, agent.critic),
+    ):
+        d_full = jax.tree_util.tree_map(lambda a, b: a - b, new_full, old)
+        d_half = jax.tree_util.tree_map(lambda a, b: a - b, new_half, old)
+        for x, y in zip(jax.tree_util.tree_leaves(d_full),
+                        jax.tree_util.tree_leaves(d_half), strict=True):
+            np.testing.assert_allclose(np.asarray(y), 0.5 * np.asarray(x),
+                                       rtol=1e-3, atol=1e-7)  # float32 cancellation
+    # the critic's Adam moments come from the same gradient whatever the scale (the
+    # actor's see the critic after its scaled step, hence the tolerance above)
+    for x, y in zip(jax.tree_util.tree_leaves(full.critic_opt),
+                    jax.tree_util.tree_leaves(half.critic_opt), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

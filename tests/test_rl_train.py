@@ -252,6 +252,20 @@ def _shipped_actor(task):
     return controller_from_files(os.path.join(SHIPPED, task))
 
 
+def test_lr_decay_only_acts_from_its_begin_iteration():
+    base = TrainConfig(**TINY)
+    late = base.replace(lr_decay=(20, 40))  # begins after this 20-iteration run
+    early = base.replace(lr_decay=(0, 10))
+    w = {}
+    for name, cfg in (("base", base), ("late", late), ("early", early)):
+        ts, _ = jax.jit(make_train(cfg).train)(jax.random.key(0))
+        w[name] = jax.tree_util.tree_leaves(ts.agent.actor)
+    for a, b in zip(w["base"], w["late"], strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert any(not np.array_equal(a, b) for a, b in zip(w["base"], w["early"],
+                                                        strict=True))
+
+
 def test_obs_history_training_runs_and_buffer_shapes():
     cfg = TrainConfig(**{**TINY, "obs_history": 3})
     tr = make_train(cfg)

@@ -8,7 +8,12 @@ al.), ``layer_norm`` critics/actors, ``target_noise`` (target-policy smoothing),
 environment's ``crash_penalty="remaining"``; ``validation_plants`` keeps the actor that
 scores best greedily on a validation set (`jaxpole.rl.validation`);
 ``top_start_fraction`` starts a share of the episodes near the top;
+``lr_decay = (begin, end)`` decays both learning rates linearly, over those
+iterations, to ``lr_final_fraction`` of their value (`jaxpole.rl.ddpg.lr_multiplier`);
 ``action_friction`` adds a Coulomb feed-forward to the actor's force;
+``start_states`` (a ``.npy`` file of ``(K, 4)`` states) starts a share
+``start_states_fraction`` of the episodes from those states (e.g. a swing-up agent's
+hand-over states, `jaxpole.rl.arrivals`);
 ``handover`` trains the swing-up agent with a frozen, exported balancing actor in the
 loop (it acts at ``|theta| < handover_threshold``, as in the composite controller, so
 the swing-up agent learns to deliver the pole where that balancer can hold it).
@@ -49,6 +54,8 @@ class TrainConfig:
     tau: float = 1e-3
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
+    lr_decay: tuple[int, int] | None = None  # (begin, end) iterations of linear decay
+    lr_final_fraction: float = 0.1  # both rates end at this fraction of their start
     max_grad_norm: float = 10.0
     reward_scale: float = 0.01  # rewards are multiplied by this for the critic
     hidden: tuple[int, ...] = (128, 200)
@@ -80,6 +87,8 @@ class TrainConfig:
     x_dot_weight: float = 0.0  # weight of x_dot^2 (paper: 0, not in the reward)
     energy_weight: float = 0.0  # pseudo-energy shaping (env.py; paper: 0)
     top_start_fraction: float = 0.0  # episodes started near the top (env.py; paper: 0)
+    start_states: str | None = None  # .npy (K, 4) bank of initial states (env.py)
+    start_states_fraction: float = 0.5  # share of episodes started from that bank
     action_friction: float = 0.0  # [N] Coulomb feed-forward (networks.actor_force)
     # swing-up with a frozen balancer in the loop: path prefix of an exported actor
     # that takes over at |theta| < handover_threshold (None: the paper's separate
@@ -100,7 +109,7 @@ class TrainConfig:
             object.__setattr__(self, "hidden", tuple(self.hidden))
         if isinstance(self.noise_variance, list):
             object.__setattr__(self, "noise_variance", tuple(self.noise_variance))
-        for name in INIT_FIELDS:
+        for name in (*INIT_FIELDS, "lr_decay"):
             if isinstance(getattr(self, name), list):
                 object.__setattr__(self, name, tuple(getattr(self, name)))
         self.validate()
@@ -182,6 +191,13 @@ class TrainConfig:
                 bad(name, "must be >= 0")
         if not 0.0 <= real("top_start_fraction") <= 1.0:
             bad("top_start_fraction", "must lie in [0, 1]")
+        if not 0.0 <= real("start_states_fraction") <= 1.0:
+            bad("start_states_fraction", "must lie in [0, 1]")
+        if self.start_states is not None and not (
+            isinstance(self.start_states, str) and os.path.isfile(self.start_states)
+        ):
+            bad("start_states", "must be None or the path of a .npy file of (K, 4) "
+                "states (jaxpole.rl.arrivals writes one)")
         if not 0.0 <= real("ou_theta") <= 1.0:
             bad("ou_theta", "must lie in [0, 1]")
         if not 0.0 <= real("eps_decay") < 1.0:
@@ -220,6 +236,17 @@ class TrainConfig:
             )
             if not ok:
                 bad(name, "must be None or a pair (lo, hi) of finite numbers, lo <= hi")
+        if self.lr_decay is not None:
+            v = self.lr_decay
+            if not (
+                isinstance(v, tuple) and len(v) == 2
+                and all(isinstance(b, int) and not isinstance(b, bool) for b in v)
+                and 0 <= v[0] < v[1]
+            ):
+                bad("lr_decay", "must be None or (begin, end) iterations, ints with "
+                    "0 <= begin < end")
+        if not 0.0 < real("lr_final_fraction") <= 1.0:
+            bad("lr_final_fraction", "must lie in (0, 1]")
         if real("handover_threshold") <= 0:
             bad("handover_threshold", "must be > 0 [rad]")
         if self.handover is not None:

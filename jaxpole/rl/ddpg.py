@@ -60,17 +60,34 @@ def make_networks(config: TrainConfig):
     return actor, critic
 
 
+def lr_multiplier(config: TrainConfig, iteration):
+    """Learning-rate factor at collection step ``iteration`` (traced int).
+
+    1 without ``config.lr_decay``; with ``lr_decay = (begin, end)`` it falls
+    linearly from 1 at iteration ``begin`` to ``config.lr_final_fraction`` at ``end``
+    and stays there. A function of the iteration alone, so a resumed or extended run
+    follows the same schedule.
+    """
+    if config.lr_decay is None:
+        return jnp.ones((), jnp.float32)
+    begin, end = config.lr_decay
+    frac = jnp.clip((iteration - begin) / max(end - begin, 1), 0.0, 1.0)
+    return (1.0 - (1.0 - config.lr_final_fraction) * frac).astype(jnp.float32)
+
+
 def make_ddpg(config: TrainConfig):
     """``(init, update, act)`` of a DDPG agent with the settings of ``config``.
 
     * ``init(key) -> AgentState``
-    * ``update(agent, batch: Transition, key, actor_step=True) -> (agent, metrics)``:
-      one gradient step of the critic, then (when the traced bool ``actor_step`` is
-      true: TD3's delayed policy updates, ``config.policy_delay``) one of the actor
-      and the soft updates of both targets. With ``policy_delay == 1`` every update
-      is a full one (the paper's DDPG). ``metrics``: critic_loss,
-      actor_loss, q_mean, finite (bool: both losses finite; if not, ``agent`` is
-      returned unchanged).
+    * ``update(agent, batch: Transition, key, actor_step=True, lr_scale=1.0) ->
+      (agent, metrics)``: one gradient step of the critic, then (when the traced bool
+      ``actor_step`` is true: TD3's delayed policy updates, ``config.policy_delay``)
+      one of the actor and the soft updates of both targets. ``lr_scale`` multiplies
+      both learning rates (the decay of `lr_multiplier`): each network's step is
+      Adam's step with the scaled rate. With ``policy_delay == 1`` every update
+      is a full one (the paper's DDPG). ``metrics``: critic_loss, actor_loss,
+      q_mean, finite (bool: both losses finite; if not, ``agent`` is returned
+      unchanged).
     * ``act(actor_params, obs (..., 5)) -> (...,)`` normalised action.
     """
     actor, critic = make_networks(config)
@@ -102,7 +119,11 @@ def make_ddpg(config: TrainConfig):
     def act(actor_params, obs):
         return actor.apply(actor_params, obs)
 
-    def update(agent: AgentState, batch: Transition, key, actor_step=True):
+    def scaled(updates, lr_scale):
+        return jax.tree_util.tree_map(lambda u: u * lr_scale, updates)
+
+    def update(agent: AgentState, batch: Transition, key, actor_step=True,
+               lr_scale=1.0):
         next_a = actor.apply(agent.target_actor, batch.next_obs)
         if config.target_noise > 0:
             eps = config.target_noise * jax.random.normal(key, next_a.shape)
@@ -120,7 +141,7 @@ def make_ddpg(config: TrainConfig):
 
         (cl, q), cg = jax.value_and_grad(c_loss, has_aux=True)(agent.critic)
         cu, c_opt = critic_tx.update(cg, agent.critic_opt, agent.critic)
-        c_new = optax.apply_updates(agent.critic, cu)
+        c_new = optax.apply_updates(agent.critic, scaled(cu, lr_scale))
         first = jax.tree_util.tree_map(lambda x: x[0], c_new)
 
         def a_loss(ap):
@@ -129,7 +150,7 @@ def make_ddpg(config: TrainConfig):
         def actor_part(_):
             al, ag = jax.value_and_grad(a_loss)(agent.actor)
             au, a_opt = actor_tx.update(ag, agent.actor_opt, agent.actor)
-            a_new = optax.apply_updates(agent.actor, au)
+            a_new = optax.apply_updates(agent.actor, scaled(au, lr_scale))
             return al, AgentState(
                 actor=a_new,
                 critic=c_new,

@@ -36,12 +36,13 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from jaxpole import env as envlib
 from jaxpole.rl import noise as noiselib
 from jaxpole.rl.config import TrainConfig
-from jaxpole.rl.ddpg import AgentState, make_ddpg
+from jaxpole.rl.ddpg import AgentState, lr_multiplier, make_ddpg
 from jaxpole.rl.networks import actor_force
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
 from jaxpole.rl.validation import make_validation
@@ -125,6 +126,18 @@ class Trainer(NamedTuple):
     env_params: envlib.EnvParams
 
 
+def _load_start_states(path: str | None):
+    if path is None:
+        return None
+    try:
+        return np.load(path, allow_pickle=False)
+    except Exception as err:  # numpy raises several kinds for a bad file
+        raise ValueError(
+            f"TrainConfig.start_states = {path!r} is not a readable .npy array: "
+            f"{type(err).__name__}: {err}"
+        ) from err
+
+
 def make_env_params(config: TrainConfig) -> envlib.EnvParams:
     return envlib.make_env_params(
         config.task,
@@ -142,6 +155,8 @@ def make_env_params(config: TrainConfig) -> envlib.EnvParams:
         x_dot_weight=config.x_dot_weight,
         energy_weight=config.energy_weight,
         top_start_fraction=config.top_start_fraction,
+        start_states=_load_start_states(config.start_states),
+        start_states_fraction=config.start_states_fraction,
     )
 
 
@@ -284,6 +299,8 @@ def make_train(
         else:
             buffer = buf_add(ts.buffer, tr)
 
+        lr_scale = lr_multiplier(config, ts.iteration)
+
         def one_update(carry, xs):
             agent, bad = carry
             k, j = xs
@@ -292,7 +309,7 @@ def make_train(
             actor_step = (ts.updates + j) % config.policy_delay == (
                 config.policy_delay - 1
             )
-            agent, m = agent_update(agent, batch, k_u, actor_step)
+            agent, m = agent_update(agent, batch, k_u, actor_step, lr_scale)
             return (agent, bad | ~m["finite"]), m
 
         def do_updates(agent):
