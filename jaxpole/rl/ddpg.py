@@ -120,6 +120,10 @@ def make_ddpg(config: TrainConfig):
         return actor.apply(actor_params, obs)
 
     def scaled(updates, lr_scale):
+        # Without a decay the program is left as it was: even a multiplication by 1
+        # changes how XLA fuses the Adam step, and so the last bits of training.
+        if config.lr_decay is None:
+            return updates
         return jax.tree_util.tree_map(lambda u: u * lr_scale, updates)
 
     def update(agent: AgentState, batch: Transition, key, actor_step=True,
