@@ -165,21 +165,30 @@ def test_train_pair_rejects_bad_arguments(tmp_path):
 
 @pytest.mark.slow
 def test_train_pair_reproduces_the_shipped_pair(tmp_path):
-    """train_pair(seed, budget="full") (~6 min) with the shipped seed gives a pair
-    scoring like the shipped one (jaxpole/policies/evaluation.json) on the same 1000
-    Table-3 plants."""
+    """train_pair(seed, budget="full") (~9 min) with the shipped seed gives the
+    shipped pair bit for bit (on the development machine; the swing-up agent was
+    shipped from a run extended on resume) and its score
+    (jaxpole/policies/evaluation.json) on the same 1000 Table-3 plants."""
     import json
     import os
 
     from jaxpole.rl.evaluation import evaluate_pair
-    from jaxpole.rl.pair import train_pair
+    from jaxpole.rl.pair import pair_configs, train_pair
     from jaxpole.rl.policy import SHIPPED
 
     with open(os.path.join(SHIPPED, "swingup.json")) as f:
         seed = json.load(f)["seed"]
     info = train_pair(seed, str(tmp_path), budget="full", progress=False)
     assert set(info["wall_s"]) == {"swingup", "balance"}
-    assert len(info["curves"]["swingup"]["mean_return"]) == 16
+    chunks = pair_configs("full")["swingup"].num_chunks
+    assert len(info["curves"]["swingup"]["mean_return"]) == chunks
+    for task in ("balance", "swingup"):
+        got = np.load(info[task] + ".npz")
+        want = np.load(os.path.join(SHIPPED, task + ".npz"))
+        same = all(np.array_equal(got[k], want[k]) for k in want.files)
+        print(f"{task}: bit-identical to the shipped actor: {same}; "
+              f"wall {info['wall_s'][task]:.0f} s")
+        assert same
     res = evaluate_pair(info["swingup"], info["balance"], settings=("none",))
     with open(os.path.join(SHIPPED, "evaluation.json")) as f:
         shipped = json.load(f)["success"]["none"]

@@ -9,9 +9,9 @@ values for the CLI). `train_pair(seed, out_dir)` trains both with
     ctrl = make_composite(controller_from_files(info["swingup"]),
                           controller_from_files(info["balance"]))
 
-``budget="full"`` is the shipped pair's length (14000 swing-up iterations of 64
-environments and 4000 balance iterations of 32, 8 updates each; about 7.5 + 2 min on
-2 cores); ``"short"`` 5000 + 3000, for the study's default budget. Scores of five seeds are in
+``budget="full"`` is the shipped pair's length (14000 swing-up and 4000 balance
+iterations of 32 environments, 8 updates each; 7.1 + 2.1 min on 2 cores);
+``"short"`` 5000 + 3000, for the study's default budget. Scores of five seeds are in
 ``jaxpole/policies/README.md``.
 """
 
@@ -46,25 +46,23 @@ COMMON = dict(
 # (theta0 anywhere on the circle, theta_dot0 in (-1, 1)); OU noise; trained with the
 # frozen balancer in the loop (`train_pair` sets `handover`), so it learns to deliver
 # the pole where that balancer holds it; the exported actor is the best of the run by
-# greedy validation of the composite on 256 plants (`jaxpole.rl.validation`).
-# 64 environments (exploration decaying per 1000 env steps, the same per iteration
-# as 32 per 500) and 14000 iterations: the greedy validation of most seeds was still
-# rising at 8000 (jaxpole/policies/README.md).
+# greedy validation of the composite on 128 plants (`jaxpole.rl.validation`).
+# 14000 iterations: at 8000 the greedy validation of most seeds was still rising
+# (jaxpole/policies/README.md; 64 environments instead of 32 changed which seeds
+# worked, not how many).
 # (Tried and left out: 30 % near-top starts, and a Coulomb feed-forward on the
 # actor's force, `action_friction`: each rescued one weak seed and cost others;
 # jaxpole/policies/README.md.)
 SWINGUP = dict(
     COMMON,
     task="swingup",
-    num_envs=64,
-    decay_every=1000,
     chunk_iterations=500,
     noise="ou",
     noise_sigma=0.5,
     crash_penalty="paper",
     init_theta=(-3.14159, 3.14159),
     init_theta_dot=(-1.0, 1.0),
-    validation_plants=256,
+    validation_plants=128,
 )
 # Balance: Eq. (41) as written (the paper's -200 once at |theta| > 0.35 or the rail),
 # gamma 0.98 (0.99 lets the cart drift, 0.95 catches less), the paper's initial angle
