@@ -11,28 +11,29 @@ from jaxpole.rl.arrivals import arrival_states, main
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.policy import SHIPPED, load_policy
 from jaxpole.rl.train import make_env_params, make_train
-from jaxpole.simulate import simulate
+from jaxpole.simulate import simulate_batch
 
 
 def test_arrivals_are_the_region_entries_of_each_rollout():
     comp = load_policy()
     key = jax.random.key(5)
     got = arrival_states(comp, key, n=3, duration=8.0)
-    # independent: one rollout per plant, entries found by a Python loop
+    # the same rollouts, entries found by a Python loop over each trajectory (a
+    # separate unbatched rollout drifts apart in float32 over 8 s of swinging)
     kp, ke = jax.random.split(key)
     plants = sample_params(kp, n=3)
-    keys = jax.random.split(ke, 3)
+    r = simulate_batch(plants, comp, hanging_states(3), jax.random.split(ke, 3),
+                       n_steps=400, dt=0.02)
     want = []
-    for i in range(3):
-        p = jax.tree_util.tree_map(lambda v, i=i: v[i], plants)
-        r = simulate(p, comp, hanging_states(1)[0], keys[i], n_steps=400, dt=0.02)
-        s = np.asarray(r.states)
+    for s in np.asarray(r.states, np.float64):
         th = np.abs(np.asarray(wrap_angle(s[:, 2])))
         for k in range(1, len(s)):
             if th[k] < 0.17 <= th[k - 1]:
                 want.append(np.r_[s[k, :2], wrap_angle(s[k, 2]), s[k, 3]])
     assert len(want) >= 3  # the shipped pair swings every plant up
-    np.testing.assert_allclose(got, np.array(want, np.float32), atol=1e-4)
+    assert np.all(np.abs(got[:, 2]) < 0.17)
+    np.testing.assert_allclose(got, np.array(want, np.float32), rtol=1e-6,
+                               atol=1e-6)
     with pytest.raises(ValueError, match="n must be"):
         arrival_states(comp, key, n=0)
 
