@@ -30,6 +30,12 @@ def trainer():
     return tr, jax.jit(tr.init), jax.jit(tr.chunk)
 
 
+def _advance(chunk, ts, chunks=2):
+    for _ in range(chunks):
+        ts, _ = chunk(ts)
+    return ts
+
+
 def test_round_trip_and_resume_equals_uninterrupted(trainer, tmp_path):
     tr, init, chunk = trainer
     ts = init(jax.random.key(0))
@@ -37,29 +43,19 @@ def test_round_trip_and_resume_equals_uninterrupted(trainer, tmp_path):
     save_checkpoint(str(tmp_path), ts, CFG)
     restored = restore_checkpoint(str(tmp_path), ts, CFG)
     _leaves_equal(ts, restored)
-    uninterrupted = ts
-    for _ in range(2):
-        uninterrupted, _ = chunk(uninterrupted)
+    uninterrupted = _advance(chunk, ts)
     resumed = restore_checkpoint(str(tmp_path), init(jax.random.key(9)), CFG)
-    for _ in range(2):
-        resumed, _ = chunk(resumed)
-    _leaves_equal(uninterrupted, resumed)
+    _leaves_equal(uninterrupted, _advance(chunk, resumed))
 
 
 def test_a_run_extended_on_resume_equals_the_longer_run(trainer, tmp_path):
     tr, init, chunk = trainer
     short, longer = CFG.replace(iterations=20), CFG.replace(iterations=40)
-    ts = init(jax.random.key(3))
-    for _ in range(2):
-        ts, _ = chunk(ts)
+    ts = _advance(chunk, init(jax.random.key(3)))
     save_checkpoint(str(tmp_path), ts, short)
-    straight = ts
-    for _ in range(2):
-        straight, _ = chunk(straight)
+    straight = _advance(chunk, ts)
     resumed = restore_checkpoint(str(tmp_path), init(jax.random.key(9)), longer)
-    for _ in range(2):
-        resumed, _ = chunk(resumed)
-    _leaves_equal(straight, resumed)
+    _leaves_equal(straight, _advance(chunk, resumed))
     with pytest.raises(ValueError, match=r"\['gamma'\].*only \['iterations'\]"):
         restore_checkpoint(str(tmp_path), ts, longer.replace(gamma=0.9))
 

@@ -27,6 +27,7 @@ from jaxpole.params import sample_params  # noqa: E402
 from jaxpole.plant import paper_sensor_noise  # noqa: E402
 from jaxpole.rl.evaluation import SETTINGS, realism_for  # noqa: E402
 from jaxpole.rl.policy import controller_from_files, make_composite  # noqa: E402
+from jaxpole.rl.validation import BALANCE_STARTS  # noqa: E402
 
 
 def _realism(name):
@@ -60,7 +61,7 @@ def main():
         ctrl = controller_from_files(a.balance)
         u = jax.random.uniform(jax.random.key(a.seed + 1), (a.n, 4), minval=-1,
                                maxval=1)
-        states0 = u * jnp.array([0.03, 0.2, 0.17, 1.0])
+        states0 = u * jnp.array(BALANCE_STARTS)
     elif a.only_swingup:
         ctrl = controller_from_files(a.swingup)
     else:

@@ -16,6 +16,7 @@ it the pair shipped in ``jaxpole/policies/`` is loaded.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from typing import Any
 
@@ -65,12 +66,15 @@ class _PolicyAct:
             obs_scale=self.obs_scale * self.history,
         )
 
+    def force(self, data: PolicyData, feats):
+        """Force [N] for observation features ``(..., 5 history)``, newest first."""
+        a = self.net().apply(data.actor, feats)
+        return actor_force(a, data.force_limit, self.friction)
+
     def __call__(self, data: PolicyData, state, obs, key):
         del key
         hist = _push(state, features(jnp.asarray(obs, jnp.float32)), self.history)
-        a = self.net().apply(data.actor, hist)
-        force = actor_force(a, data.force_limit, self.friction)
-        return force, (hist, jnp.zeros((), bool))
+        return self.force(data, hist), (hist, jnp.zeros((), bool))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,13 +142,7 @@ def load_force_fn(path_prefix: str):
     (newest first, ``k = history``) to the exported actor's force [N]; for running a
     frozen policy inside training (`TrainConfig.handover`)."""
     ctrl = controller_from_files(path_prefix)
-    act, data = ctrl.act_fn, ctrl.data
-
-    def force(feats):
-        return actor_force(act.net().apply(data.actor, feats), data.force_limit,
-                           act.friction)
-
-    return force, act.history
+    return functools.partial(ctrl.act_fn.force, ctrl.data), ctrl.act_fn.history
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,13 +157,11 @@ class _SharedHistoryAct:
         k = max(self.swing.history, self.balance.history)
         hist = _push(state, features(jnp.asarray(obs, jnp.float32)), k)
         n_s, n_b = 5 * self.swing.history, 5 * self.balance.history
-        f_s = self.swing.net().apply(data["swing"].actor, hist[:n_s])
-        f_b = self.balance.net().apply(data["balance"].actor, hist[:n_b])
         near = jnp.abs(wrap_angle(obs[2])) < data["threshold"]
         force = jnp.where(
             near,
-            actor_force(f_b, data["balance"].force_limit, self.balance.friction),
-            actor_force(f_s, data["swing"].force_limit, self.swing.friction),
+            self.balance.force(data["balance"], hist[:n_b]),
+            self.swing.force(data["swing"], hist[:n_s]),
         )
         return force, (hist, jnp.zeros((), bool))
 
