@@ -61,6 +61,56 @@ def test_best_actor_is_the_argmax_over_chunks_last_on_ties():
     assert len(set(scores)) > 1, "the synthetic score should vary across chunks"
 
 
+def test_averaged_actor_is_the_polyak_average_and_a_keep_best_candidate():
+    # actor_average = r keeps avg <- avg + r (actor - avg) once per iteration, from
+    # the initial actor: checked against a NumPy recursion over the actors recorded
+    # iteration by iteration. The online training is unchanged by it, and keep-best
+    # takes the averaged actor when it scores higher.
+    rate = 0.2
+
+    def score(actor):  # the averaged actor is smoother: smaller kernels score higher
+        return 1.0 / sum(jax.numpy.sum(x**2) for x in jax.tree_util.tree_leaves(actor))
+
+    tiny = dict(TINY, chunk_iterations=1, iterations=30, validation_plants=1)
+    plain = make_train(TrainConfig(**tiny), validate=score)
+    tr = make_train(TrainConfig(**tiny, actor_average=rate), validate=score)
+    chunk, chunk_plain = jax.jit(tr.chunk), jax.jit(plain.chunk)
+    ts = jax.jit(tr.init)(jax.random.key(3))
+    ts_plain = jax.jit(plain.init)(jax.random.key(3))
+    avg = [np.asarray(x, np.float64) for x in jax.tree_util.tree_leaves(ts.agent.actor)]
+    picked_average = False
+    for _ in range(tiny["iterations"]):
+        ts, m = chunk(ts)
+        ts_plain, _ = chunk_plain(ts_plain)
+        leaves = jax.tree_util.tree_leaves(ts.agent.actor)
+        avg = [
+            a + rate * (np.asarray(x, np.float64) - a)
+            for a, x in zip(avg, leaves, strict=True)
+        ]
+        for a, x in zip(avg, jax.tree_util.tree_leaves(ts.average), strict=True):
+            np.testing.assert_allclose(x, a, rtol=1e-5, atol=1e-6)
+        assert float(m["validation_average"][-1]) == pytest.approx(
+            float(score(ts.average)), rel=1e-6
+        )
+        picked_average |= _leaves_equal(ts.best.actor, ts.average) and not (
+            _leaves_equal(ts.best.actor, ts.agent.actor)
+        )
+        assert _leaves_equal(ts.agent, ts_plain.agent)
+    assert float(ts.best.score) == max(
+        float(score(ts.average)), float(ts.best.score)
+    )
+    assert picked_average
+    assert not _leaves_equal(ts.average, ts.agent.actor)  # the updates did move it
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.0, float("nan")])
+def test_bad_actor_average_is_rejected(value):
+    with pytest.raises(ValueError, match="TrainConfig.actor_average"):
+        TrainConfig(validation_plants=4, actor_average=value)
+    with pytest.raises(ValueError, match="needs validation_plants"):
+        TrainConfig(actor_average=0.01)
+
+
 @pytest.mark.parametrize("task", ["swingup", "balance"])
 def test_validation_score_equals_jaxpole_evaluate(task):
     # The shipped actors give non-trivial scores; the in-training validation must

@@ -149,6 +149,8 @@ def run_training(
                 if "validation_success" in s0
                 else ""
             )
+            if "validation_average" in s0:
+                greedy += f"averaged {s0['validation_average']:.2f} "
             print(
                 f"[{config.task}] iter {it}/{config.iterations} "
                 f"episodes {s0['episodes']:.0f} return {s0['mean_return']:.1f} "

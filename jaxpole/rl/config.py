@@ -6,7 +6,10 @@ DDPG more robust (all off by default): ``twin_critic`` (clipped double Q, Fujimo
 al.), ``layer_norm`` critics/actors, ``target_noise`` (target-policy smoothing),
 ``per_env_noise``, ``updates_per_step`` above 1 (higher update-to-data ratio), and the
 environment's ``crash_penalty="remaining"``; ``validation_plants`` keeps the actor that
-scores best greedily on a validation set (`jaxpole.rl.validation`);
+scores best greedily on a validation set (`jaxpole.rl.validation`), and
+``actor_average = r`` adds a Polyak average of the actor (``avg <- avg + r (actor -
+avg)`` once per iteration, a horizon of about ``1 / r`` iterations) as a second
+candidate of that validation;
 ``top_start_fraction`` starts a share of the episodes near the top;
 ``lr_decay = (begin, end)`` decays both learning rates linearly, over those
 iterations, to ``lr_final_fraction`` of their value (`jaxpole.rl.ddpg.lr_multiplier`);
@@ -78,6 +81,7 @@ class TrainConfig:
     policy_delay: int = 1  # TD3: actor + target updates every k critic updates
     # model selection (validation.py): greedy score after every chunk, keep the best
     validation_plants: int = 0  # Table-3 plants per validation (0: off, keep last)
+    actor_average: float = 0.0  # per-iteration rate of a Polyak-averaged actor (0: off)
     validation_seed: int = 2024  # key of the validation plants (scoring uses 123)
     # environment
     noise_variance: float | tuple[float, ...] = 0.01
@@ -198,6 +202,11 @@ class TrainConfig:
         ):
             bad("start_states", "must be None or the path of a .npy file of (K, 4) "
                 "states (jaxpole.rl.arrivals writes one)")
+        if not 0.0 <= real("actor_average") < 1.0:
+            bad("actor_average", "must lie in [0, 1) (0: no averaged actor)")
+        if self.actor_average > 0 and self.validation_plants == 0:
+            bad("actor_average", "needs validation_plants > 0: the averaged actor is "
+                "a candidate of the greedy validation")
         if not 0.0 <= real("ou_theta") <= 1.0:
             bad("ou_theta", "must lie in [0, 1]")
         if not 0.0 <= real("eps_decay") < 1.0:

@@ -11,7 +11,9 @@
   arrays ``(chunk_iterations,)``. With ``config.validation_plants > 0`` the chunk
   ends by scoring the greedy actor on the validation set (`jaxpole.rl.validation`;
   ``metrics["validation_success"]``) and keeping the best actor so far in
-  ``state.best`` (a `Best`), which is what `run_training` exports. With
+  ``state.best`` (a `Best`), which is what `run_training` exports; with
+  ``config.actor_average > 0`` the Polyak-averaged actor ``state.average`` is scored
+  too (``metrics["validation_average"]``) and may be kept instead. With
   ``config.handover`` (a frozen, exported balancing actor) the environments are
   driven by that actor whenever the newest observation has ``|theta| <
   handover_threshold``, as in the composite controller; the agent's action is then
@@ -42,7 +44,7 @@ from flax import struct
 from jaxpole import env as envlib
 from jaxpole.rl import noise as noiselib
 from jaxpole.rl.config import TrainConfig
-from jaxpole.rl.ddpg import AgentState, lr_multiplier, make_ddpg
+from jaxpole.rl.ddpg import AgentState, lr_multiplier, make_ddpg, soft_update
 from jaxpole.rl.networks import actor_force
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
 from jaxpole.rl.validation import make_validation
@@ -61,6 +63,7 @@ class TrainState:
     nonfinite_update: jax.Array  # int32, -1 = all finite so far
     window: Any = None  # n-step: the last n one-step transitions per env (n_step > 1)
     best: Any = None  # `Best` when the config validates (validation_plants > 0)
+    average: Any = None  # Polyak-averaged actor params (actor_average > 0)
 
 
 @struct.dataclass
@@ -237,6 +240,7 @@ def make_train(
             best=None
             if validate is None
             else Best(actor=agent.actor, score=jnp.float32(-1.0), iteration=i0),
+            average=agent.actor if config.actor_average > 0 else None,
         )
 
     def iteration(ts: TrainState, _):
@@ -368,19 +372,30 @@ def make_train(
             nonfinite_update=nonfinite,
             window=window,
             best=ts.best,
+            average=None
+            if ts.average is None
+            else soft_update(ts.average, agent.actor, config.actor_average),
         )
         return new, metrics
 
     def keep_best(ts: TrainState, m: dict):
+        def offer(best: Best, actor, score) -> Best:
+            better = score >= best.score  # a tie goes to the longer-trained actor
+            pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
+            return Best(
+                actor=jax.tree_util.tree_map(pick, actor, best.actor),
+                score=pick(score, best.score),
+                iteration=pick(ts.iteration, best.iteration),
+            )
+
+        full = lambda v: jnp.full((config.chunk_iterations,), v)  # noqa: E731
         score = validate(ts.agent.actor)
-        better = score >= ts.best.score  # a tie goes to the longer-trained actor
-        pick = lambda new, old: jnp.where(better, new, old)  # noqa: E731
-        best = Best(
-            actor=jax.tree_util.tree_map(pick, ts.agent.actor, ts.best.actor),
-            score=pick(score, ts.best.score),
-            iteration=pick(ts.iteration, ts.best.iteration),
-        )
-        m = dict(m, validation_success=jnp.full((config.chunk_iterations,), score))
+        best = offer(ts.best, ts.agent.actor, score)
+        m = dict(m, validation_success=full(score))
+        if ts.average is not None:
+            score_avg = validate(ts.average)
+            best = offer(best, ts.average, score_avg)
+            m = dict(m, validation_average=full(score_avg))
         return ts.replace(best=best), m
 
     def chunk(ts: TrainState):
@@ -433,8 +448,10 @@ def summarize_chunk(m: dict) -> dict:
         critic_loss=float(np.mean(m["critic_loss"])),
         actor_loss=float(np.mean(m["actor_loss"])),
         **(
-            {"validation_success": float(np.asarray(m["validation_success"])[-1])}
-            if "validation_success" in m
-            else {}
+            {
+                k: float(np.asarray(m[k])[-1])
+                for k in ("validation_success", "validation_average")
+                if k in m
+            }
         ),
     )
