@@ -250,6 +250,24 @@ def features(state: jax.Array) -> jax.Array:
     )
 
 
+def plant_features(plant: CartPoleParams, ranges: ParamRanges) -> jax.Array:
+    """The randomised parameters of ``plant`` mapped linearly onto [-1, 1] over
+    ``ranges``: ``2 (v - lo) / (hi - lo) - 1`` per field of ``ranges.bounds``, in
+    its (sorted) order; shape ``batch + (F,)``. A field with ``lo == hi`` gives 0.
+
+    Privileged information for an asymmetric critic
+    (``TrainConfig.privileged_critic``): the critic may know the plant, the actor
+    never does.
+    """
+    cols = []
+    for name, (lo, hi) in ranges.bounds.items():
+        v = jnp.asarray(getattr(plant, name), jnp.float32)
+        width = jnp.asarray(hi, jnp.float32) - jnp.asarray(lo, jnp.float32)
+        safe = jnp.where(width > 0, width, 1.0)
+        cols.append(jnp.where(width > 0, 2.0 * (v - lo) / safe - 1.0, 0.0))
+    return jnp.stack(cols, axis=-1)
+
+
 def observe(key: jax.Array, state: jax.Array, p: EnvParams) -> jax.Array:
     """Noisy observation ``(5,)`` of the true state ``(4,)``."""
     if p.noise_space == "state":

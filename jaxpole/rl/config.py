@@ -3,7 +3,9 @@
 `TrainConfig` holds the paper's Table 2 values as defaults (buffer 1e6, batch 128,
 gamma 0.95, tau 1e-3, epsilon 1 -> 0.01 with decay 0.005) and the options that make
 DDPG more robust (all off by default): ``twin_critic`` (clipped double Q, Fujimoto et
-al.), ``layer_norm`` critics/actors, ``target_noise`` (target-policy smoothing),
+al.), ``layer_norm`` critics/actors, ``privileged_critic`` (an asymmetric critic that
+also sees the randomised plant parameters, `jaxpole.env.plant_features`; the actor,
+and so the policy, never does), ``target_noise`` (target-policy smoothing),
 ``per_env_noise``, ``updates_per_step`` above 1 (higher update-to-data ratio), and the
 environment's ``crash_penalty="remaining"``; ``validation_plants`` keeps the actor that
 scores best greedily on a validation set (`jaxpole.rl.validation`), and
@@ -73,6 +75,7 @@ class TrainConfig:
     per_env_noise: bool = False
     # stabilisers
     twin_critic: bool = False
+    privileged_critic: bool = False  # the critic also sees the plant (asymmetric)
     layer_norm: bool = False
     target_noise: float = 0.0  # std of target-policy smoothing (normalised units)
     target_noise_clip: float = 0.5

@@ -53,10 +53,16 @@ def td_loss(q, y):
     return jnp.mean((q - jax.lax.stop_gradient(y)[None]) ** 2)
 
 
-def make_networks(config: TrainConfig):
+def make_networks(config: TrainConfig, privileged_size: int = 0):
+    """``(actor, critic)``; the critic's input has ``privileged_size`` extra features
+    (already O(1), scale 1) after the observations."""
     scale = tuple(DEFAULT_OBS_SCALE) * config.obs_history
     actor = Actor(hidden=config.hidden, layer_norm=config.layer_norm, obs_scale=scale)
-    critic = Critic(hidden=config.hidden, layer_norm=config.layer_norm, obs_scale=scale)
+    critic = Critic(
+        hidden=config.hidden,
+        layer_norm=config.layer_norm,
+        obs_scale=scale + (1.0,) * privileged_size,
+    )
     return actor, critic
 
 
@@ -75,8 +81,12 @@ def lr_multiplier(config: TrainConfig, iteration):
     return (1.0 - (1.0 - config.lr_final_fraction) * frac).astype(jnp.float32)
 
 
-def make_ddpg(config: TrainConfig):
+def make_ddpg(config: TrainConfig, privileged_size: int = 0):
     """``(init, update, act)`` of a DDPG agent with the settings of ``config``.
+
+    ``privileged_size = F > 0`` makes the critic asymmetric: it takes
+    ``concat(obs, batch.privileged)`` (the plant features of the transition, the same
+    for ``obs`` and ``next_obs``: an episode keeps its plant), the actor ``obs`` alone.
 
     * ``init(key) -> AgentState``
     * ``update(agent, batch: Transition, key, actor_step=True, lr_scale=1.0) ->
@@ -90,7 +100,7 @@ def make_ddpg(config: TrainConfig):
       unchanged).
     * ``act(actor_params, obs (..., 5)) -> (...,)`` normalised action.
     """
-    actor, critic = make_networks(config)
+    actor, critic = make_networks(config, privileged_size)
     num_critics = 2 if config.twin_critic else 1
     actor_tx = optax.chain(
         optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.actor_lr)
@@ -104,7 +114,8 @@ def make_ddpg(config: TrainConfig):
         ka, kc = jax.random.split(key)
         obs = jnp.zeros((5 * config.obs_history,), jnp.float32)
         a_params = actor.init(ka, obs)
-        c_params = jax.vmap(lambda k: critic.init(k, obs, jnp.zeros(())))(
+        c_obs = jnp.zeros((obs.shape[0] + privileged_size,), jnp.float32)
+        c_params = jax.vmap(lambda k: critic.init(k, c_obs, jnp.zeros(())))(
             jax.random.split(kc, num_critics)
         )
         return AgentState(
@@ -133,14 +144,19 @@ def make_ddpg(config: TrainConfig):
             eps = config.target_noise * jax.random.normal(key, next_a.shape)
             eps = jnp.clip(eps, -config.target_noise_clip, config.target_noise_clip)
             next_a = jnp.clip(next_a + eps, -1.0, 1.0)
-        q_next = q_all(agent.target_critic, batch.next_obs, next_a)
+        def seen(obs):  # what the critic sees of a state
+            if batch.privileged is None:
+                return obs
+            return jnp.concatenate([obs, batch.privileged], axis=-1)
+
+        q_next = q_all(agent.target_critic, seen(batch.next_obs), next_a)
         gamma = config.gamma if batch.steps is None else config.gamma**batch.steps
         y = critic_target(
             batch.reward, batch.terminated, q_next, gamma, config.reward_scale
         )
 
         def c_loss(cp):
-            q = q_all(cp, batch.obs, batch.action)
+            q = q_all(cp, seen(batch.obs), batch.action)
             return td_loss(q, y), q
 
         (cl, q), cg = jax.value_and_grad(c_loss, has_aux=True)(agent.critic)
@@ -149,7 +165,9 @@ def make_ddpg(config: TrainConfig):
         first = jax.tree_util.tree_map(lambda x: x[0], c_new)
 
         def a_loss(ap):
-            return -jnp.mean(critic.apply(first, batch.obs, actor.apply(ap, batch.obs)))
+            return -jnp.mean(
+                critic.apply(first, seen(batch.obs), actor.apply(ap, batch.obs))
+            )
 
         def actor_part(_):
             al, ag = jax.value_and_grad(a_loss)(agent.actor)

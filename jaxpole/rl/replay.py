@@ -23,6 +23,8 @@ class Transition(NamedTuple):
     for an n-step transition (``TrainConfig.n_step > 1``) ``reward`` is the discounted
     sum of ``steps`` rewards and ``next_obs`` the observation ``steps`` steps later,
     so the target bootstraps with ``gamma ** steps``; ``None`` means one step.
+    privileged (F,) or None: the plant's `jaxpole.env.plant_features`, seen by an
+    asymmetric critic only (``TrainConfig.privileged_critic``).
     """
 
     obs: jax.Array
@@ -31,6 +33,7 @@ class Transition(NamedTuple):
     next_obs: jax.Array
     terminated: jax.Array
     steps: Any = None
+    privileged: Any = None
 
 
 @struct.dataclass

@@ -85,6 +85,7 @@ class _Window(NamedTuple):
     next_obs: jax.Array
     terminated: jax.Array
     done: jax.Array
+    privileged: Any = None  # (n, N, F) plant features (privileged_critic)
 
 
 def n_step_transition(w: _Window, gamma: float) -> Transition:
@@ -117,6 +118,7 @@ def n_step_transition(w: _Window, gamma: float) -> Transition:
         next_obs=next_obs,
         terminated=term,
         steps=steps,
+        privileged=None if w.privileged is None else w.privileged[0],
     )
 
 
@@ -180,7 +182,8 @@ def make_train(
     config.validate()
     p = env_params if env_params is not None else make_env_params(config)
     n = config.num_envs
-    agent_init, agent_update, act = make_ddpg(config)
+    n_priv = len(p.ranges.bounds) if config.privileged_critic else 0
+    agent_init, agent_update, act = make_ddpg(config, n_priv)
     buf_init, buf_add, buf_sample = make_replay(config.buffer_size)
     v_reset = jax.vmap(envlib.reset, in_axes=(0, None))
     v_step = jax.vmap(envlib.step, in_axes=(0, 0, 0, None))
@@ -213,6 +216,7 @@ def make_train(
             next_obs=obs[0],
             terminated=z,
             steps=z if ns > 1 else None,
+            privileged=jnp.zeros((n_priv,), jnp.float32) if n_priv else None,
         )
         window = None
         if ns > 1:
@@ -224,6 +228,7 @@ def make_train(
                 next_obs=jnp.zeros((ns,) + obs.shape, jnp.float32),
                 terminated=zn,
                 done=zn,
+                privileged=jnp.zeros((ns, n, n_priv), jnp.float32) if n_priv else None,
             )
         i0 = jnp.zeros((), jnp.int32)
         return TrainState(
@@ -279,6 +284,9 @@ def make_train(
             reward=reward,
             next_obs=next_obs,
             terminated=term.astype(jnp.float32),
+            privileged=envlib.plant_features(ts.env_state.plant, p.ranges)
+            if n_priv
+            else None,  # the plant of this transition, before any reset
         )
         window = ts.window
         if config.n_step > 1:
@@ -289,6 +297,7 @@ def make_train(
                 next_obs=tr.next_obs,
                 terminated=tr.terminated,
                 done=done.astype(jnp.float32),
+                privileged=tr.privileged,
             )
             window = jax.tree_util.tree_map(
                 lambda w, x: jnp.concatenate([w[1:], x[None]], axis=0), window, step_w

@@ -1,0 +1,100 @@
+"""The asymmetric critic (``TrainConfig.privileged_critic``): plant features
+(`jaxpole.env.plant_features`), their path into the replay buffer, and a probe whose
+value depends on the hidden plant, which only the privileged critic can learn."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxpole.env import plant_features
+from jaxpole.params import ParamRanges, nominal, sample_params, table3_ranges
+from jaxpole.rl.config import TrainConfig
+from jaxpole.rl.ddpg import make_ddpg
+from jaxpole.rl.replay import Transition
+from jaxpole.rl.train import make_train
+
+TINY = dict(num_envs=4, iterations=20, chunk_iterations=10, buffer_size=512,
+            warmup_steps=16, batch_size=8, hidden=(16, 16))
+
+
+def test_plant_features_hand_values():
+    ranges = table3_ranges()
+    names = list(ranges.bounds)
+    lo = nominal().replace(**{k: ranges.bounds[k][0] for k in names})
+    hi = nominal().replace(**{k: ranges.bounds[k][1] for k in names})
+    np.testing.assert_allclose(plant_features(lo, ranges), -1.0, atol=1e-6)
+    np.testing.assert_allclose(plant_features(hi, ranges), 1.0, atol=1e-6)
+    # a 3:1 mix of lo and hi lies at -0.5 in every feature
+    mix = jax.tree_util.tree_map(lambda a, b: 0.75 * a + 0.25 * b, lo, hi)
+    np.testing.assert_allclose(plant_features(mix, ranges), -0.5, atol=1e-5)
+    batch = sample_params(jax.random.key(0), n=7)
+    f = plant_features(batch, ranges)
+    assert f.shape == (7, len(names))
+    assert bool(jnp.all(jnp.abs(f) <= 1.0 + 1e-6))
+    flat = ParamRanges({"cart_mass": (2.0, 2.0)})  # a fixed field gives 0, not NaN
+    assert float(plant_features(nominal(), flat)[0]) == 0.0
+
+
+@pytest.mark.parametrize("n_step", [1, 3])
+def test_buffer_rows_carry_the_plant_of_their_env(n_step):
+    # 20 iterations are shorter than an episode (500 steps), so env j keeps its plant
+    # and row i * N + j of the buffer (one-step: iteration i; n-step: the window
+    # starting there) holds that plant's features.
+    cfg = TrainConfig(**TINY, privileged_critic=True, n_step=n_step,
+                      crash_penalty="paper", init_x=(0.0, 0.0))
+    tr = make_train(cfg)
+    ts, _ = jax.jit(tr.train)(jax.random.key(1))
+    n = cfg.num_envs
+    rows = int(ts.buffer.size)
+    assert rows == (cfg.iterations - n_step + 1) * n
+    want = plant_features(ts.env_state.plant, tr.env_params.ranges)  # (N, F)
+    got = np.asarray(ts.buffer.data.privileged[:rows]).reshape(-1, n, want.shape[-1])
+    assert bool(jnp.all(ts.env_state.t == cfg.iterations))  # no episode ended
+    np.testing.assert_allclose(got, np.broadcast_to(want, got.shape), atol=1e-6)
+    assert not np.allclose(got[:, 0], got[:, 1])  # the envs' plants differ
+
+
+def test_privileged_off_leaves_the_program_as_it_was():
+    key = jax.random.key(2)
+    a, _ = jax.jit(make_train(TrainConfig(**TINY)).train)(key)
+    b, _ = jax.jit(make_train(TrainConfig(**TINY, privileged_critic=False)).train)(key)
+    assert a.buffer.data.privileged is None
+    for x, y in zip(jax.tree_util.tree_leaves(a.agent),
+                    jax.tree_util.tree_leaves(b.agent), strict=True):
+        np.testing.assert_array_equal(x, y)
+    c, _ = jax.jit(make_train(TrainConfig(**TINY, privileged_critic=True)).train)(key)
+    assert c.agent.critic["params"]["Dense_0"]["kernel"].shape[-2] == 5 + 5
+    assert c.agent.actor["params"]["Dense_0"]["kernel"].shape[-2] == 5  # actor: obs
+
+
+def test_probe_value_that_depends_on_the_hidden_plant():
+    # One-step episodes whose reward is the plant's first feature, from observations
+    # that say nothing about the plant: Q = reward is learnable only with the
+    # features. The privileged critic fits it (loss ~ 0); the plain critic can only
+    # learn the mean (loss ~ Var(feature) = 1/3 for a uniform feature).
+    def batch(k):
+        ko, kf = jax.random.split(k)
+        obs = jax.random.uniform(ko, (64, 5), minval=-1, maxval=1)
+        feats = jax.random.uniform(kf, (64, 3), minval=-1, maxval=1)
+        return Transition(obs=obs, action=jnp.zeros(64), reward=feats[:, 0],
+                          next_obs=obs, terminated=jnp.ones(64), privileged=feats)
+
+    cfg = TrainConfig(critic_lr=1e-3, reward_scale=1.0, hidden=(32, 32),
+                      batch_size=64)
+    losses = {}
+    for size in (0, 3):
+        init, update, _ = make_ddpg(cfg, privileged_size=size)
+
+        def body(agent, k, update=update, size=size):
+            k1, k2 = jax.random.split(k)
+            b = batch(k1)
+            b = b if size else b._replace(privileged=None)
+            agent, m = update(agent, b, k2)
+            return agent, m["critic_loss"]
+
+        _, loss = jax.jit(lambda key, init=init, body=body: jax.lax.scan(
+            body, init(key), jax.random.split(key, 1500)))(jax.random.key(0))
+        losses[size] = float(jnp.mean(loss[-200:]))
+    assert losses[3] < 0.02
+    assert losses[0] == pytest.approx(1.0 / 3.0, rel=0.25)
