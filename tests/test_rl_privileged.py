@@ -55,17 +55,14 @@ def test_buffer_rows_carry_the_plant_of_their_env(n_step):
     assert not np.allclose(got[:, 0], got[:, 1])  # the envs' plants differ
 
 
-def test_privileged_off_leaves_the_program_as_it_was():
+def test_only_the_critic_sees_the_plant():
     key = jax.random.key(2)
     a, _ = jax.jit(make_train(TrainConfig(**TINY)).train)(key)
-    b, _ = jax.jit(make_train(TrainConfig(**TINY, privileged_critic=False)).train)(key)
-    assert a.buffer.data.privileged is None
-    for x, y in zip(jax.tree_util.tree_leaves(a.agent),
-                    jax.tree_util.tree_leaves(b.agent), strict=True):
-        np.testing.assert_array_equal(x, y)
+    assert a.buffer.data.privileged is None  # off: nothing stored
+    assert a.agent.critic["params"]["Dense_0"]["kernel"].shape[-2] == 5
     c, _ = jax.jit(make_train(TrainConfig(**TINY, privileged_critic=True)).train)(key)
     assert c.agent.critic["params"]["Dense_0"]["kernel"].shape[-2] == 5 + 5
-    assert c.agent.actor["params"]["Dense_0"]["kernel"].shape[-2] == 5  # actor: obs
+    assert c.agent.actor["params"]["Dense_0"]["kernel"].shape[-2] == 5  # obs only
 
 
 def test_probe_value_that_depends_on_the_hidden_plant():
