@@ -37,6 +37,8 @@ static.
 * Each reset draws a plant from ``ranges`` (Table 3) and an initial state uniformly from
   the ranges of Sec. 5.3.1 (swing-up: hanging pole, x0 in (-0.03, 0.03), v0 in
   (-0.2, 0.2); balance also theta0 in (-0.17, 0.17), theta_dot0 in (-4, 4)).
+  `plant_features` maps that plant onto [-1, 1] per randomised parameter, for an
+  asymmetric critic (privileged information the policy never sees).
 """
 
 from __future__ import annotations

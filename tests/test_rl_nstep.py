@@ -165,9 +165,8 @@ def test_train_pair_rejects_bad_arguments(tmp_path):
 
 @pytest.mark.slow
 def test_train_pair_reproduces_the_shipped_pair(tmp_path):
-    """train_pair(seed, budget="full") (~9 min) with the shipped seed gives the
-    shipped pair bit for bit (on the development machine; the swing-up agent was
-    shipped from a run extended on resume) and its score
+    """train_pair(seed, budget="full") (~8 min) with the shipped seed gives the
+    shipped pair bit for bit (on the development machine) and its score
     (jaxpole/policies/evaluation.json) on the same 1000 Table-3 plants."""
     import json
     import os

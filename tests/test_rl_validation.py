@@ -122,9 +122,10 @@ def test_validation_score_equals_jaxpole_evaluate(task):
 
     balance = os.path.join(SHIPPED, "balance")
     handover = balance if task == "swingup" else None
-    cfg = stable_config(task=task, validation_plants=12, handover=handover)
+    params, meta = load_actor(os.path.join(SHIPPED, task))
+    cfg = stable_config(task=task, validation_plants=12, handover=handover,
+                        obs_history=int(meta.get("obs_history", 1)))
     score = make_validation(cfg)
-    params, _ = load_actor(os.path.join(SHIPPED, task))
     plants, states0, _ = validation_set(cfg)
     duration = 20.0 if task == "swingup" else 10.0
     ctrl = load_policy() if task == "swingup" else controller_from_files(balance)

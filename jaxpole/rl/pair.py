@@ -10,7 +10,7 @@ values for the CLI). `train_pair(seed, out_dir)` trains both with
                           controller_from_files(info["balance"]))
 
 ``budget="full"`` is the shipped pair's length (14000 swing-up and 4000 balance
-iterations of 32 environments, 8 updates each; 7.1 + 2.1 min on 2 cores);
+iterations of 32 environments, 8 updates each; 6.2 + 1.9 min on 2 cores);
 ``"short"`` 5000 + 3000, for the study's default budget. Scores of five seeds are in
 ``jaxpole/policies/README.md``.
 """
@@ -50,12 +50,17 @@ COMMON = dict(
 # 14000 iterations: at 8000 the greedy validation of most seeds was still rising
 # (jaxpole/policies/README.md; 64 environments instead of 32 changed which seeds
 # worked, not how many).
+# The swing-up actor and critic see the last 4 observations (`obs_history=4`, 0.08
+# s), so the policy can respond to how this plant has been moving, not only to
+# where it is: the five-seed mean went from 0.890 to 0.905, the best seed from 0.960
+# to 0.994, and seeds at 95 % from 1 to 2 (8 observations: mean 0.911, 1 seed).
 # (Tried and left out: 30 % near-top starts, and a Coulomb feed-forward on the
 # actor's force, `action_friction`: each rescued one weak seed and cost others;
 # jaxpole/policies/README.md.)
 SWINGUP = dict(
     COMMON,
     task="swingup",
+    obs_history=4,
     chunk_iterations=500,
     noise="ou",
     noise_sigma=0.5,
