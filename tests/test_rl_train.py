@@ -221,16 +221,51 @@ def test_history_policy_sees_newest_first_and_composite_shares_history(tmp_path)
     g1, cs = comp.act(cs, o1, jax.random.key(1))
     g2, cs = comp.act(cs, o2, jax.random.key(1))
     assert float(g2) == pytest.approx(float(f2), rel=1e-5)
-    with pytest.raises(ValueError, match="memoryless"):
-        make_composite(c, c, release=0.35)
+    with pytest.raises(ValueError, match="release"):
+        make_composite(c, c, release=0.1)  # below the threshold
+
+
+@pytest.mark.parametrize("release,latch,expect", [
+    (None, False, [False, True, False, False]),  # the paper's memoryless switch
+    (0.35, False, [False, True, True, False]),   # hysteresis: hand back at 0.35
+    (None, True, [False, True, True, True]),     # latched once balancing
+])
+def test_history_composite_switch_rule_on_a_hand_made_angle_path(release, latch,
+                                                                 expect):
+    # The shared-history composite follows make_switching's rule: the balancing
+    # policy acts at |theta| < 0.17, and after it has acted while |theta| < release
+    # (or for good with latch).
+    from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor
+    from jaxpole.rl.policy import make_composite, make_policy_controller
+
+    net = Actor(hidden=(8, 8), obs_scale=DEFAULT_OBS_SCALE * 2)
+    swing = make_policy_controller(net.init(jax.random.key(0), jnp.zeros(10)),
+                                   hidden=(8, 8), history=2)
+    bal = make_policy_controller(net.init(jax.random.key(1), jnp.zeros(10)),
+                                 hidden=(8, 8), history=2)
+    comp = make_composite(swing, bal, release=release, latch=latch)
+    cs = comp.init(jax.random.key(0))
+    ss, bs = swing.init(jax.random.key(0)), bal.init(jax.random.key(0))
+    for theta, want in zip((3.0, 0.1, 0.25, 0.5), expect, strict=True):
+        obs = jnp.array([0.0, 0.0, theta, 0.0])
+        f, cs = comp.act(cs, obs, jax.random.key(1))
+        fs, ss = swing.act(ss, obs, jax.random.key(1))  # the same shared history
+        fb, bs = bal.act(bs, obs, jax.random.key(1))
+        assert bool(cs.balancing) == want
+        assert float(f) == float(fb if want else fs)
 
 
 def test_load_policy_passes_the_switch_options_on():
     from jaxpole.rl.policy import load_policy
 
     default, hyst = load_policy(), load_policy(release=0.35)
-    assert float(default.data.release) == pytest.approx(0.17)
-    assert float(hyst.data.release) == pytest.approx(0.35)
+
+    def release(ctrl):  # memoryless pair: SwitchingData; history pair: a dict
+        data = ctrl.data
+        return data["release"] if isinstance(data, dict) else data.release
+
+    assert float(release(default)) == pytest.approx(0.17)
+    assert float(release(hyst)) == pytest.approx(0.35)
     # an overshoot to 0.25 rad after balancing: memoryless hands back, hysteresis not
     obs_in, obs_out = jnp.array([0.0, 0.0, 0.1, 0.0]), jnp.array([0.0, 0.0, 0.25, 3.0])
     bal = _shipped_actor("balance")

@@ -145,25 +145,60 @@ def load_force_fn(path_prefix: str):
     return functools.partial(ctrl.act_fn.force, ctrl.data), ctrl.act_fn.history
 
 
+@struct.dataclass
+class SharedHistoryState:
+    """State of the shared-history composite: the observation features ``(5k,)``,
+    newest first; ``fresh`` (True until the first sample: the history is then filled
+    with it); ``balancing`` (the balancing policy produced the last command), as in
+    `jaxpole.controllers.switching.SwitchingState`."""
+
+    history: jax.Array
+    fresh: jax.Array
+    balancing: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class _SharedHistoryInit:
+    size: int
+
+    def __call__(self, data, key):
+        del data, key
+        return SharedHistoryState(
+            history=jnp.zeros((self.size,), jnp.float32),
+            fresh=jnp.ones((), bool),
+            balancing=jnp.zeros((), bool),
+        )
+
+
 @dataclasses.dataclass(frozen=True)
 class _SharedHistoryAct:
-    """Composite with one observation history shared by both policies."""
+    """Composite with one observation history shared by both policies; the switch
+    rule of `jaxpole.controllers.switching` (``threshold``, ``release``, ``latch``)."""
 
     swing: _PolicyAct
     balance: _PolicyAct
+    latch: bool = False
 
-    def __call__(self, data, state, obs, key):
+    def __call__(self, data, state: SharedHistoryState, obs, key):
         del key
         k = max(self.swing.history, self.balance.history)
-        hist = _push(state, features(jnp.asarray(obs, jnp.float32)), k)
+        hist = _push(
+            (state.history, state.fresh), features(jnp.asarray(obs, jnp.float32)), k
+        )
         n_s, n_b = 5 * self.swing.history, 5 * self.balance.history
-        near = jnp.abs(wrap_angle(obs[2])) < data["threshold"]
+        err = jnp.abs(wrap_angle(obs[2]))
+        kept = state.balancing if self.latch else state.balancing & (
+            err < data["release"]
+        )
+        use_balance = (err < data["threshold"]) | kept
         force = jnp.where(
-            near,
+            use_balance,
             self.balance.force(data["balance"], hist[:n_b]),
             self.swing.force(data["swing"], hist[:n_s]),
         )
-        return force, (hist, jnp.zeros((), bool))
+        return force, SharedHistoryState(
+            history=hist, fresh=jnp.zeros((), bool), balancing=use_balance
+        )
 
 
 def make_composite(
@@ -177,32 +212,29 @@ def make_composite(
 
     Memoryless policies go through `jaxpole.controllers.switching.make_switching`
     (``latch`` and the hysteresis angle ``release`` are its options; the default is
-    the paper's memoryless switch); policies with an observation history share one
-    history (so the balancing policy sees the recent past when it takes over), with
-    the memoryless switch only.
+    the paper's memoryless switch). Policies with an observation history share one
+    history (so the balancing policy sees the recent past when it takes over;
+    `SharedHistoryState`), with the same switch rule and options.
     """
     from jaxpole.controllers.switching import make_switching
 
     hs, hb = swing_up.act_fn.history, balance.act_fn.history
+    switch = make_switching(  # validates the switch options
+        swing_up, balance, threshold, latch=latch, release=release,
+        name="ddpg_composite",
+    )
     if hs == 1 and hb == 1:
-        return make_switching(
-            swing_up, balance, threshold, latch=latch, release=release,
-            name="ddpg_composite",
-        )
-    if latch or release is not None:
-        raise ValueError(
-            "latch and release are only available for memoryless policies "
-            "(obs_history = 1)"
-        )
+        return switch
     data = dict(
         swing=swing_up.data,
         balance=balance.data,
-        threshold=jnp.asarray(threshold, jnp.float32),
+        threshold=jnp.asarray(switch.data.threshold, jnp.float32),
+        release=jnp.asarray(switch.data.release, jnp.float32),
     )
     return Controller(
         data=data,
-        init_fn=_PolicyInit(5 * max(hs, hb)),
-        act_fn=_SharedHistoryAct(swing_up.act_fn, balance.act_fn),
+        init_fn=_SharedHistoryInit(5 * max(hs, hb)),
+        act_fn=_SharedHistoryAct(swing_up.act_fn, balance.act_fn, latch=latch),
         period=swing_up.period,
         name="ddpg_composite",
     )
