@@ -71,6 +71,15 @@ def _init(data: SwitchingData, key):
     )
 
 
+def balance_acts(err, was_balancing, threshold, release, latch: bool):
+    """The switch rule: the balance controller acts at ``err = abs(wrap(theta)) <
+    threshold``, and keeps acting after it has acted while ``err < release`` (or for
+    good when the static ``latch`` is True). ``was_balancing``: it produced the last
+    command."""
+    kept = was_balancing if latch else was_balancing & (err < release)
+    return (err < threshold) | kept
+
+
 @dataclasses.dataclass(frozen=True)
 class _SwitchAct:
     """Hashable act function (equal settings -> equal function -> no retrace)."""
@@ -79,10 +88,10 @@ class _SwitchAct:
 
     def __call__(self, data: SwitchingData, state: SwitchingState, obs, key):
         k_s, k_b = jax.random.split(key)
-        err = jnp.abs(wrap_angle(obs[2]))
-        near = err < data.threshold
-        kept = state.balancing if self.latch else state.balancing & (err < data.release)
-        use_balance = near | kept
+        use_balance = balance_acts(
+            jnp.abs(wrap_angle(obs[2])), state.balancing, data.threshold,
+            data.release, self.latch,
+        )
         f_s, s_s = data.swing_up.act(state.swing_up, obs, k_s)
         f_b, s_b = data.balance.act(state.balance, obs, k_b)
         force = jnp.where(use_balance, jnp.asarray(f_b), jnp.asarray(f_s))

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxpole.controllers.base import Controller
+from jaxpole.controllers.switching import balance_acts, make_switching
 from jaxpole.dynamics import wrap_angle
 from jaxpole.env import features
 from jaxpole.rl.checkpoint import load_actor
@@ -186,11 +187,10 @@ class _SharedHistoryAct:
             (state.history, state.fresh), features(jnp.asarray(obs, jnp.float32)), k
         )
         n_s, n_b = 5 * self.swing.history, 5 * self.balance.history
-        err = jnp.abs(wrap_angle(obs[2]))
-        kept = state.balancing if self.latch else state.balancing & (
-            err < data["release"]
+        use_balance = balance_acts(
+            jnp.abs(wrap_angle(obs[2])), state.balancing, data["threshold"],
+            data["release"], self.latch,
         )
-        use_balance = (err < data["threshold"]) | kept
         force = jnp.where(
             use_balance,
             self.balance.force(data["balance"], hist[:n_b]),
@@ -216,8 +216,6 @@ def make_composite(
     history (so the balancing policy sees the recent past when it takes over;
     `SharedHistoryState`), with the same switch rule and options.
     """
-    from jaxpole.controllers.switching import make_switching
-
     hs, hb = swing_up.act_fn.history, balance.act_fn.history
     switch = make_switching(  # validates the switch options
         swing_up, balance, threshold, latch=latch, release=release,
