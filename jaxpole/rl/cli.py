@@ -194,6 +194,7 @@ def policy_meta(config, seed, command=None):
         layer_norm=config.layer_norm,
         obs_scale=list(DEFAULT_OBS_SCALE),
         obs_history=config.obs_history,
+        action_history=config.action_history,
         action_friction=config.action_friction,
         force_limit=6.0,
         period=config.dt,

@@ -16,6 +16,9 @@ candidate of that validation;
 ``lr_decay = (begin, end)`` decays both learning rates linearly, over those
 iterations, to ``lr_final_fraction`` of their value (`jaxpole.rl.ddpg.lr_multiplier`);
 ``action_friction`` adds a Coulomb feed-forward to the actor's force;
+``action_history`` adds to each of the ``obs_history`` frames the normalised force
+applied in the step before it (`jaxpole.rl.history`), so the policy sees how the
+plant answered what was done to it, exploration noise included;
 ``start_states`` (a ``.npy`` file of ``(K, 4)`` states) starts a share
 ``start_states_fraction`` of the episodes from those states (e.g. a swing-up agent's
 hand-over states, `jaxpole.rl.arrivals`);
@@ -80,6 +83,7 @@ class TrainConfig:
     target_noise: float = 0.0  # std of target-policy smoothing (normalised units)
     target_noise_clip: float = 0.5
     obs_history: int = 1  # policy/critic see the last k observations (noise filter)
+    action_history: bool = False  # each history frame also holds the applied force
     n_step: int = 1  # n-step returns (bootstrapping only past termination-free steps)
     policy_delay: int = 1  # TD3: actor + target updates every k critic updates
     # model selection (validation.py): greedy score after every chunk, keep the best
@@ -205,6 +209,9 @@ class TrainConfig:
         ):
             bad("start_states", "must be None or the path of a .npy file of (K, 4) "
                 "states (jaxpole.rl.arrivals writes one)")
+        for name in ("action_history", "privileged_critic"):
+            if not isinstance(getattr(self, name), bool):
+                bad(name, "must be True or False")
         if not 0.0 <= real("actor_average") < 1.0:
             bad("actor_average", "must lie in [0, 1) (0: no averaged actor)")
         if self.actor_average > 0 and self.validation_plants == 0:

@@ -17,6 +17,7 @@ import optax
 from flax import struct
 
 from jaxpole.rl.config import TrainConfig
+from jaxpole.rl.history import history_scale
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, Critic
 from jaxpole.rl.replay import Transition
 
@@ -56,7 +57,7 @@ def td_loss(q, y):
 def make_networks(config: TrainConfig, privileged_size: int = 0):
     """``(actor, critic)``; the critic's input has ``privileged_size`` extra features
     (already O(1), scale 1) after the observations."""
-    scale = tuple(DEFAULT_OBS_SCALE) * config.obs_history
+    scale = history_scale(DEFAULT_OBS_SCALE, config.obs_history, config.action_history)
     actor = Actor(hidden=config.hidden, layer_norm=config.layer_norm, obs_scale=scale)
     critic = Critic(
         hidden=config.hidden,
@@ -112,7 +113,7 @@ def make_ddpg(config: TrainConfig, privileged_size: int = 0):
 
     def init(key) -> AgentState:
         ka, kc = jax.random.split(key)
-        obs = jnp.zeros((5 * config.obs_history,), jnp.float32)
+        obs = jnp.zeros((len(actor.obs_scale),), jnp.float32)
         a_params = actor.init(ka, obs)
         c_obs = jnp.zeros((obs.shape[0] + privileged_size,), jnp.float32)
         c_params = jax.vmap(lambda k: critic.init(k, c_obs, jnp.zeros(())))(

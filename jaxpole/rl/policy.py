@@ -29,6 +29,7 @@ from jaxpole.controllers.switching import balance_acts, make_switching
 from jaxpole.dynamics import wrap_angle
 from jaxpole.env import features
 from jaxpole.rl.checkpoint import load_actor
+from jaxpole.rl.history import frame_width, history_scale, make_frame, push, view
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, actor_force
 
 SHIPPED = os.path.join(os.path.dirname(os.path.dirname(__file__)), "policies")
@@ -41,15 +42,6 @@ class PolicyData:
     force_limit: jax.Array  # [N]
 
 
-def _push(state, feats, k):
-    """History ``(5k,)`` newest first; ``state = (history, fresh)``."""
-    hist, fresh = state
-    if k == 1:
-        return feats
-    shifted = jnp.concatenate([feats, hist[: -feats.shape[0]]])
-    return jnp.where(fresh, jnp.tile(feats, k), shifted)
-
-
 @dataclasses.dataclass(frozen=True)
 class _PolicyAct:
     """Hashable act (same architecture -> same function -> no retrace)."""
@@ -59,23 +51,28 @@ class _PolicyAct:
     obs_scale: tuple
     history: int = 1
     friction: float = 0.0  # [N] feed-forward of `actor_force`
+    actions: bool = False  # frames hold the applied action (`jaxpole.rl.history`)
 
     def net(self):
         return Actor(
             hidden=self.hidden,
             layer_norm=self.layer_norm,
-            obs_scale=self.obs_scale * self.history,
+            obs_scale=history_scale(self.obs_scale, self.history, self.actions),
         )
 
-    def force(self, data: PolicyData, feats):
-        """Force [N] for observation features ``(..., 5 history)``, newest first."""
-        a = self.net().apply(data.actor, feats)
+    def force(self, data: PolicyData, frames):
+        """Force [N] for a history ``(..., w history)`` of frames, newest first."""
+        a = self.net().apply(data.actor, frames)
         return actor_force(a, data.force_limit, self.friction)
 
     def __call__(self, data: PolicyData, state, obs, key):
+        """``state = (history, fresh, last normalised force)``."""
         del key
-        hist = _push(state, features(jnp.asarray(obs, jnp.float32)), self.history)
-        return self.force(data, hist), (hist, jnp.zeros((), bool))
+        hist, fresh, last = state
+        frame = make_frame(features(jnp.asarray(obs, jnp.float32)), last, self.actions)
+        hist = push(hist, frame, fresh, self.history)
+        force = self.force(data, hist)
+        return force, (hist, jnp.zeros((), bool), force / data.force_limit)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,7 +81,8 @@ class _PolicyInit:
 
     def __call__(self, data, key):
         del data, key
-        return jnp.zeros((self.size,), jnp.float32), jnp.ones((), bool)
+        z = jnp.zeros((), jnp.float32)
+        return jnp.zeros((self.size,), jnp.float32), jnp.ones((), bool), z
 
 
 def make_policy_controller(
@@ -97,12 +95,15 @@ def make_policy_controller(
     period=POLICY_PERIOD,
     history=1,
     friction=0.0,
+    actions=False,
     name="ddpg",
 ) -> Controller:
     """A `Controller` running one actor on ``[x, x_dot, theta, theta_dot]``.
 
     With ``history = k > 1`` the actor sees the last k observations (newest first;
-    the controller state holds them, filled with the first observation at start).
+    the controller state holds them, filled with the first observation at start);
+    with ``actions`` each frame also holds the normalised force the controller
+    commanded in the period before it (0 before the first; `jaxpole.rl.history`).
     """
     act = _PolicyAct(
         hidden=tuple(hidden),
@@ -110,13 +111,14 @@ def make_policy_controller(
         obs_scale=tuple(float(s) for s in obs_scale),
         history=int(history),
         friction=float(friction),
+        actions=bool(actions),
     )
     data = PolicyData(
         actor=actor_params, force_limit=jnp.asarray(force_limit, jnp.float32)
     )
     return Controller(
         data=data,
-        init_fn=_PolicyInit(5 * int(history)),
+        init_fn=_PolicyInit(frame_width(actions) * int(history)),
         act_fn=act,
         period=period,
         name=name,
@@ -134,28 +136,33 @@ def controller_from_files(path_prefix: str, name: str | None = None) -> Controll
         period=float(meta.get("period", POLICY_PERIOD)),
         history=int(meta.get("obs_history", 1)),
         friction=float(meta.get("action_friction", 0.0)),
+        actions=bool(meta.get("action_history", False)),
         name=name or f"ddpg_{meta.get('task', 'policy')}",
     )
 
 
 def load_force_fn(path_prefix: str):
-    """``(force, history)``: ``force(feats)`` maps observation features ``(..., 5 k)``
-    (newest first, ``k = history``) to the exported actor's force [N]; for running a
-    frozen policy inside training (`TrainConfig.handover`)."""
+    """``(force, history, actions)``: ``force(frames)`` maps a history of ``k =
+    history`` frames (newest first, with the applied action when ``actions``;
+    `jaxpole.rl.history`) to the exported actor's force [N]; for running a frozen
+    policy inside training (`TrainConfig.handover`)."""
     ctrl = controller_from_files(path_prefix)
-    return functools.partial(ctrl.act_fn.force, ctrl.data), ctrl.act_fn.history
+    act = ctrl.act_fn
+    return functools.partial(act.force, ctrl.data), act.history, act.actions
 
 
 @struct.dataclass
 class SharedHistoryState:
-    """State of the shared-history composite: the observation features ``(5k,)``,
-    newest first; ``fresh`` (True until the first sample: the history is then filled
-    with it); ``balancing`` (the balancing policy produced the last command), as in
-    `jaxpole.controllers.switching.SwitchingState`."""
+    """State of the shared-history composite: the history frames ``(w k,)``,
+    newest first (`jaxpole.rl.history`); ``fresh`` (True until the first sample: the
+    history is then filled with it); ``balancing`` (the balancing policy produced the
+    last command), as in `jaxpole.controllers.switching.SwitchingState`; ``last``,
+    the last command over the force limit (the action entry of the next frame)."""
 
     history: jax.Array
     fresh: jax.Array
     balancing: jax.Array
+    last: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,6 +175,7 @@ class _SharedHistoryInit:
             history=jnp.zeros((self.size,), jnp.float32),
             fresh=jnp.ones((), bool),
             balancing=jnp.zeros((), bool),
+            last=jnp.zeros((), jnp.float32),
         )
 
 
@@ -183,21 +191,25 @@ class _SharedHistoryAct:
     def __call__(self, data, state: SharedHistoryState, obs, key):
         del key
         k = max(self.swing.history, self.balance.history)
-        hist = _push(
-            (state.history, state.fresh), features(jnp.asarray(obs, jnp.float32)), k
-        )
-        n_s, n_b = 5 * self.swing.history, 5 * self.balance.history
+        actions = self.swing.actions or self.balance.actions
+        feats = features(jnp.asarray(obs, jnp.float32))
+        hist = push(state.history, make_frame(feats, state.last, actions),
+                    state.fresh, k)
         use_balance = balance_acts(
             jnp.abs(wrap_angle(obs[2])), state.balancing, data["threshold"],
             data["release"], self.latch,
         )
+        seen = lambda p: view(hist, k, actions, p.history, p.actions)  # noqa: E731
         force = jnp.where(
             use_balance,
-            self.balance.force(data["balance"], hist[:n_b]),
-            self.swing.force(data["swing"], hist[:n_s]),
+            self.balance.force(data["balance"], seen(self.balance)),
+            self.swing.force(data["swing"], seen(self.swing)),
         )
         return force, SharedHistoryState(
-            history=hist, fresh=jnp.zeros((), bool), balancing=use_balance
+            history=hist,
+            fresh=jnp.zeros((), bool),
+            balancing=use_balance,
+            last=force / data["swing"].force_limit,
         )
 
 
@@ -217,11 +229,12 @@ def make_composite(
     `SharedHistoryState`), with the same switch rule and options.
     """
     hs, hb = swing_up.act_fn.history, balance.act_fn.history
+    actions = swing_up.act_fn.actions or balance.act_fn.actions
     switch = make_switching(  # validates the switch options
         swing_up, balance, threshold, latch=latch, release=release,
         name="ddpg_composite",
     )
-    if hs == 1 and hb == 1:
+    if hs == 1 and hb == 1 and not actions:
         return switch
     data = dict(
         swing=swing_up.data,
@@ -231,7 +244,7 @@ def make_composite(
     )
     return Controller(
         data=data,
-        init_fn=_SharedHistoryInit(5 * max(hs, hb)),
+        init_fn=_SharedHistoryInit(frame_width(actions) * max(hs, hb)),
         act_fn=_SharedHistoryAct(swing_up.act_fn, balance.act_fn, latch=latch),
         period=swing_up.period,
         name="ddpg_composite",

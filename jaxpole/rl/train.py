@@ -45,6 +45,7 @@ from jaxpole import env as envlib
 from jaxpole.rl import noise as noiselib
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.ddpg import AgentState, lr_multiplier, make_ddpg, soft_update
+from jaxpole.rl.history import make_frame, view
 from jaxpole.rl.networks import actor_force
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
 from jaxpole.rl.validation import make_validation
@@ -55,7 +56,7 @@ class TrainState:
     agent: AgentState
     buffer: ReplayBuffer
     env_state: Any
-    obs: jax.Array  # (N, 5 * obs_history), newest observation first
+    obs: jax.Array  # (N, w * obs_history) history frames, newest first (history.py)
     noise: jax.Array  # (N,) OU state
     key: jax.Array
     iteration: jax.Array  # int32 collection steps done
@@ -189,24 +190,29 @@ def make_train(
     v_step = jax.vmap(envlib.step, in_axes=(0, 0, 0, None))
     scales = noiselib.env_scales(n, config.per_env_noise)
     force_limit = p.base.force_limit
-    k_hist = config.obs_history
+    k_hist, with_actions = config.obs_history, config.action_history
     validate = validate if validate is not None else make_validation(config)
     handover = None
     if config.handover is not None:
         from jaxpole.rl.policy import load_force_fn
 
-        handover, k_handover = load_force_fn(config.handover)
+        handover, k_handover, a_handover = load_force_fn(config.handover)
         if k_handover > k_hist:
             raise ValueError(
                 f"TrainConfig.handover: the actor needs obs_history = {k_handover}, "
                 f"more than this run's {k_hist}"
+            )
+        if a_handover and not with_actions:
+            raise ValueError(
+                "TrainConfig.handover: the actor reads applied actions "
+                "(action_history), this run's history has none"
             )
 
     def init(key) -> TrainState:
         k_agent, k_env, k_run = jax.random.split(key, 3)
         agent = agent_init(k_agent)
         obs, env_state = v_reset(jax.random.split(k_env, n), p)
-        obs = jnp.tile(obs, (1, k_hist))
+        obs = jnp.tile(make_frame(obs, 0.0, with_actions), (1, k_hist))
         z = jnp.zeros((), jnp.float32)
         ns = config.n_step
         example = Transition(
@@ -262,12 +268,25 @@ def make_train(
             newest = ts.obs[:, : envlib.OBS_SIZE]
             theta = jnp.arctan2(newest[:, 2], newest[:, 3])
             near = jnp.abs(theta) < config.handover_threshold
-            force = jnp.where(near, handover(ts.obs[:, : 5 * k_handover]), force)
+            seen = view(ts.obs, k_hist, with_actions, k_handover, a_handover)
+            force = jnp.where(near, handover(seen), force)
         obs, env_state, reward, term, trunc, info = v_step(
             jax.random.split(k_env, n), ts.env_state, force, p
         )
         done = term | trunc
-        if k_hist > 1:  # newest first; a new episode starts with a filled history
+        if with_actions:  # frames carry the force applied in this step
+            applied = force / force_limit
+            w = envlib.OBS_SIZE + 1
+            older = ts.obs[:, : (k_hist - 1) * w]
+            next_obs = jnp.concatenate(
+                [make_frame(info["final_obs"], applied, True), older], axis=1
+            )
+            obs = jnp.where(
+                done[:, None],
+                jnp.tile(make_frame(obs, 0.0, True), (1, k_hist)),
+                jnp.concatenate([make_frame(obs, applied, True), older], axis=1),
+            )
+        elif k_hist > 1:  # newest first; a new episode starts with a filled history
             older = ts.obs[:, : -envlib.OBS_SIZE]
             next_obs = jnp.concatenate([info["final_obs"], older], axis=1)
             obs = jnp.where(

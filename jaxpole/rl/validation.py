@@ -77,6 +77,7 @@ def make_validation(config: TrainConfig):
             force_limit=plants.force_limit[0],
             period=config.dt,
             history=config.obs_history,
+            actions=config.action_history,
             friction=config.action_friction,
         )
         if config.handover is not None:
