@@ -10,7 +10,7 @@ values for the CLI). `train_pair(seed, out_dir)` trains both with
                           controller_from_files(info["balance"]))
 
 ``budget="full"`` is the shipped pair's length (14000 swing-up and 4000 balance
-iterations of 32 environments, 8 updates each; 6.2 + 1.9 min on 2 cores);
+iterations of 32 environments, 8 updates each; 6.7 + 2.0 min on 2 cores);
 ``"short"`` 5000 + 3000, for the study's default budget. Scores of five seeds are in
 ``jaxpole/policies/README.md``.
 """
@@ -54,6 +54,9 @@ COMMON = dict(
 # s), so the policy can respond to how this plant has been moving, not only to
 # where it is: the five-seed mean went from 0.890 to 0.905, the best seed from 0.960
 # to 0.994, and seeds at 95 % from 1 to 2 (8 observations: mean 0.911, 1 seed).
+# The critic also sees the plant's five Table-3 parameters (`privileged_critic`,
+# an asymmetric critic; the actor and the exported policy never do): every one of
+# the five seeds scored as well or better, mean 0.905 -> 0.941, best 0.994 -> 1.000.
 # (Tried and left out: 30 % near-top starts, and a Coulomb feed-forward on the
 # actor's force, `action_friction`: each rescued one weak seed and cost others;
 # jaxpole/policies/README.md.)
@@ -61,6 +64,7 @@ SWINGUP = dict(
     COMMON,
     task="swingup",
     obs_history=4,
+    privileged_critic=True,
     chunk_iterations=500,
     noise="ou",
     noise_sigma=0.5,
