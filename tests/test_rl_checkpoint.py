@@ -154,3 +154,19 @@ def test_cli_writes_log_curves_figure_policy_and_resumes(tmp_path, capsys):
         main(args)
     assert main(args + ["--resume"]) == 0  # already complete: nothing to redo
     assert len(open(out / "curves.csv").read().splitlines()) == 3
+
+
+def test_a_checkpoint_from_before_a_new_field_reads_it_as_its_default(
+        trainer, tmp_path, monkeypatch):
+    # A run checkpointed before `action_history` existed resumes under the default
+    # (off); asking for it on resume is a configuration change, refused.
+    tr, init, chunk = trainer
+    ts = init(jax.random.key(0))
+    full = TrainConfig.to_dict
+    monkeypatch.setattr(TrainConfig, "to_dict", lambda self: {
+        k: v for k, v in full(self).items() if k != "action_history"})
+    save_checkpoint(str(tmp_path), ts, CFG)
+    monkeypatch.setattr(TrainConfig, "to_dict", full)
+    _leaves_equal(restore_checkpoint(str(tmp_path), ts, CFG), ts)
+    with pytest.raises(ValueError, match=r"\['action_history'\]"):
+        restore_checkpoint(str(tmp_path), ts, CFG.replace(action_history=True))

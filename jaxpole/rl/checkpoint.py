@@ -105,6 +105,9 @@ def restore_checkpoint(
             ) from err
     if config is not None:
         saved, now = out["config"], json.loads(config.to_json())
+        # a field added since the checkpoint was written reads as its default there
+        defaults = json.loads(type(config)().to_json())
+        saved = {k: saved.get(k, defaults.get(k)) for k in set(saved) | set(now)}
         diff = sorted(
             k for k in set(saved) | set(now)
             if k not in EXTENDABLE and saved.get(k) != now.get(k)
