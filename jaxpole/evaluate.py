@@ -247,11 +247,10 @@ def evaluate(
             )
     keys = jax.random.split(key, batch)
     if shard:
-        from jaxpole.parallel import shard_batch
+        from jaxpole.parallel import replicate, shard_batch
 
         params, states0, keys = shard_batch((params, states0, keys))
-        if batched_controller:
-            controller = shard_batch(controller)
+        controller = (shard_batch if batched_controller else replicate)(controller)
     return _evaluate_jit(
         controller, params, keys, states0, realism, n_steps=n_steps, dt=dt,
         method=method, substeps=substeps, friction=friction,

@@ -60,3 +60,15 @@ def shard_batch(tree, mesh: Mesh | None = None):
         return jax.device_put(x, sharded)
 
     return jax.tree_util.tree_map(put, tree)
+
+
+def replicate(tree, mesh: Mesh | None = None):
+    """Place every leaf of ``tree`` whole on every device of ``mesh`` (e.g. the
+    controller that all shards of a `shard_batch` batch share). Leaves already
+    committed to one device (the outputs of a jitted function) move too, so they can
+    meet sharded arguments in one jitted call."""
+    mesh = mesh or batch_mesh()
+    replicated = NamedSharding(mesh, PartitionSpec())
+    return jax.tree_util.tree_map(
+        lambda x: jax.device_put(jax.numpy.asarray(x), replicated), tree
+    )

@@ -133,6 +133,18 @@ def test_same_key_same_result_with_noise_and_sharding():
     assert not np.array_equal(a.effort, e.effort)
 
 
+def test_sharded_evaluation_takes_a_controller_committed_to_one_device():
+    # the outputs of a jitted function (a freshly trained actor) are committed to
+    # one device; evaluate(shard=True) replicates them instead of failing in XLA
+    params = sample_params(jax.random.PRNGKey(1), n=4)
+    kw = dict(states0=jnp.array([0.0, 0.0, 0.05, 0.0]), duration=5.0)
+    c = make_linear_feedback(K_PAPER)
+    committed = c.replace(data=jax.device_put(c.data, jax.devices()[0]))
+    want = evaluate(c, params, KEY, **kw)
+    got = evaluate(committed, params, KEY, shard=True, **kw)
+    np.testing.assert_allclose(got.effort, want.effort, rtol=1e-5)
+
+
 def test_batched_controller():
     params = sample_params(jax.random.PRNGKey(2), n=2)
     gains = jnp.stack([K_PAPER, 0.0 * K_PAPER])
