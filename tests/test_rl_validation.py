@@ -61,6 +61,42 @@ def test_best_actor_is_the_argmax_over_chunks_last_on_ties():
     assert len(set(scores)) > 1, "the synthetic score should vary across chunks"
 
 
+def _score(actor):
+    total = sum(jax.numpy.sum(x) for x in jax.tree_util.tree_leaves(actor))
+    return jax.numpy.round(jax.numpy.sin(1e4 * total) * 4.0) / 4.0
+
+
+def test_validation_every_and_from_pick_the_argmax_of_the_due_actors():
+    # Reference: the actors after every 5 iterations of an unvalidated run (chunks
+    # of 5). Validated run: chunks of 10, validation every 5 from iteration 15; the
+    # kept actor must be the best-scoring due actor (the latest of equal scores).
+    ref = make_train(TrainConfig(**dict(TINY, chunk_iterations=5)))
+    chunk = jax.jit(ref.chunk)
+    ts = jax.jit(ref.init)(jax.random.key(0))
+    actors = []
+    for _ in range(TINY["iterations"] // 5):
+        ts, _ = chunk(ts)
+        actors.append(ts.agent.actor)
+    scores = [float(_score(a)) for a in actors]
+    due = [i for i in range(len(actors)) if (i + 1) * 5 >= 15]
+    best = max(due, key=lambda i: (scores[i], i))
+    cfg = TrainConfig(**TINY, validation_every=5, validation_from=15)
+    got, m = jax.jit(make_train(cfg, validate=_score).train)(jax.random.key(0))
+    assert _leaves_equal(got.agent.actor, actors[-1])  # training unchanged
+    assert int(got.best.iteration) == (best + 1) * 5
+    assert float(got.best.score) == scores[best]
+    assert _leaves_equal(got.best.actor, actors[best])
+    v = np.asarray(m["validation_success"])
+    assert np.isnan(v[:10]).all()  # validations at 5 and 10 are not due
+    np.testing.assert_array_equal(v[10:15], scores[2])  # the one at iteration 15
+    np.testing.assert_array_equal(v[35:], scores[7])
+    assert len({scores[i] for i in due}) > 1, "the score should vary"
+    with pytest.raises(ValueError, match="validation_every"):
+        TrainConfig(**TINY, validation_every=3)
+    with pytest.raises(ValueError, match="validation_from"):
+        TrainConfig(**TINY, validation_plants=4, validation_from=40)
+
+
 def test_averaged_actor_is_the_polyak_average_and_a_keep_best_candidate():
     # actor_average = r keeps avg <- avg + r (actor - avg) once per iteration, from
     # the initial actor: checked against a NumPy recursion over the actors recorded

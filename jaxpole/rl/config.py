@@ -9,6 +9,9 @@ and so the policy, never does), ``target_noise`` (target-policy smoothing),
 ``per_env_noise``, ``updates_per_step`` above 1 (higher update-to-data ratio), and the
 environment's ``crash_penalty="remaining"``; ``validation_plants`` keeps the actor that
 scores best greedily on a validation set (`jaxpole.rl.validation`), and
+``validation_every`` / ``validation_from`` validate every that many iterations from
+that iteration on (the actor of a DDPG run changes quickly: scores 10-30 points apart
+100 iterations apart are common, so frequent validation finds better actors);
 ``actor_average = r`` adds a Polyak average of the actor (``avg <- avg + r (actor -
 avg)`` once per iteration, a horizon of about ``1 / r`` iterations) as a second
 candidate of that validation;
@@ -90,6 +93,8 @@ class TrainConfig:
     validation_plants: int = 0  # Table-3 plants per validation (0: off, keep last)
     actor_average: float = 0.0  # per-iteration rate of a Polyak-averaged actor (0: off)
     validation_seed: int = 2024  # key of the validation plants (scoring uses 123)
+    validation_every: int = 0  # iterations between validations (0: once per chunk)
+    validation_from: int = 0  # first iteration validated (earlier ones are not)
     # environment
     noise_variance: float | tuple[float, ...] = 0.01
     noise_space: str = "observation"
@@ -155,7 +160,8 @@ class TrainConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
                 bad(name, "must be a positive int")
-        for name in ("warmup_steps", "validation_plants", "validation_seed"):
+        for name in ("warmup_steps", "validation_plants", "validation_seed",
+                     "validation_every", "validation_from"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 bad(name, "must be an int >= 0")
@@ -238,6 +244,14 @@ class TrainConfig:
                 f"TrainConfig.iterations = {self.iterations} is not a multiple of "
                 f"chunk_iterations = {self.chunk_iterations}"
             )
+        if self.validation_every and self.chunk_iterations % self.validation_every:
+            bad("validation_every", "must divide chunk_iterations = "
+                f"{self.chunk_iterations} (or be 0: once per chunk)")
+        if self.validation_plants and self.validation_from > self.iterations - (
+            self.validation_every or self.chunk_iterations
+        ):
+            bad("validation_from", "must leave at least one validation before "
+                f"iterations = {self.iterations}")
         for name in INIT_FIELDS:
             v = getattr(self, name)
             if v is None:

@@ -11,7 +11,9 @@
   arrays ``(chunk_iterations,)``. With ``config.validation_plants > 0`` the chunk
   ends by scoring the greedy actor on the validation set (`jaxpole.rl.validation`;
   ``metrics["validation_success"]``) and keeping the best actor so far in
-  ``state.best`` (a `Best`), which is what `run_training` exports; with
+  ``state.best`` (a `Best`), which is what `run_training` exports (with
+  ``validation_every = v`` after every v iterations of the chunk instead, and with
+  ``validation_from`` only from that iteration on; the metric is NaN before); with
   ``config.actor_average > 0`` the Polyak-averaged actor ``state.average`` is scored
   too (``metrics["validation_average"]``) and may be kept instead. With
   ``config.handover`` (a frozen, exported balancing actor) the environments are
@@ -416,19 +418,44 @@ def make_train(
                 iteration=pick(ts.iteration, best.iteration),
             )
 
-        full = lambda v: jnp.full((config.chunk_iterations,), v)  # noqa: E731
-        score = validate(ts.agent.actor)
+        length = m["episodes"].shape[0]
+        full = lambda v: jnp.full((length,), v)  # noqa: E731
+        if config.validation_from > 0:  # not yet: NaN in the metrics, never kept
+            due = ts.iteration >= config.validation_from
+
+            def score_of(actor):
+                s = jax.lax.cond(due, validate, lambda a: jnp.float32(-2.0), actor)
+                return s, jnp.where(due, s, jnp.nan)
+        else:
+
+            def score_of(actor):
+                s = validate(actor)
+                return s, s
+
+        score, shown = score_of(ts.agent.actor)
         best = offer(ts.best, ts.agent.actor, score)
-        m = dict(m, validation_success=full(score))
+        m = dict(m, validation_success=full(shown))
         if ts.average is not None:
-            score_avg = validate(ts.average)
+            score_avg, shown_avg = score_of(ts.average)
             best = offer(best, ts.average, score_avg)
-            m = dict(m, validation_average=full(score_avg))
+            m = dict(m, validation_average=full(shown_avg))
         return ts.replace(best=best), m
 
+    every = config.validation_every or config.chunk_iterations
+
+    def validated_part(ts: TrainState, _):
+        ts, m = jax.lax.scan(iteration, ts, None, length=every)
+        return keep_best(ts, m)
+
     def chunk(ts: TrainState):
-        ts, m = jax.lax.scan(iteration, ts, None, length=config.chunk_iterations)
-        return keep_best(ts, m) if validate is not None else (ts, m)
+        if validate is None:
+            return jax.lax.scan(iteration, ts, None, length=config.chunk_iterations)
+        if every == config.chunk_iterations:
+            return validated_part(ts, None)
+        ts, m = jax.lax.scan(
+            validated_part, ts, None, length=config.chunk_iterations // every
+        )
+        return ts, jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), m)
 
     def train(key):
         ts = init(key)
