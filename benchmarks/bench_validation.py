@@ -1,9 +1,11 @@
 """Cost of keep-best validation (`jaxpole.rl.validation`) beside the training it rides
 on: one 500-iteration chunk of the shipped swing-up recipe (32 envs, 8 updates per
 step, the balancer in the loop) against the greedy composite validation after it
-(``--plants`` Table-3 plants x 20 s), as a ratio in the same process.
+(``--plants`` Table-3 plants x 20 s, default the recipe's 512), as a ratio in the same
+process, and the overhead in the recipe's validated window (one validation every
+``validation_every`` iterations from ``validation_from``).
 
-    .venv/bin/python benchmarks/bench_validation.py [--plants 128] [--json out]
+    .venv/bin/python benchmarks/bench_validation.py [--plants 512] [--json out]
 
 Compile time is excluded (one warm-up call each); medians of ``--repeats``.
 """
@@ -26,11 +28,13 @@ from jaxpole.rl.validation import make_validation  # noqa: E402
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--plants", type=int, default=128)
+    ap.add_argument("--plants", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    cfg = pair_configs("full")["swingup"].replace(
+    recipe = pair_configs("full")["swingup"]
+    a.plants = a.plants or recipe.validation_plants
+    cfg = recipe.replace(
         handover=os.path.join(SHIPPED, "balance"), validation_plants=a.plants
     )
     score = jax.jit(make_validation(cfg))
@@ -52,8 +56,18 @@ def main():
           f"{cfg.updates_per_step} updates/step): {chunk_s:.2f} s; validation "
           f"({a.plants} plants x 20 s, composite): {val_s:.3f} s; "
           f"overhead {val_s / chunk_s:.1%}")
-    write_json(a.json, [entry(f"validation_{a.plants}_plants_per_chunk", val_s, "s",
-                              "one training chunk", chunk_s)])
+    every = recipe.validation_every or recipe.chunk_iterations
+    window_s = chunk_s * every / cfg.chunk_iterations
+    n_val = (recipe.iterations - recipe.validation_from) // every
+    print(f"recipe: one validation every {every} iterations ({window_s:.2f} s of "
+          f"training): overhead {val_s / window_s:.0%} there; {n_val} validations, "
+          f"{n_val * val_s:.0f} s per run")
+    write_json(a.json, [
+        entry(f"validation_{a.plants}_plants_per_chunk", val_s, "s",
+              "one training chunk", chunk_s),
+        entry(f"validation_{a.plants}_plants_per_{every}_iterations", val_s, "s",
+              f"{every} training iterations", window_s),
+    ])
 
 
 if __name__ == "__main__":

@@ -146,8 +146,8 @@ def run_training(
             s0 = per_seed[0]
             greedy = (
                 f"greedy {s0['validation_success']:.2f} "
-                if "validation_success" in s0
-                else ""
+                if np.isfinite(s0.get("validation_success", np.nan))
+                else ""  # no validation, or not yet (validation_from)
             )
             if "validation_average" in s0:
                 greedy += f"averaged {s0['validation_average']:.2f} "

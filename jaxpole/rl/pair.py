@@ -9,8 +9,9 @@ values for the CLI). `train_pair(seed, out_dir)` trains both with
     ctrl = make_composite(controller_from_files(info["swingup"]),
                           controller_from_files(info["balance"]))
 
-``budget="full"`` is the shipped pair's length (14000 swing-up and 4000 balance
-iterations of 32 environments, 8 updates each; 6.7 + 2.0 min on 2 cores);
+``budget="full"`` is the shipped pair's length (15000 swing-up and 4000 balance
+iterations of 32 environments, 8 updates each; under 10 min on 2 cores, measured in
+``jaxpole/policies/README.md``);
 ``"short"`` 5000 + 3000, for the study's default budget. Scores of five seeds are in
 ``jaxpole/policies/README.md``.
 """
@@ -46,8 +47,8 @@ COMMON = dict(
 # (theta0 anywhere on the circle, theta_dot0 in (-1, 1)); OU noise; trained with the
 # frozen balancer in the loop (`train_pair` sets `handover`), so it learns to deliver
 # the pole where that balancer holds it; the exported actor is the best of the run by
-# greedy validation of the composite on 128 plants (`jaxpole.rl.validation`).
-# 14000 iterations: at 8000 the greedy validation of most seeds was still rising
+# greedy validation of the composite (`jaxpole.rl.validation`).
+# 14000-15000 iterations: at 8000 the greedy validation of most seeds was still rising
 # (jaxpole/policies/README.md; 64 environments instead of 32 changed which seeds
 # worked, not how many).
 # The swing-up actor and critic see the last 4 observations (`obs_history=4`, 0.08
@@ -57,8 +58,13 @@ COMMON = dict(
 # The critic also sees the plant's five Table-3 parameters (`privileged_critic`,
 # an asymmetric critic; the actor and the exported policy never do): every one of
 # the five seeds scored as well or better, mean 0.905 -> 0.941, best 0.994 -> 1.000.
-# (Tried and left out: 30 % near-top starts, and a Coulomb feed-forward on the
-# actor's force, `action_friction`: each rescued one weak seed and cost others;
+# The actor changes quickly (greedy success 0.67-0.97 within 1000 iterations of
+# one late run), so from iteration 13000 the composite is validated every 100
+# iterations on 512 plants (1.0 s each, 20 in all) and the best actor is kept;
+# with that, 15000 iterations instead of 14000 (every seed's pick lies after
+# 13000): seeds at 95 % from 2 to 4 of 5, mean 0.941 -> 0.952.
+# (Tried and left out: 30 % near-top starts, a Coulomb feed-forward on the actor's
+# force, `action_friction`, the applied force in the history, `action_history`;
 # jaxpole/policies/README.md.)
 SWINGUP = dict(
     COMMON,
@@ -71,7 +77,9 @@ SWINGUP = dict(
     crash_penalty="paper",
     init_theta=(-3.14159, 3.14159),
     init_theta_dot=(-1.0, 1.0),
-    validation_plants=128,
+    validation_plants=512,
+    validation_every=100,
+    validation_from=13000,
 )
 # Balance: Eq. (41) as written (the paper's -200 once at |theta| > 0.35 or the rail),
 # gamma 0.98 (0.99 lets the cart drift, 0.95 catches less), the paper's initial angle
@@ -90,9 +98,11 @@ BALANCE = dict(
     init_x_dot=(-0.5, 0.5),
 )
 ITERATIONS = {
-    "swingup": {"short": 5000, "full": 14000},
+    "swingup": {"short": 5000, "full": 15000},
     "balance": {"short": 3000, "full": 4000},
 }
+# first validated iteration of the swing-up agent (the last 2000 / 2500 iterations)
+VALIDATION_FROM = {"short": 2500, "full": 13000}
 
 
 def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
@@ -101,7 +111,11 @@ def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
         raise ValueError(f"budget must be one of {BUDGETS}, got {budget!r}")
     return {
         "swingup": stable_config(
-            **dict(SWINGUP, iterations=ITERATIONS["swingup"][budget])
+            **dict(
+                SWINGUP,
+                iterations=ITERATIONS["swingup"][budget],
+                validation_from=VALIDATION_FROM[budget],
+            )
         ),
         "balance": stable_config(
             **dict(BALANCE, iterations=ITERATIONS["balance"][budget])
