@@ -47,7 +47,7 @@ from jaxpole import env as envlib
 from jaxpole.rl import noise as noiselib
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.ddpg import AgentState, lr_multiplier, make_ddpg, soft_update
-from jaxpole.rl.history import make_frame, view
+from jaxpole.rl.history import frame_width, make_frame, view
 from jaxpole.rl.networks import actor_force
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
 from jaxpole.rl.validation import make_validation
@@ -276,25 +276,18 @@ def make_train(
             jax.random.split(k_env, n), ts.env_state, force, p
         )
         done = term | trunc
-        if with_actions:  # frames carry the force applied in this step
-            applied = force / force_limit
-            w = envlib.OBS_SIZE + 1
-            older = ts.obs[:, : (k_hist - 1) * w]
+        if with_actions or k_hist > 1:  # newest first (history.py)
+            applied = force / force_limit if with_actions else None
+            older = ts.obs[:, : (k_hist - 1) * frame_width(with_actions)]
             next_obs = jnp.concatenate(
-                [make_frame(info["final_obs"], applied, True), older], axis=1
+                [make_frame(info["final_obs"], applied, with_actions), older], axis=1
             )
+            first = make_frame(obs, 0.0, with_actions)  # a new episode: filled
+            latest = make_frame(obs, applied, with_actions)
             obs = jnp.where(
                 done[:, None],
-                jnp.tile(make_frame(obs, 0.0, True), (1, k_hist)),
-                jnp.concatenate([make_frame(obs, applied, True), older], axis=1),
-            )
-        elif k_hist > 1:  # newest first; a new episode starts with a filled history
-            older = ts.obs[:, : -envlib.OBS_SIZE]
-            next_obs = jnp.concatenate([info["final_obs"], older], axis=1)
-            obs = jnp.where(
-                done[:, None],
-                jnp.tile(obs, (1, k_hist)),
-                jnp.concatenate([obs, older], axis=1),
+                jnp.tile(first, (1, k_hist)),
+                jnp.concatenate([latest, older], axis=1),
             )
         else:
             next_obs = info["final_obs"]
