@@ -214,6 +214,34 @@ def nominal() -> CartPoleParams:
     return CartPoleParams()
 
 
+def plant_from_xi(xi_, coulomb_friction, viscous_friction, *, pole_mass=0.12,
+                  gravity=9.81, base: CartPoleParams | None = None) -> CartPoleParams:
+    """A plant with identified ``xi = [M+m, ml, J+ml^2]`` and friction (Sec. 2.2-2.3).
+
+    Eq. (4) depends on the masses only through xi, so any split of xi gives the same
+    motion; this one keeps ``pole_mass`` m and sets ``l = ml / m``,
+    ``J = (J+ml^2) - m l^2``, ``M = (M+m) - m``. The rail and force bound come from
+    ``base`` (default `nominal`). Raises ValueError (from `CartPoleParams.validate`)
+    when that split leaves a non-positive mass or inertia.
+    """
+    xi_ = jnp.asarray(xi_, dtype=float)
+    total, ml, inertia = (xi_[..., i] for i in range(3))
+    com = ml / pole_mass
+    base = nominal() if base is None else base
+    try:
+        return base.replace(
+            cart_mass=total - pole_mass, pole_mass=pole_mass, pole_com=com,
+            pole_inertia=inertia - pole_mass * com**2, gravity=gravity,
+            coulomb_friction=coulomb_friction, viscous_friction=viscous_friction,
+        )
+    except ValueError as err:
+        raise ValueError(
+            f"plant_from_xi: xi = {np.asarray(xi_).tolist()} split with pole_mass = "
+            f"{pole_mass} kg gives an invalid plant ({err}); xi needs M+m > m and "
+            "J+ml^2 > (ml)^2 / m: try another pole_mass"
+        ) from err
+
+
 # ---------------------------------------------------------------------------------
 # Randomisation (domain randomisation of Sec. 4.3, ranges of Table 3)
 # ---------------------------------------------------------------------------------

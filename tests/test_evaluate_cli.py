@@ -39,3 +39,30 @@ def test_run_model_based_bad_build():
     with pytest.raises(ValueError, match="build"):
         evaluate_cli.run_model_based(sample_params(jax.random.PRNGKey(0), n=2),
                                      build="oracle")
+
+
+def test_filter_needs_noise():
+    import jax
+
+    from jaxpole.params import sample_params
+
+    with pytest.raises(ValueError, match="nothing to filter"):
+        evaluate_cli.run_model_based(sample_params(jax.random.PRNGKey(0), n=2),
+                                     filtered=True)
+
+
+def test_cli_filter_keeps_the_exact_model_based_controller_up_under_paper_noise(
+        tmp_path):
+    # Raw paper noise (std 0.1 on every state) defeats the controller; the EKF on
+    # its own (exact) model restores most of it. Measured on these 16 plants: 0 / 16
+    # and 12 / 16 (0.89 on 200 plants of another seed).
+    results = {}
+    for flag in ([], ["--filter"]):
+        out = tmp_path / f"s{len(flag)}.json"
+        args = _parser().parse_args(["evaluate", "--n", "16", "--noise", *flag,
+                                     "--json", str(out)])
+        assert args.func(args) == 0
+        results[bool(flag)] = json.loads(out.read_text())
+    assert results[True]["filtered"] and not results[False]["filtered"]
+    assert results[False]["success_rate"] <= 0.1
+    assert results[True]["success_rate"] >= 0.6

@@ -10,6 +10,7 @@ from jaxpole.params import (
     CartPoleParams,
     ParamRanges,
     is_valid,
+    plant_from_xi,
     sample_params,
     stack_params,
     table3_ranges,
@@ -24,6 +25,25 @@ def test_nominal_values_and_derived_xi():
     assert p.pole_inertia == pytest.approx(0.12 * 0.44**2 / 12)
     # DESIGN.md: xi = [1.18, 0.0264, 0.007744] for the nominal plant
     np.testing.assert_allclose(xi(p), [1.18, 0.0264, 0.007744], rtol=1e-6)
+
+
+def test_plant_from_xi_has_that_xi_and_the_same_motion_for_any_split():
+    from jaxpole.dynamics import derivative
+
+    ident = [1.1796, 0.0261, 0.0075]  # DESIGN.md's identified xi
+    p = plant_from_xi(ident, 2.0417, 4.2638)
+    np.testing.assert_allclose(xi(p), ident, rtol=1e-6)
+    assert (p.coulomb_friction, p.viscous_friction) == (2.0417, 4.2638)
+    assert p.rail_half_length == 0.2 and p.force_limit == 6.0
+    other = plant_from_xi(ident, 2.0417, 4.2638, pole_mass=0.2)
+    assert float(other.pole_com) == pytest.approx(0.0261 / 0.2)
+    for s in ([0.05, 0.3, 2.0, -1.0], [0.0, -0.2, 0.1, 3.0]):
+        for force in (0.0, 4.0):
+            np.testing.assert_allclose(derivative(p, jnp.array(s), force),
+                                       derivative(other, jnp.array(s), force),
+                                       rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="pole_mass"):
+        plant_from_xi([1.1796, 0.0261, 0.005], 2.0, 4.0)  # J + ml^2 < (ml)^2 / m
 
 
 def test_inertia_default_follows_the_given_pole():

@@ -1,4 +1,5 @@
-"""Controllers: the init/act contract, model-based control, policy wrappers."""
+"""Controllers: the init/act contract, model-based control, an EKF observer, policy
+wrappers."""
 
 from jaxpole.controllers.base import (
     Controller,
@@ -20,6 +21,11 @@ from jaxpole.controllers.lqr import (
     solve_care,
 )
 from jaxpole.controllers.model_based import make_model_based, model_based_from_params
+from jaxpole.controllers.observer import (
+    acceleration_covariance,
+    make_filtered,
+    measurement_covariance,
+)
 from jaxpole.controllers.swing_up import (
     barrier,
     make_swing_up,
@@ -32,6 +38,7 @@ __all__ = [
     "Controller",
     "PAPER_Q",
     "PAPER_R",
+    "acceleration_covariance",
     "barrier",
     "friction_feedforward",
     "linearize",
@@ -39,11 +46,13 @@ __all__ = [
     "lqr_gain_jax",
     "make_constant",
     "make_controller",
+    "make_filtered",
     "make_friction_compensation",
     "make_linear_feedback",
     "make_lqr",
     "make_model_based",
     "make_swing_up",
+    "measurement_covariance",
     "make_switching",
     "model_based_from_params",
     "pseudo_energy_xi",
