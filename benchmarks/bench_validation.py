@@ -5,7 +5,11 @@ step, the balancer in the loop) against the greedy composite validation after it
 process, and the overhead in the recipe's validated window (one validation every
 ``validation_every`` iterations from ``validation_from``).
 
-    .venv/bin/python benchmarks/bench_validation.py [--plants 512] [--json out]
+    .venv/bin/python benchmarks/bench_validation.py [--plants 512] \
+        [--sensing none paper_ekf] [--json out]
+
+``--sensing`` times the validation under each `TrainConfig.validation_sensing`
+(``paper_ekf``: the paper's noise through the extended Kalman filter).
 
 Compile time is excluded (one warm-up call each); medians of ``--repeats``.
 """
@@ -20,6 +24,7 @@ import os  # noqa: E402
 import jax  # noqa: E402
 from common import device_report, entry, median_time, write_json  # noqa: E402
 
+from jaxpole.rl.config import VALIDATION_SENSING  # noqa: E402
 from jaxpole.rl.pair import pair_configs  # noqa: E402
 from jaxpole.rl.policy import SHIPPED  # noqa: E402
 from jaxpole.rl.train import make_train  # noqa: E402
@@ -30,14 +35,16 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--plants", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--sensing", nargs="+", default=None, choices=VALIDATION_SENSING,
+                    help="validation sensing(s) to time (default: the recipe's)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     recipe = pair_configs("full")["swingup"]
     a.plants = a.plants or recipe.validation_plants
+    a.sensing = a.sensing or [recipe.validation_sensing]
     cfg = recipe.replace(
         handover=os.path.join(SHIPPED, "balance"), validation_plants=a.plants
     )
-    score = jax.jit(make_validation(cfg))
     trainer = make_train(cfg.replace(validation_plants=0))
     chunk = jax.jit(trainer.chunk)
     state = {"ts": jax.jit(trainer.init)(jax.random.key(0))}
@@ -49,25 +56,29 @@ def main():
 
     chunk_s = median_time(one_chunk, a.repeats)
     actor = state["ts"].agent.actor
-    jax.block_until_ready(score(actor))
-    val_s = median_time(lambda: jax.block_until_ready(score(actor)), a.repeats)
     print(device_report())
     print(f"training chunk ({cfg.chunk_iterations} iterations x {cfg.num_envs} envs, "
-          f"{cfg.updates_per_step} updates/step): {chunk_s:.2f} s; validation "
-          f"({a.plants} plants x 20 s, composite): {val_s:.3f} s; "
-          f"overhead {val_s / chunk_s:.1%}")
+          f"{cfg.updates_per_step} updates/step): {chunk_s:.2f} s")
     every = recipe.validation_every or recipe.chunk_iterations
     window_s = chunk_s * every / cfg.chunk_iterations
     n_val = (recipe.iterations - recipe.validation_from) // every
-    print(f"recipe: one validation every {every} iterations ({window_s:.2f} s of "
-          f"training): overhead {val_s / window_s:.0%} there; {n_val} validations, "
-          f"{n_val * val_s:.0f} s per run")
-    write_json(a.json, [
-        entry(f"validation_{a.plants}_plants_per_chunk", val_s, "s",
-              "one training chunk", chunk_s),
-        entry(f"validation_{a.plants}_plants_per_{every}_iterations", val_s, "s",
-              f"{every} training iterations", window_s),
-    ])
+    rows = []
+    for sensing in a.sensing:
+        score = jax.jit(make_validation(cfg.replace(validation_sensing=sensing)))
+        jax.block_until_ready(score(actor))
+        val_s = median_time(lambda s=score: jax.block_until_ready(s(actor)), a.repeats)
+        print(f"validation ({a.plants} plants x 20 s, composite, sensing {sensing}): "
+              f"{val_s:.3f} s; overhead {val_s / chunk_s:.1%} of a chunk")
+        print(f"  recipe: one validation every {every} iterations ({window_s:.2f} s of "
+              f"training): overhead {val_s / window_s:.0%} there; {n_val} validations, "
+              f"{n_val * val_s:.0f} s per run")
+        rows += [
+            entry(f"validation_{sensing}_{a.plants}_plants_per_chunk", val_s, "s",
+                  "one training chunk", chunk_s),
+            entry(f"validation_{sensing}_{a.plants}_plants_per_{every}_iterations",
+                  val_s, "s", f"{every} training iterations", window_s),
+        ]
+    write_json(a.json, rows)
 
 
 if __name__ == "__main__":

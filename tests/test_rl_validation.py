@@ -171,6 +171,46 @@ def test_validation_score_equals_jaxpole_evaluate(task):
     assert 0.0 < expected  # the check is not vacuous
 
 
+def test_paper_ekf_validation_equals_jaxpole_evaluate_of_the_filtered_composite():
+    # The same episodes (plants, and the noise keys: evaluate splits its key as the
+    # validation set does) scored by the public API: the shipped composite behind
+    # the EKF on the nominal plant, at the paper's noise.
+    from jaxpole.controllers import make_filtered
+    from jaxpole.params import nominal
+    from jaxpole.plant import paper_sensor_noise
+    from jaxpole.rl.checkpoint import load_actor
+    from jaxpole.rl.policy import load_policy
+
+    params, meta = load_actor(os.path.join(SHIPPED, "swingup"))
+    cfg = stable_config(task="swingup", validation_plants=12,
+                        handover=os.path.join(SHIPPED, "balance"),
+                        obs_history=int(meta.get("obs_history", 1)),
+                        validation_sensing="paper_ekf")
+    plants, _, keys = validation_set(cfg)
+    k_eps = jax.random.split(jax.random.key(cfg.validation_seed), 3)[2]
+    np.testing.assert_array_equal(jax.random.key_data(keys),
+                                  jax.random.key_data(jax.random.split(k_eps, 12)))
+    noise = paper_sensor_noise()
+    ctrl = make_filtered(load_policy(), nominal(), noise)
+    m = evaluate(ctrl, plants, k_eps, realism=noise)
+    expected = float(np.mean(np.asarray(m.success)))
+    got = float(jax.jit(make_validation(cfg))(params))
+    # Under noise a marginal episode can flip with the float rounding of a
+    # differently fused program (measured: 11 / 12 here, 12 / 12 through evaluate,
+    # the same episode differing between evaluate and a bare simulate_batch of the
+    # same controller and keys), so the two agree to one episode.
+    assert abs(got - expected) <= 1 / 12 + 1e-6
+    assert 0.5 < expected
+    clean = make_validation(cfg.replace(validation_sensing="none"))
+    raw = float(jax.jit(clean)(params))
+    assert raw != got  # measured 1.0 without noise: the sensing is applied
+
+
+def test_validation_sensing_must_be_known():
+    with pytest.raises(ValueError, match="TrainConfig.validation_sensing"):
+        TrainConfig(validation_sensing="paper")
+
+
 def test_validation_set_is_fixed_and_apart_from_training_seed():
     a = validation_set(TrainConfig(**TINY, validation_plants=4))
     b = validation_set(TrainConfig(**TINY, validation_plants=4))
@@ -293,3 +333,27 @@ def test_train_pair_trains_the_balancer_first_and_hands_over_to_it(tmp_path,
     assert os.path.isfile(info["swingup"] + ".npz")
     assert json.loads((tmp_path / "balance" / "config.json").read_text())[
         "config"]["handover"] is None
+
+
+def test_paper_ekf_setting_puts_the_filter_in_front_of_the_composite():
+    from jaxpole.rl.evaluation import SETTINGS, controller_for, realism_for
+    from jaxpole.rl.policy import load_policy
+
+    comp = load_policy()
+    assert "paper_ekf" in SETTINGS
+    filtered = controller_for("paper_ekf", comp)
+    assert filtered.name == "ddpg_composite + EKF" and filtered.period == 0.01
+    np.testing.assert_allclose(realism_for("paper_ekf").noise_std, 0.1, rtol=1e-6)
+    for setting in ("none", "lab", "paper"):
+        assert controller_for(setting, comp) is comp
+    with pytest.raises(ValueError, match="sensing setting"):
+        controller_for("ekf", comp)
+    from jaxpole.plant import paper_sensor_noise
+
+    loaded = load_policy(sensors=paper_sensor_noise())
+    assert loaded.name == filtered.name and loaded.period == filtered.period
+    for a, b in zip(jax.tree_util.tree_leaves(loaded.data),
+                    jax.tree_util.tree_leaves(filtered.data), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(TypeError, match="Realism"):
+        load_policy(sensors=0.01)

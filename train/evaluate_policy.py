@@ -1,7 +1,8 @@
 """Score trained DDPG policies with jaxpole.evaluate (Table-3 plants, 20 s from the
 hanging pole) under the sensing settings of `jaxpole.rl.evaluation`: "none" (exact),
 "lab" (encoder quantisation + small noise), "paper" (variance 0.01 on every state),
-or a numeric variance.
+"paper_ekf" (that noise, the EKF on the nominal plant in front), or a numeric
+variance (``--filter`` puts the EKF in front of any noisy setting).
 
     .venv/bin/python train/evaluate_policy.py --dir jaxpole/policies \
         [--sensing none lab paper] [--n 1000] [--json out.json]
@@ -9,6 +10,8 @@ or a numeric variance.
         --balance RUN2/policy_seed0/balance --sensing 0.001
     .venv/bin/python train/evaluate_policy.py --balance P --only-balance   # from
         upright-ish states theta0 in (-0.17, 0.17), theta_dot0 in (-1, 1)
+    .venv/bin/python train/evaluate_policy.py --dir jaxpole/policies --filter \
+        --sensing lab paper   # the policies behind the EKF on the nominal plant
 """
 
 from jaxpole.parallel import use_all_cpu_cores
@@ -22,10 +25,11 @@ import os  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from jaxpole.controllers.observer import make_filtered  # noqa: E402
 from jaxpole.evaluate import evaluate, summarize  # noqa: E402
-from jaxpole.params import sample_params  # noqa: E402
+from jaxpole.params import nominal, sample_params  # noqa: E402
 from jaxpole.plant import paper_sensor_noise  # noqa: E402
-from jaxpole.rl.evaluation import SETTINGS, realism_for  # noqa: E402
+from jaxpole.rl.evaluation import SETTINGS, controller_for, realism_for  # noqa: E402
 from jaxpole.rl.policy import controller_from_files, make_composite  # noqa: E402
 from jaxpole.rl.validation import BALANCE_STARTS  # noqa: E402
 
@@ -48,6 +52,9 @@ def main():
     ap.add_argument("--latch", action="store_true")
     ap.add_argument("--only-balance", action="store_true")
     ap.add_argument("--only-swingup", action="store_true")
+    ap.add_argument("--filter", action="store_true",
+                    help="put jaxpole.controllers.make_filtered (nominal model, told "
+                         "the setting's sensors) in front of the policies")
     ap.add_argument("--json")
     a = ap.parse_args()
     if a.dir:
@@ -69,8 +76,13 @@ def main():
                               controller_from_files(a.balance), latch=a.latch)
     out = {}
     for name in a.sensing:
-        m = evaluate(ctrl, plants, ke, states0=states0, realism=_realism(name),
-                     shard=True)
+        realism = _realism(name)
+        run = controller_for(name, ctrl) if name in SETTINGS else ctrl
+        if a.filter and name != "paper_ekf":
+            if realism is None:
+                ap.error(f"--filter needs noisy sensing, not {name!r}")
+            run = make_filtered(ctrl, nominal(), realism)
+        m = evaluate(run, plants, ke, states0=states0, realism=realism, shard=True)
         s = summarize(m)
         out[name] = s
         print(f"sensing {name}: success {s['success_rate']:.3f} "

@@ -1,6 +1,9 @@
 """Success against sensor-noise variance (same noise on all four measured states, as
 Sec. 4.3 of the paper): a DDPG pair and the model-based controller with exact plant
-parameters, on the same Table-3 plants (20 s from hanging, jaxpole.evaluate).
+parameters, on the same Table-3 plants (20 s from hanging, jaxpole.evaluate), each
+fed the raw measurements and the estimate of an extended Kalman filter
+(`jaxpole.controllers.make_filtered`: on the nominal plant for the pair, on each
+plant's own parameters for the model-based controller).
 
     .venv/bin/python train/noise_sweep.py --dir jaxpole/policies --n 1000 \
         --variances 0 1e-4 1e-3 3e-3 1e-2 [--json out.json]
@@ -16,9 +19,10 @@ import os  # noqa: E402
 
 import jax  # noqa: E402
 
-from jaxpole.controllers import model_based_from_params  # noqa: E402
+from jaxpole.controllers import make_filtered, model_based_from_params  # noqa: E402
+from jaxpole.controllers.observer import OWN_MODEL  # noqa: E402
 from jaxpole.evaluate import evaluate, summarize  # noqa: E402
-from jaxpole.params import sample_params  # noqa: E402
+from jaxpole.params import nominal, sample_params  # noqa: E402
 from jaxpole.plant import paper_sensor_noise  # noqa: E402
 from jaxpole.rl.policy import controller_from_files, make_composite  # noqa: E402
 
@@ -46,12 +50,26 @@ def main():
         r = summarize(evaluate(rl, plants, ke, realism=realism, shard=True))
         m = summarize(evaluate(mb, plants, ke, realism=realism,
                                batched_controller=True, shard=True))
-        rows.append(dict(variance=v, ddpg=r["success_rate"],
-                         model_based=m["success_rate"],
-                         ddpg_failures=r["failure_counts"],
-                         model_based_failures=m["failure_counts"]))
+        row = dict(variance=v, ddpg=r["success_rate"],
+                   model_based=m["success_rate"],
+                   ddpg_failures=r["failure_counts"],
+                   model_based_failures=m["failure_counts"],
+                   ddpg_ekf=None, model_based_ekf=None)
+        if realism is not None:  # with exact sensing there is nothing to filter
+            rf = summarize(evaluate(make_filtered(rl, nominal(), realism), plants, ke,
+                                    realism=realism, shard=True))
+            mf = summarize(evaluate(
+                make_filtered(mb, plants, realism, **OWN_MODEL),
+                plants, ke, realism=realism, batched_controller=True, shard=True))
+            row.update(ddpg_ekf=rf["success_rate"],
+                       model_based_ekf=mf["success_rate"],
+                       ddpg_ekf_failures=rf["failure_counts"],
+                       model_based_ekf_failures=mf["failure_counts"])
+        rows.append(row)
+        ekf = ("" if realism is None else f"  with EKF: ddpg {row['ddpg_ekf']:.3f}  "
+               f"model-based {row['model_based_ekf']:.3f}")
         print(f"variance {v:g}: ddpg {r['success_rate']:.3f}  model-based "
-              f"{m['success_rate']:.3f}", flush=True)
+              f"{m['success_rate']:.3f}{ekf}", flush=True)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=2)

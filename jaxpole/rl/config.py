@@ -14,7 +14,10 @@ that iteration on (the actor of a DDPG run changes quickly: scores 10-30 points 
 100 iterations apart are common, so frequent validation finds better actors);
 ``actor_average = r`` adds a Polyak average of the actor (``avg <- avg + r (actor -
 avg)`` once per iteration, a horizon of about ``1 / r`` iterations) as a second
-candidate of that validation;
+candidate of that validation; ``validation_sensing="paper_ekf"`` validates under
+the paper's sensor noise seen through the extended Kalman filter on the nominal plant
+(`jaxpole.controllers.make_filtered`), so the kept actor is the one that does best
+under that noise, not without it;
 ``top_start_fraction`` starts a share of the episodes near the top;
 ``lr_decay = (begin, end)`` decays both learning rates linearly, over those
 iterations, to ``lr_final_fraction`` of their value (`jaxpole.rl.ddpg.lr_multiplier`);
@@ -47,6 +50,8 @@ from typing import Any
 from jaxpole.env import CRASH_PENALTIES, NOISE_SPACES, TASKS
 
 INIT_FIELDS = ("init_x", "init_x_dot", "init_theta", "init_theta_dot")
+# sensing of the greedy validation (`jaxpole.rl.validation`)
+VALIDATION_SENSING = ("none", "paper_ekf")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +100,7 @@ class TrainConfig:
     validation_seed: int = 2024  # key of the validation plants (scoring uses 123)
     validation_every: int = 0  # iterations between validations (0: once per chunk)
     validation_from: int = 0  # first iteration validated (earlier ones are not)
+    validation_sensing: str = "none"  # or "paper_ekf" (validation.VALIDATION_SENSING)
     # environment
     noise_variance: float | tuple[float, ...] = 0.01
     noise_space: str = "observation"
@@ -141,6 +147,7 @@ class TrainConfig:
             noise=("ou", "gaussian"),
             noise_space=NOISE_SPACES,
             crash_penalty=CRASH_PENALTIES,
+            validation_sensing=VALIDATION_SENSING,
         )
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:

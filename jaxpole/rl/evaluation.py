@@ -4,7 +4,9 @@
 * ``"lab"``: the rig's encoders (`LAB_REALISM`: quantisation 5.74e-5 m and
   1.53e-3 rad, noise std [5e-5 m, 0.01 m/s, 5e-4 rad, 0.05 rad/s]);
 * ``"paper"``: Sec. 4.3's zero-mean Gaussian noise of variance 0.01 on every
-  measured component (`jaxpole.plant.paper_sensor_noise`).
+  measured component (`jaxpole.plant.paper_sensor_noise`);
+* ``"paper_ekf"``: the same noise, with the extended Kalman filter on the nominal
+  plant in front of the composite (`jaxpole.controllers.make_filtered`).
 
 `evaluate_pair(swingup, balance, ...)` runs the composite (swing-up, balancing at
 ``abs(theta) < 0.17`` rad) from the hanging pole for 20 s on ``n`` Table-3 plants
@@ -16,12 +18,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxpole.controllers.base import Controller
+from jaxpole.controllers.observer import make_filtered
 from jaxpole.evaluate import evaluate, summarize
-from jaxpole.params import sample_params
+from jaxpole.params import nominal, sample_params
 from jaxpole.plant import Realism, paper_sensor_noise
 from jaxpole.rl.policy import controller_from_files, make_composite
 
-SETTINGS = ("none", "lab", "paper")
+SETTINGS = ("none", "lab", "paper", "paper_ekf")
 
 
 def lab_realism() -> Realism:
@@ -37,9 +41,18 @@ def realism_for(setting: str) -> Realism | None:
         return None
     if setting == "lab":
         return lab_realism()
-    if setting == "paper":
+    if setting in ("paper", "paper_ekf"):
         return paper_sensor_noise(0.01)
     raise ValueError(f"sensing setting must be one of {SETTINGS}, got {setting!r}")
+
+
+def controller_for(setting: str, controller: Controller) -> Controller:
+    """``controller`` as it runs under ``setting``: behind the EKF on the nominal plant
+    for ``"paper_ekf"``, unchanged otherwise."""
+    if setting == "paper_ekf":
+        return make_filtered(controller, nominal(), realism_for(setting))
+    realism_for(setting)  # validates the name
+    return controller
 
 
 def evaluate_pair(
@@ -62,7 +75,8 @@ def evaluate_pair(
     plants = sample_params(kp, n=n)
     return {
         s: summarize(
-            evaluate(ctrl, plants, ke, realism=realism_for(s), shard=shard)
+            evaluate(controller_for(s, ctrl), plants, ke, realism=realism_for(s),
+                     shard=shard)
         )
         for s in settings
     }

@@ -257,12 +257,25 @@ def load_policy(
     threshold: float = 0.17,
     latch: bool = False,
     release: float | None = None,
+    sensors=None,
 ) -> Controller:
     """The composite DDPG controller from ``path`` (default: the shipped pair);
-    ``threshold``, ``latch``, ``release`` as in `make_composite`."""
+    ``threshold``, ``latch``, ``release`` as in `make_composite`.
+
+    ``sensors``: a `jaxpole.plant.Realism` describing noisy sensors (e.g.
+    ``paper_sensor_noise()``); the composite then acts on the estimate of the
+    extended Kalman filter on the nominal plant told of them
+    (`jaxpole.controllers.make_filtered`, period 0.01 s). None: the raw measurement.
+    """
     path = SHIPPED if path is None else path
     if not os.path.isdir(path):
         raise FileNotFoundError(f"policy directory {path!r} not found")
     swing = controller_from_files(os.path.join(path, "swingup"), "ddpg_swingup")
     bal = controller_from_files(os.path.join(path, "balance"), "ddpg_balance")
-    return make_composite(swing, bal, threshold, latch, release)
+    composite = make_composite(swing, bal, threshold, latch, release)
+    if sensors is None:
+        return composite
+    from jaxpole.controllers.observer import make_filtered
+    from jaxpole.params import nominal
+
+    return make_filtered(composite, nominal(), sensors)

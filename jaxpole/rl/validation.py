@@ -12,7 +12,11 @@ The validation set is V plants drawn from Table 3 with the key
 key of the final scoring in `jaxpole.rl.evaluation`, 123). Each episode runs the actor
 alone through `jaxpole.simulate.simulate_batch` and is scored by
 `jaxpole.evaluate.episode_metrics` (the success definition of `jaxpole.evaluate`:
-upright within 0.1 rad for the last 5 s, never at the rail), without sensor noise:
+upright within 0.1 rad for the last 5 s, never at the rail), without sensor noise
+(``validation_sensing="none"``), or with the paper's noise (variance 0.01 on every
+measured state) seen through the extended Kalman filter on the nominal plant
+(``"paper_ekf"``, `jaxpole.controllers.make_filtered`; the noise draws are fixed by
+the validation key, so every candidate sees the same noise):
 
 * swing-up: 20 s from the hanging pole at rest;
 * balance: 10 s from states drawn uniformly in x (-0.03, 0.03) m,
@@ -28,8 +32,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxpole.controllers.observer import make_filtered
 from jaxpole.evaluate import episode_metrics, hanging_states
-from jaxpole.params import sample_params
+from jaxpole.params import nominal, sample_params
+from jaxpole.plant import paper_sensor_noise
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE
 from jaxpole.rl.policy import (
@@ -67,6 +73,7 @@ def make_validation(config: TrainConfig):
         return None
     plants, states0, keys = validation_set(config)
     n_steps = int(round(SECONDS[config.task] / DT))
+    realism = paper_sensor_noise() if config.validation_sensing == "paper_ekf" else None
 
     def score(actor_params) -> jax.Array:
         ctrl = make_policy_controller(
@@ -84,9 +91,11 @@ def make_validation(config: TrainConfig):
             ctrl = make_composite(
                 ctrl, controller_from_files(config.handover), config.handover_threshold
             )
+        if realism is not None:
+            ctrl = make_filtered(ctrl, nominal(), realism)
         rollouts = simulate_batch(
             plants, ctrl, states0, keys, n_steps=n_steps, dt=DT,
-            record_observations=False,
+            record_observations=False, realism=realism,
         )
         metrics = jax.vmap(lambda r, p: episode_metrics(r, p, DT))(rollouts, plants)
         return jnp.mean(metrics.success.astype(jnp.float32))
