@@ -86,8 +86,15 @@ def test_tiny_study_writes_a_report(tmp_path):
     results = run_study(cfg, str(tmp_path), log=lambda s: None)
     path = write_report(results, str(tmp_path))
     text = open(path).read()
-    for needle in ("Table 4", "Table 5", "Identification", "week 2, re-identified"):
+    for needle in ("Table 4", "Table 5", "Identification", "week 2, re-identified",
+                   "paper noise + EKF"):
         assert needle in text
+    filtered = scenario.FILTERED
+    cells = [results["model_based"]["week1"], results["week2"]["reidentified"],
+             results["rl"]["scores"]["week2"], *results["population"].values()]
+    for cell in cells:
+        assert set(cell) == {"lab", "paper_noise", filtered}
+        assert cell[filtered]["n"] == 8
     for fig in (
         "fig6_push.png",
         "fig8_model_based.png",

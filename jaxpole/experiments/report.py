@@ -14,6 +14,12 @@ def _pct(summary: dict) -> str:
     return f"{100 * summary['success_rate']:.0f} %"
 
 
+def _conds(cell: dict) -> str:
+    """Success under lab sensing, paper noise and paper noise + EKF, as table cells."""
+    names = (*scenario.sensing_conditions(), scenario.FILTERED)
+    return " | ".join(_pct(cell[name]) for name in names)
+
+
 def _vec(values, digits=4) -> str:
     return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
 
@@ -103,7 +109,10 @@ def write_report(results: dict, out_dir: str) -> str:
         "pole (cart within +-3 cm, +-0.2 m/s). Success: the pole within 0.1 rad of "
         "upright for the final 5 s, the cart on the rail throughout "
         "(`jaxpole.evaluate`). Sensing: *lab* = encoder quantisation + small noise; "
-        "*paper noise* = Gaussian noise of variance 0.01 on every state (Sec. 4.3).",
+        "*paper noise* = Gaussian noise of variance 0.01 on every state (Sec. 4.3); "
+        "*+ EKF* = the same noise, seen through an extended Kalman filter on the "
+        "controller's model (`jaxpole.controllers.make_filtered`: the identified "
+        "plant for the model-based controller, the nominal plant for the DDPG pair).",
         "",
         "## 1. Identification (Sec. 2.2-2.3, simulated rig with lab sensing)",
         "",
@@ -143,13 +152,11 @@ def write_report(results: dict, out_dir: str) -> str:
     lines += [
         "## 2. Model-based control (Sec. 3; Table 4)",
         "",
-        "| | lab sensing | paper noise |",
-        "| --- | --- | --- |",
-        f"| week 1 | {_pct(mb['week1']['lab'])} | {_pct(mb['week1']['paper_noise'])} |",
-        f"| week 2, old parameters | {_pct(wk2['old_parameters']['lab'])} | "
-        f"{_pct(wk2['old_parameters']['paper_noise'])} |",
-        f"| week 2, re-identified | {_pct(wk2['reidentified']['lab'])} | "
-        f"{_pct(wk2['reidentified']['paper_noise'])} |",
+        "| | lab sensing | paper noise | paper noise + EKF |",
+        "| --- | --- | --- | --- |",
+        f"| week 1 | {_conds(mb['week1'])} |",
+        f"| week 2, old parameters | {_conds(wk2['old_parameters'])} |",
+        f"| week 2, re-identified | {_conds(wk2['reidentified'])} |",
         "",
         "Paper (10 trials each on the real rig): 50 %, 0 %, 60 %.",
         "",
@@ -203,16 +210,12 @@ def write_report(results: dict, out_dir: str) -> str:
     if rl.get("shipped_scores"):
         rows.append(("shipped pair (same recipe, full budget)", rl["shipped_scores"]))
     lines += [
-        "| policy | week 1, lab | week 1, paper noise | week 2, lab | "
-        "week 2, paper noise |",
-        "| --- | --- | --- | --- | --- |",
+        "| policy | week 1: lab | paper noise | + EKF | week 2: lab | paper noise | "
+        "+ EKF |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for label, sc in rows:
-        lines.append(
-            f"| {label} | {_pct(sc['week1']['lab'])} | "
-            f"{_pct(sc['week1']['paper_noise'])} | {_pct(sc['week2']['lab'])} | "
-            f"{_pct(sc['week2']['paper_noise'])} |"
-        )
+        lines.append(f"| {label} | {_conds(sc['week1'])} | {_conds(sc['week2'])} |")
     lines += [
         "",
         "Paper (10 trials each on the real rig): 100 %, 100 %.",
@@ -221,16 +224,18 @@ def write_report(results: dict, out_dir: str) -> str:
         "",
         "## 4. Robustness over Table 3 plants",
         "",
-        "| controller | lab sensing | paper noise |",
-        "| --- | --- | --- |",
+        "| controller | lab sensing | paper noise | paper noise + EKF |",
+        "| --- | --- | --- | --- |",
     ]
     for name, cond in results["population"].items():
-        lines.append(f"| {name} | {_pct(cond['lab'])} | {_pct(cond['paper_noise'])} |")
+        lines.append(f"| {name} | {_conds(cond)} |")
     lines += [
         "",
         "model_based_exact: each plant's controller built from its own true "
         "parameters; _nominal: from the nominal plant's; _identified: from the week-1 "
-        "identification.",
+        "identification. The EKF's model: the plant's own parameters for "
+        "model_based_exact, the nominal plant for _nominal and the DDPG pair, the "
+        "week-1 identification for _identified.",
         "",
         f"![population]({os.path.basename(fig['pop'])})",
         "",

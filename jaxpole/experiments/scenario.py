@@ -49,8 +49,14 @@ def lab_sensing() -> Realism:
     )
 
 
+# The third condition: the paper's noise, with an extended Kalman filter on the
+# controller's model in front of it (`jaxpole.controllers.make_filtered`).
+FILTERED = "paper_noise_ekf"
+
+
 def sensing_conditions() -> dict[str, Realism]:
-    """The two sensing conditions every controller is scored under."""
+    """The two raw sensing conditions every controller is scored under (the study adds
+    `FILTERED`: the paper noise seen through a filter)."""
     return {"lab": lab_sensing(), "paper_noise": paper_sensor_noise()}
 
 

@@ -29,12 +29,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpole import sysid
-from jaxpole.controllers import make_model_based, model_based_from_params
+from jaxpole.controllers import make_filtered, make_model_based, model_based_from_params
 from jaxpole.controllers.base import Controller
+from jaxpole.controllers.observer import NOMINAL_MODEL, OWN_MODEL
 from jaxpole.dynamics import pseudo_energy
 from jaxpole.evaluate import evaluate, summarize
 from jaxpole.experiments import scenario
-from jaxpole.params import CartPoleParams, sample_params, table3_ranges, xi
+from jaxpole.params import (
+    CartPoleParams,
+    nominal,
+    plant_from_xi,
+    sample_params,
+    table3_ranges,
+    xi,
+)
 from jaxpole.plant import Realism
 from jaxpole.simulate import simulate
 from jaxpole.sysid.inertial import identify_inertial
@@ -112,6 +120,28 @@ def _score(
         shard=_shardable(trials),
     )
     return summarize(metrics)
+
+
+def _score_conditions(
+    controller: Controller,
+    trials: scenario.Trials,
+    model: CartPoleParams,
+    *,
+    own_model: bool,
+    batched: bool = False,
+) -> dict:
+    """`_score` under each of `scenario.sensing_conditions` and `scenario.FILTERED`:
+    the paper noise with `make_filtered` on ``model`` in front of ``controller``
+    (``own_model``: the model is the plant's own, so the filter's settings are
+    `OWN_MODEL`, else `NOMINAL_MODEL`)."""
+    conditions = scenario.sensing_conditions()
+    out = {name: _score(controller, trials, realism, batched=batched)
+           for name, realism in conditions.items()}
+    noise = conditions["paper_noise"]
+    settings = OWN_MODEL if own_model else NOMINAL_MODEL
+    filtered = make_filtered(controller, model, noise, **settings)
+    out[scenario.FILTERED] = _score(filtered, trials, noise, batched=batched)
+    return out
 
 
 def _shardable(trials: scenario.Trials) -> bool:
@@ -258,16 +288,18 @@ def _model_based(ident: dict, **kw) -> Controller:
     return make_model_based(jnp.asarray(ident["xi"]), coulomb, viscous, **kw)
 
 
+def _identified_plant(ident: dict) -> CartPoleParams:
+    """The plant the identification describes (the model-based controller's model)."""
+    _, coulomb, viscous = ident["kp"]
+    return plant_from_xi(jnp.asarray(ident["xi"]), coulomb, viscous)
+
+
 def model_based(ident: dict, plant, cfg: StudyConfig, key) -> dict:
     """Table 4 week 1, the F_max sweep and the barrier ablation (Fig. 9)."""
     k_trials, k_traj = jax.random.split(key)
     trials = scenario.trials(plant, cfg.trials, k_trials)
-    out = {
-        "week1": {
-            name: _score(_model_based(ident), trials, realism)
-            for name, realism in scenario.sensing_conditions().items()
-        }
-    }
+    out = {"week1": _score_conditions(_model_based(ident), trials,
+                                      _identified_plant(ident), own_model=True)}
     lab = scenario.lab_sensing()
     out["f_max_sweep"] = [
         {
@@ -297,10 +329,8 @@ def week_two(ident_week1: dict, cfg: StudyConfig, key) -> dict:
     trials = scenario.trials(plant, cfg.trials, k_trials)
     out = {"identification": {k: v for k, v in ident2.items() if k != "push_plot"}}
     for label, ident in (("old_parameters", ident_week1), ("reidentified", ident2)):
-        out[label] = {
-            name: _score(_model_based(ident), trials, realism)
-            for name, realism in scenario.sensing_conditions().items()
-        }
+        out[label] = _score_conditions(_model_based(ident), trials,
+                                       _identified_plant(ident), own_model=True)
     return out
 
 
@@ -319,17 +349,15 @@ def reinforcement_learning(
 
 
 def score_everywhere(controller: Controller, cfg: StudyConfig, key) -> dict:
-    """A controller on the week-1 and week-2 rigs under both sensing conditions."""
+    """A DDPG composite on the week-1 and week-2 rigs under every sensing condition
+    (the filter's model: the nominal plant, as the agents were trained on Table 3)."""
     out = {}
     for week, plant in (
         ("week1", scenario.week1_plant()),
         ("week2", scenario.week2_plant()),
     ):
         trials = scenario.trials(plant, cfg.trials, jax.random.fold_in(key, len(out)))
-        out[week] = {
-            name: _score(controller, trials, realism)
-            for name, realism in scenario.sensing_conditions().items()
-        }
+        out[week] = _score_conditions(controller, trials, nominal(), own_model=False)
     return out
 
 
@@ -347,20 +375,20 @@ def population(
     plants = sample_params(k_p, table3_ranges(), n=cfg.population)
     trials = scenario.trials(CartPoleParams(), cfg.population, k_trial)
     trials = trials.replace(params=plants)
-    controllers: dict[str, tuple[Controller, bool]] = {
-        "model_based_exact": (model_based_from_params(plants), True),
-        "model_based_nominal": (model_based_from_params(CartPoleParams()), False),
-        "model_based_identified": (_model_based(ident), False),
+    # name: (controller, the filter's model, whether it is each plant's own, batched)
+    controllers: dict[str, tuple[Controller, CartPoleParams, bool, bool]] = {
+        "model_based_exact": (model_based_from_params(plants), plants, True, True),
+        "model_based_nominal": (model_based_from_params(nominal()), nominal(), False,
+                                False),
+        "model_based_identified": (_model_based(ident), _identified_plant(ident),
+                                   False, False),
     }
     for name, ctrl in rl_controllers.items():
-        controllers[name] = (ctrl, False)
-    out = {}
-    for name, (ctrl, batched) in controllers.items():
-        out[name] = {
-            cond: _score(ctrl, trials, realism, batched=batched)
-            for cond, realism in scenario.sensing_conditions().items()
-        }
-    return out
+        controllers[name] = (ctrl, nominal(), False, False)
+    return {
+        name: _score_conditions(ctrl, trials, model, own_model=own, batched=batched)
+        for name, (ctrl, model, own, batched) in controllers.items()
+    }
 
 
 # ---------------------------------------------------------------------------------
