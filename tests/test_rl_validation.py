@@ -181,29 +181,31 @@ def test_paper_ekf_validation_equals_jaxpole_evaluate_of_the_filtered_composite(
     from jaxpole.rl.checkpoint import load_actor
     from jaxpole.rl.policy import load_policy
 
+    n = 32
     params, meta = load_actor(os.path.join(SHIPPED, "swingup"))
-    cfg = stable_config(task="swingup", validation_plants=12,
+    cfg = stable_config(task="swingup", validation_plants=n,
                         handover=os.path.join(SHIPPED, "balance"),
                         obs_history=int(meta.get("obs_history", 1)),
                         validation_sensing="paper_ekf")
     plants, _, keys = validation_set(cfg)
     k_eps = jax.random.split(jax.random.key(cfg.validation_seed), 3)[2]
     np.testing.assert_array_equal(jax.random.key_data(keys),
-                                  jax.random.key_data(jax.random.split(k_eps, 12)))
+                                  jax.random.key_data(jax.random.split(k_eps, n)))
     noise = paper_sensor_noise()
     ctrl = make_filtered(load_policy(), nominal(), noise)
     m = evaluate(ctrl, plants, k_eps, realism=noise)
-    expected = float(np.mean(np.asarray(m.success)))
-    got = float(jax.jit(make_validation(cfg))(params))
-    # Under noise a marginal episode can flip with the float rounding of a
-    # differently fused program (measured: 11 / 12 here, 12 / 12 through evaluate,
-    # the same episode differing between evaluate and a bare simulate_batch of the
-    # same controller and keys), so the two agree to one episode.
-    assert abs(got - expected) <= 1 / 12 + 1e-6
-    assert 0.5 < expected
+    expected = float(np.sum(np.asarray(m.success)))
+    got = float(jax.jit(make_validation(cfg))(params)) * n
     clean = make_validation(cfg.replace(validation_sensing="none"))
-    raw = float(jax.jit(clean)(params))
-    assert raw != got  # measured 1.0 without noise: the sensing is applied
+    raw = float(jax.jit(clean)(params)) * n
+    # Under this noise a marginal episode can flip with the float rounding of a
+    # differently fused program: the same controller on the same keys gave 45 and
+    # 47 of 48 through evaluate and through the validation. Measured here (32
+    # plants): 31 through both, 32 without noise. So the two agree to two episodes,
+    # and the noise is applied (fewer successes than without it).
+    assert abs(got - expected) <= 2 + 1e-4
+    assert 28 <= expected <= 31
+    assert got < raw - 0.5
 
 
 def test_validation_sensing_must_be_known():

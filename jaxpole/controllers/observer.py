@@ -10,8 +10,9 @@ The filter, one sensor sample of period ``h`` (Simon 2006, Sec. 13.2; the paper 
 filter, so the equations are numbered here):
 
     (F1) prediction  x- = f(x^, u, h)      one RK4 step of Eq. (4) on the filter's
-                                           model plant, the last bounded force u held,
-                                           Coulomb term F_c tanh(x_dot / 0.5 m/s)
+                                           model plant, the last bounded force u held
+                                           (by default with the Coulomb term
+                                           F_c tanh(x_dot / 0.5 m/s), see below)
     (F2)             P- = A P A^T + Q,     A = df/dx at x^ (``jax.jacfwd``)
     (F3) innovation  nu = y - x-           angle component wrapped to [-pi, pi)
     (F4) gain        K = P- (P- + R)^-1    (all four states are measured: C = I)
@@ -52,6 +53,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from types import MappingProxyType
 
 import jax
 import jax.numpy as jnp
@@ -68,15 +70,16 @@ DEFAULT_SENSOR_PERIOD = 0.01  # [s], the simulation step of jaxpole.evaluate
 # Settings of `make_filtered` (Q's sigma_cart [m/s^2], sigma_pole [rad/s^2], and the
 # model's friction), chosen at the paper's noise on Table-3 plants of seed 7, never
 # the scoring plants of seed 123:
-# one model (the nominal plant) for any Table-3 plant, the defaults: the DDPG pairs
-# of seeds 0, 2, 4, 500 plants; the smooth Coulomb term (module docstring)
-NOMINAL_MODEL = dict(sigma_cart=3.0, sigma_pole=12.0, friction="smooth",
-                     smoothing=0.5)
+# one model (the nominal plant) for any Table-3 plant, the defaults: Q with the DDPG
+# pair of seed 3, the smooth Coulomb term (module docstring) with those of seeds 0,
+# 2 and 4, 500 plants
+NOMINAL_MODEL = MappingProxyType(dict(sigma_cart=3.0, sigma_pole=12.0,
+                                      friction="smooth", smoothing=0.5))
 # the plant's own parameters (exact or identified) and its own friction law: a
 # filter that may trust its model smooths more. The model-based controller with
 # exact parameters, 200 plants: 0.89 (sigma 3, 12 with the exact law: 0.28; smooth
 # friction with this Q: 0.01, a wrong model trusted)
-OWN_MODEL = dict(sigma_cart=0.5, sigma_pole=1.0, friction="exact")
+OWN_MODEL = MappingProxyType(dict(sigma_cart=0.5, sigma_pole=1.0, friction="exact"))
 
 
 @struct.dataclass

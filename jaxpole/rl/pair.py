@@ -10,7 +10,7 @@ values for the CLI). `train_pair(seed, out_dir)` trains both with
                           controller_from_files(info["balance"]))
 
 ``budget="full"`` is the shipped pair's length (15000 swing-up and 4000 balance
-iterations of 32 environments, 8 updates each; under 10 min on 2 cores, measured in
+iterations of 32 environments, 8 updates each; 10.2 min on 2 cores, measured in
 ``jaxpole/policies/README.md``);
 ``"short"`` 5000 + 3000, for the study's default budget. Scores of five seeds are in
 ``jaxpole/policies/README.md``.
@@ -63,6 +63,12 @@ COMMON = dict(
 # iterations on 512 plants (1.0 s each, 20 in all) and the best actor is kept;
 # with that, 15000 iterations instead of 14000 (every seed's pick lies after
 # 13000): seeds at 95 % from 2 to 4 of 5, mean 0.941 -> 0.952.
+# The validation runs under the paper's sensor noise seen through the extended Kalman
+# filter on the nominal plant (`validation_sensing="paper_ekf"`, 2.3 s each): it keeps
+# the actor that does best where the target is hardest; at that noise behind the
+# filter, seeds 0 / 2 / 3 / 4 went from 0.949 / 0.962 / 0.943 / 0.944 (validated
+# without noise) to 0.983 / 0.963 / 0.957 / 0.941, and without noise they stay at
+# 0.993-0.996 / 0.970 / 0.968.
 # (Tried and left out: 30 % near-top starts, a Coulomb feed-forward on the actor's
 # force, `action_friction`, the applied force in the history, `action_history`;
 # jaxpole/policies/README.md.)
@@ -80,6 +86,7 @@ SWINGUP = dict(
     validation_plants=512,
     validation_every=100,
     validation_from=13000,
+    validation_sensing="paper_ekf",
 )
 # Balance: Eq. (41) as written (the paper's -200 once at |theta| > 0.35 or the rail),
 # gamma 0.98 (0.99 lets the cart drift, 0.95 catches less), the paper's initial angle
