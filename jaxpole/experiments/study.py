@@ -14,6 +14,10 @@ Stages, each a function of its own:
 4. `reinforcement_learning`: the two DDPG agents (trained with the budget's settings,
    or the shipped pair), scored the same way (Table 5).
 5. `population`: every controller on a batch of Table 3 plants (robustness).
+
+Every controller is scored under lab sensing, under the paper's noise, and under that
+noise behind the extended Kalman filter on the controller's own model
+(`scenario.FILTERED`, `jaxpole.controllers.make_filtered`).
 """
 
 from __future__ import annotations
