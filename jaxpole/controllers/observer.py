@@ -29,14 +29,20 @@ over a sample with standard deviations ``sigma_cart`` [m/s^2] and ``sigma_pole``
 
 The first sample starts the filter at the measurement, ``x^ = y``, ``P = R``.
 
-The model's Coulomb friction is smooth on purpose (``friction="smooth"``, smoothing
-0.5 m/s, where the simulator uses the exact stick-slip law). A balancing cart moves
-slowly and its estimated velocity is uncertain by several cm/s, so the sign of the
-velocity is often a guess, and a wrong guess with the exact law mispredicts the
-acceleration by ``2 F_c / M``, about 3.5 m/s^2, for the sample. A slope around zero
-spreads that error. Measured with the DDPG pairs of seeds 0, 2 and 4 at the paper's
-noise (500 plants of seed 7): 0.93 / 0.89 / 0.93 with the exact law, 0.94 / 0.97 /
-0.95 with smoothing 0.5 m/s (0.2 to 2 m/s all lie within about a point of that).
+By default the model's Coulomb friction is smooth (``friction="smooth"``, smoothing
+0.5 m/s, where the simulator uses the exact stick-slip law). This is a measured
+choice. With the DDPG pairs of seeds 0, 2 and 4 at the paper's noise (500 plants of
+seed 7), success was 0.93 / 0.89 / 0.93 with the exact law and 0.94 / 0.97 / 0.95
+with smoothing 0.5 m/s (0.2 to 2 m/s all lie within about a point of that).
+
+Why it helps is not established. With it, the estimate's rms error while balancing is
+*larger* (seed 2's pair, episodes that stay on the rail: [0.057 m, 0.15 m/s, 0.037
+rad, 0.10 rad/s] against [0.032, 0.080, 0.021, 0.088] with the exact law). My guess:
+near rest the estimated velocity's sign is a coin toss. The exact law then makes the
+predicted acceleration jump by ``2 F_c / M`` (about 3.5 m/s^2), and the policy turns
+those jumps into force chatter; the smooth law's errors are slow biases instead. The
+model-based controller on its own exact model is the opposite case: there the exact
+law is right (`OWN_MODEL`).
 
 The filter runs at the sensor period ``sensor_period`` (0.01 s: every simulation step
 of `jaxpole.evaluate`), the wrapped controller at its own period with its force held in
