@@ -71,6 +71,7 @@ from jaxpole.dynamics import check_friction_mode, wrap_angle
 from jaxpole.integrate import step
 from jaxpole.params import CartPoleParams
 from jaxpole.plant import Realism
+from jaxpole.simulate import _decimation
 
 DEFAULT_SENSOR_PERIOD = 0.01  # [s], the simulation step of jaxpole.evaluate
 # Settings of `make_filtered` (Q's sigma_cart [m/s^2], sigma_pole [rad/s^2], and the
@@ -361,21 +362,15 @@ def make_filtered(
             f"make_filtered: sensor_period = {sensor_period!r} must be a finite "
             "period > 0 s"
         )
-    decimation = 1
-    if controller.period is not None:
-        ratio = controller.period / sensor_period
-        decimation = int(round(ratio))
-        if decimation < 1 or not math.isclose(ratio, decimation, rel_tol=1e-6):
-            raise ValueError(
-                f"make_filtered: the controller's period {controller.period} s is "
-                f"not a whole multiple of sensor_period = {sensor_period} s"
-            )
+    try:  # the rollout's rule for a controller's period against its step
+        decimation = _decimation(controller.period, sensor_period)
+    except ValueError as err:
+        raise ValueError(
+            f"make_filtered: {err} (the filter's step is sensor_period)"
+        ) from err
     r = measurement_covariance(realism)
-    fields = (realism.noise_std, realism.quantisation)
-    traced = any(isinstance(v, jax.core.Tracer) for v in fields)
-    variance = (None if traced else
-                np.broadcast_to(np.asarray(fields[0], float) ** 2
-                                + np.asarray(fields[1], float) ** 2 / 12.0, (4,)))
+    # inside a trace (e.g. the training's validation) R is not concrete: no check
+    variance = None if isinstance(r, jax.core.Tracer) else np.diag(np.asarray(r))
     if variance is not None and not np.all(variance > 0):
         raise ValueError(
             "make_filtered: the filter needs a measurement variance > 0 for every "
