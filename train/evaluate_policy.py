@@ -74,13 +74,14 @@ def main():
     else:
         ctrl = make_composite(controller_from_files(a.swingup),
                               controller_from_files(a.balance), latch=a.latch)
+    clean = [name for name in a.sensing if _realism(name) is None]
+    if a.filter and clean:  # before anything is compiled
+        ap.error(f"--filter needs noisy sensing, not {clean}")
     out = {}
     for name in a.sensing:
         realism = _realism(name)
         run = controller_for(name, ctrl) if name in SETTINGS else ctrl
         if a.filter and name != "paper_ekf":
-            if realism is None:
-                ap.error(f"--filter needs noisy sensing, not {name!r}")
             run = make_filtered(ctrl, nominal(), realism)
         m = evaluate(run, plants, ke, states0=states0, realism=realism, shard=True)
         s = summarize(m)
