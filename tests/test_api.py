@@ -96,3 +96,19 @@ def test_cli_lists_its_commands():
     )
     for command in ("identify", "evaluate", "train", "study"):
         assert command in out.stdout
+
+
+def test_the_pair_script_runs_without_a_double_import_warning():
+    # `python -m jaxpole.rl.pair` is the shipped pair's command; jaxpole.rl imports
+    # it lazily, so runpy does not warn that the module was already imported
+    out = subprocess.run(
+        [sys.executable, "-W", "error::RuntimeWarning", "-m", "jaxpole.rl.pair",
+         "--help"],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "RuntimeWarning" not in out.stderr
+    import jaxpole.rl as rl
+
+    assert rl.train_pair is jaxpole.train_pair and callable(rl.pair_configs)

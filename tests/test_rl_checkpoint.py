@@ -7,7 +7,12 @@ import jax
 import numpy as np
 import pytest
 
-from jaxpole.rl.checkpoint import latest_step, restore_checkpoint, save_checkpoint
+from jaxpole.rl.checkpoint import (
+    Checkpointer,
+    latest_step,
+    restore_checkpoint,
+    save_checkpoint,
+)
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.train import make_train
 
@@ -46,6 +51,26 @@ def test_round_trip_and_resume_equals_uninterrupted(trainer, tmp_path):
     uninterrupted = _advance(chunk, ts)
     resumed = restore_checkpoint(str(tmp_path), init(jax.random.key(9)), CFG)
     _leaves_equal(uninterrupted, _advance(chunk, resumed))
+
+
+def test_background_checkpoints_are_complete_and_resume_exactly(trainer, tmp_path):
+    tr, init, chunk = trainer
+    ts = init(jax.random.key(4))
+    saved = []
+    with Checkpointer(str(tmp_path)) as ckpt:
+        for _ in range(3):
+            ts, _ = chunk(ts)  # runs while the previous state is being written
+            saved.append(ts)
+            assert ckpt.save(ts, CFG) == int(ts.iteration)
+    assert latest_step(str(tmp_path)) == int(saved[-1].iteration)
+    assert sorted(int(d) for d in os.listdir(tmp_path)) == [
+        int(t.iteration) for t in saved[1:]  # max_to_keep = 2
+    ]
+    _leaves_equal(restore_checkpoint(str(tmp_path), ts, CFG), saved[-1])
+    _leaves_equal(
+        restore_checkpoint(str(tmp_path), ts, CFG, step=int(saved[1].iteration)),
+        saved[1],
+    )
 
 
 def test_a_run_extended_on_resume_equals_the_longer_run(trainer, tmp_path):
@@ -99,7 +124,8 @@ def test_unfinished_save_never_replaces_last_good(trainer, tmp_path):
 
 
 @pytest.mark.slow
-def test_kill_during_save_keeps_last_good(tmp_path):
+@pytest.mark.parametrize("writer", ["save_checkpoint", "Checkpointer"])
+def test_kill_during_save_keeps_last_good(tmp_path, writer):
     import signal
     import subprocess
     import sys
@@ -109,14 +135,19 @@ def test_kill_during_save_keeps_last_good(tmp_path):
 import jax
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.train import make_train
-from jaxpole.rl.checkpoint import save_checkpoint
+from jaxpole.rl.checkpoint import Checkpointer, save_checkpoint
 cfg = TrainConfig(**{CFG.to_dict()!r})
 tr = make_train(cfg)
 ts = jax.jit(tr.init)(jax.random.key(0))
 ch = jax.jit(tr.chunk)
+if {writer!r} == "Checkpointer":
+    ckpt = Checkpointer({str(tmp_path)!r}, max_to_keep=50)
+    save = lambda ts: ckpt.save(ts, cfg)
+else:
+    save = lambda ts: save_checkpoint({str(tmp_path)!r}, ts, cfg, max_to_keep=50)
 while True:
     ts, _ = ch(ts)
-    save_checkpoint({str(tmp_path)!r}, ts, cfg, max_to_keep=50)
+    save(ts)
     print(int(ts.iteration), flush=True)
 """
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE)
@@ -128,7 +159,8 @@ while True:
     tr = make_train(CFG)
     like = jax.jit(tr.init)(jax.random.key(0))
     step = latest_step(str(tmp_path))
-    assert step is not None and step >= 30
+    # printed 30: saved (synchronous), or started with 20 complete (background)
+    assert step is not None and step >= (30 if writer == "save_checkpoint" else 20)
     ts = restore_checkpoint(str(tmp_path), like, CFG)
     assert int(ts.iteration) == step
 

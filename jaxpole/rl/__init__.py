@@ -2,6 +2,7 @@
 noise, losses, the jitted training loop, checkpoints and the composite policy."""
 
 from jaxpole.rl.checkpoint import (
+    Checkpointer,
     export_policy,
     load_actor,
     restore_checkpoint,
@@ -10,7 +11,6 @@ from jaxpole.rl.checkpoint import (
 from jaxpole.rl.config import TrainConfig, paper_config, stable_config
 from jaxpole.rl.ddpg import critic_target, make_ddpg, soft_update, td_loss
 from jaxpole.rl.evaluation import evaluate_pair, lab_realism
-from jaxpole.rl.pair import pair_configs, train_pair
 from jaxpole.rl.policy import (
     controller_from_files,
     load_policy,
@@ -21,6 +21,7 @@ from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
 from jaxpole.rl.train import TrainState, check_finite, make_train, n_step_transition
 
 __all__ = [
+    "Checkpointer",
     "ReplayBuffer",
     "TrainConfig",
     "TrainState",
@@ -48,3 +49,13 @@ __all__ = [
     "td_loss",
     "train_pair",
 ]
+
+
+def __getattr__(name):
+    # `jaxpole.rl.pair` is also a script (``python -m jaxpole.rl.pair``): imported
+    # here eagerly, runpy would warn that it ran a module already imported
+    if name in ("pair_configs", "train_pair"):
+        from jaxpole.rl import pair
+
+        return getattr(pair, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -8,6 +8,11 @@ at most an unfinished temporary directory that `restore_checkpoint` ignores: the
 complete checkpoint is never replaced by a partial one. ``max_to_keep`` (default 2)
 bounds the disk use (the 1e6-entry buffer is about 52 MB).
 
+`Checkpointer` writes the same checkpoints in the background (orbax's asynchronous
+save, the same atomic commit): `jaxpole.rl.cli.run_training` saves after every chunk
+while the next one computes, instead of stopping for each write (about 0.45 s per
+save of the recipe's swing-up state, 30 saves per run).
+
 `restore_checkpoint` needs the trainer (for the structure, shapes and dtypes) and
 raises ``FileNotFoundError`` when there is no complete checkpoint and ``ValueError``
 when one is corrupt or belongs to another configuration.
@@ -38,9 +43,10 @@ def _from_saveable(ts):
     return ts.replace(key=jax.random.wrap_key_data(ts.key))
 
 
-def _manager(directory, max_to_keep=2, create=True):
+def _manager(directory, max_to_keep=2, create=True, asynchronous=False):
     opts = ocp.CheckpointManagerOptions(
-        max_to_keep=max_to_keep, create=create, enable_async_checkpointing=False
+        max_to_keep=max_to_keep, create=create,
+        enable_async_checkpointing=asynchronous,
     )
     return ocp.CheckpointManager(
         os.path.abspath(directory), options=opts, item_names=("state", "config")
@@ -53,19 +59,62 @@ def _manager(directory, max_to_keep=2, create=True):
 EXTENDABLE = ("iterations",)
 
 
-def save_checkpoint(directory: str, ts, config: TrainConfig, *, max_to_keep: int = 2):
-    """Save ``ts`` (a `TrainState`, possibly batched over seeds) at its iteration."""
+def _save(mgr, ts, config: TrainConfig) -> int:
     step = int(np.max(jax.device_get(ts.iteration)))
+    mgr.save(
+        step,
+        args=ocp.args.Composite(
+            state=ocp.args.StandardSave(_to_saveable(ts)),
+            config=ocp.args.JsonSave(config.to_dict()),
+        ),
+    )
+    return step
+
+
+def save_checkpoint(directory: str, ts, config: TrainConfig, *, max_to_keep: int = 2):
+    """Save ``ts`` (a `TrainState`, possibly batched over seeds) at its iteration;
+    returns when the checkpoint is complete on disk."""
     with _manager(directory, max_to_keep) as mgr:
-        mgr.save(
-            step,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardSave(_to_saveable(ts)),
-                config=ocp.args.JsonSave(config.to_dict()),
-            ),
-        )
+        step = _save(mgr, ts, config)
         mgr.wait_until_finished()
     return step
+
+
+class Checkpointer:
+    """Checkpoints written in the background while training goes on.
+
+    ``save(ts, config)`` copies the state off the device and returns; orbax writes it
+    in a thread, into a temporary directory renamed when complete (the same atomic
+    commit as `save_checkpoint`, so a kill mid-write still leaves the last complete
+    checkpoint in place). A save waits for the one before it; leaving the ``with``
+    block waits for the last. The training state is immutable, so the next chunk may
+    run on it while it is written::
+
+        with Checkpointer(directory) as ckpt:
+            for _ in range(chunks):
+                ts, m = chunk(ts)
+                ckpt.save(ts, config)
+    """
+
+    def __init__(self, directory: str, *, max_to_keep: int = 2):
+        self._mgr = _manager(directory, max_to_keep, asynchronous=True)
+
+    def save(self, ts, config: TrainConfig) -> int:
+        """Start writing ``ts`` at its iteration; returns that iteration."""
+        self._mgr.wait_until_finished()
+        return _save(self._mgr, ts, config)
+
+    def wait(self) -> None:
+        """Block until every started save is complete on disk."""
+        self._mgr.wait_until_finished()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._mgr.wait_until_finished()
+        self._mgr.close()
+        return False
 
 
 def latest_step(directory: str) -> int | None:

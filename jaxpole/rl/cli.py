@@ -9,8 +9,9 @@ checkpoints, curves (Fig. 10) and a log of the configuration.
 Writes to ``--out``: ``config.json`` (the configuration used, with the command line and
 seeds), ``curves.csv`` (per chunk: iteration, env steps, episodes, mean episode return,
 success and crash rates, losses, epsilon, wall time), ``curves.png`` (return per
-episode, as Fig. 10), ``checkpoints/`` (whole training state, resumed with
-``--resume``) and, per seed, the exported actor ``policy_seed<k>/<task>.npz/.json``.
+episode, as Fig. 10), ``checkpoints/`` (whole training state after every chunk,
+written while the next chunk trains; resumed with ``--resume``) and, per seed, the
+exported actor ``policy_seed<k>/<task>.npz/.json``.
 With ``validation_plants > 0`` that actor is the best one by greedy validation
 (`jaxpole.rl.validation`; its iteration and score are in the JSON under
 ``selected``), the last one is exported beside it as ``<task>_last``, and the curves
@@ -55,6 +56,26 @@ def build_config(args):
     return make(**overrides) if preset else TrainConfig.from_dict(overrides)
 
 
+def _progress_line(config, iteration, summary, steps_per_s, wall_s) -> str:
+    """One line of the progress display for the first seed's chunk summary."""
+    import numpy as np
+
+    greedy = (
+        f"greedy {summary['validation_success']:.2f} "
+        if np.isfinite(summary.get("validation_success", np.nan))
+        else ""  # no validation, or not yet (validation_from)
+    )
+    if "validation_average" in summary:
+        greedy += f"averaged {summary['validation_average']:.2f} "
+    return (
+        f"[{config.task}] iter {iteration}/{config.iterations} "
+        f"episodes {summary['episodes']:.0f} return {summary['mean_return']:.1f} "
+        f"success {summary['success_rate']:.2f} crash {summary['crash_rate']:.2f} "
+        f"{greedy}eps {summary['epsilon']:.3f} steps/s {steps_per_s:,.0f} "
+        f"({wall_s:.0f} s)"
+    )
+
+
 def run_training(
     config,
     seeds,
@@ -74,10 +95,10 @@ def run_training(
     import numpy as np
 
     from jaxpole.rl.checkpoint import (
+        Checkpointer,
         export_policy,
         latest_step,
         restore_checkpoint,
-        save_checkpoint,
     )
     from jaxpole.rl.train import check_finite, make_train, summarize_chunk
 
@@ -116,54 +137,44 @@ def run_training(
     start_chunk = int(np.max(jax.device_get(ts.iteration))) // config.chunk_iterations
     t0 = time.perf_counter()
     steps0 = start_chunk * config.chunk_iterations * config.num_envs
-    for c in range(start_chunk, config.num_chunks):
-        ts, m = chunk(ts)
-        jax.block_until_ready(ts)
-        wall = time.perf_counter() - t0
-        check_finite(ts)
-        per_seed = (
-            [
-                summarize_chunk(jax.tree_util.tree_map(lambda x, i=i: x[i], m))
-                for i in range(len(seeds))
-            ]
-            if many
-            else [summarize_chunk(m)]
-        )
-        it = (c + 1) * config.chunk_iterations
-        for s, summ in zip(seeds, per_seed, strict=True):
-            rows.append(
-                dict(
-                    seed=int(s),
-                    iteration=it,
-                    env_steps=it * config.num_envs,
-                    updates=int(np.max(jax.device_get(ts.updates))),
-                    wall_s=round(wall, 3),
-                    **summ,
+    with Checkpointer(ckpt_dir) as ckpt:
+        pending = chunk(ts) if start_chunk < config.num_chunks else None
+        for c in range(start_chunk, config.num_chunks):
+            ts, m = jax.block_until_ready(pending)
+            wall = time.perf_counter() - t0
+            check_finite(ts)
+            # dispatched before this chunk's report and checkpoint, which the host
+            # does while the next chunk computes
+            pending = chunk(ts) if c + 1 < config.num_chunks else None
+            per_seed = (
+                [
+                    summarize_chunk(jax.tree_util.tree_map(lambda x, i=i: x[i], m))
+                    for i in range(len(seeds))
+                ]
+                if many
+                else [summarize_chunk(m)]
+            )
+            it = (c + 1) * config.chunk_iterations
+            for s, summ in zip(seeds, per_seed, strict=True):
+                rows.append(
+                    dict(
+                        seed=int(s),
+                        iteration=it,
+                        env_steps=it * config.num_envs,
+                        updates=int(np.max(jax.device_get(ts.updates))),
+                        wall_s=round(wall, 3),
+                        **summ,
+                    )
                 )
-            )
-        if progress:
-            sps = (it * config.num_envs - steps0) * len(seeds) / max(wall, 1e-9)
-            s0 = per_seed[0]
-            greedy = (
-                f"greedy {s0['validation_success']:.2f} "
-                if np.isfinite(s0.get("validation_success", np.nan))
-                else ""  # no validation, or not yet (validation_from)
-            )
-            if "validation_average" in s0:
-                greedy += f"averaged {s0['validation_average']:.2f} "
-            print(
-                f"[{config.task}] iter {it}/{config.iterations} "
-                f"episodes {s0['episodes']:.0f} return {s0['mean_return']:.1f} "
-                f"success {s0['success_rate']:.2f} crash {s0['crash_rate']:.2f} "
-                f"{greedy}eps {s0['epsilon']:.3f} steps/s {sps:,.0f} ({wall:.0f} s)",
-                file=sys.stderr,
-                flush=True,
-            )
-        if checkpoint_every and (
-            (c + 1) % checkpoint_every == 0 or c + 1 == config.num_chunks
-        ):
-            save_checkpoint(ckpt_dir, ts, config)
-        _write_curves(curves_path, rows)
+            if progress:
+                sps = (it * config.num_envs - steps0) * len(seeds) / max(wall, 1e-9)
+                print(_progress_line(config, it, per_seed[0], sps, wall),
+                      file=sys.stderr, flush=True)
+            if checkpoint_every and (
+                (c + 1) % checkpoint_every == 0 or c + 1 == config.num_chunks
+            ):
+                ckpt.save(ts, config)  # written while the next chunk runs
+            _write_curves(curves_path, rows)
     for i, s in enumerate(seeds):
         pick = (lambda x, i=i: x[i]) if many else (lambda x: x)
         prefix = os.path.join(out_dir, f"policy_seed{int(s)}", config.task)
