@@ -22,12 +22,14 @@ import argparse  # noqa: E402
 import os  # noqa: E402
 
 import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 from common import device_report, entry, median_time, write_json  # noqa: E402
 
 from jaxpole.rl.config import VALIDATION_SENSING  # noqa: E402
+from jaxpole.rl.overlap import OverlappedChunks  # noqa: E402
 from jaxpole.rl.pair import pair_configs  # noqa: E402
 from jaxpole.rl.policy import SHIPPED  # noqa: E402
-from jaxpole.rl.train import make_train  # noqa: E402
+from jaxpole.rl.train import Best, make_train  # noqa: E402
 from jaxpole.rl.validation import make_validation  # noqa: E402
 
 
@@ -78,7 +80,35 @@ def main():
             entry(f"validation_{sensing}_{a.plants}_plants_per_{every}_iterations",
                   val_s, "s", f"{every} training iterations", window_s),
         ]
+        if len(jax.devices()) > 1:
+            rows.append(overlapped_window(cfg.replace(validation_sensing=sensing),
+                                          state["ts"], chunk_s, a.repeats))
     write_json(a.json, rows)
+
+
+def overlapped_window(cfg, ts, chunk_s, repeats):
+    """One chunk with a validation after every ``validation_every`` iterations, run
+    inside the chunk (the training waits) and by `OverlappedChunks` (on the second
+    device while the training goes on), against the same chunk without validation."""
+    trainer = make_train(cfg.replace(validation_from=0))
+    inside = jax.jit(trainer.chunk)
+    runner = OverlappedChunks(trainer, jax.devices()[1])
+    ts = ts.replace(best=Best(actor=ts.agent.actor, score=jnp.float32(-1.0),
+                              iteration=jnp.int32(0)))
+
+    def overlapped():
+        return jax.block_until_ready(runner.collect(runner.dispatch(ts, 0), ts.best))
+
+    jax.block_until_ready(inside(ts))
+    overlapped()  # compile both
+    inside_s = median_time(lambda: jax.block_until_ready(inside(ts)), repeats)
+    over_s = median_time(overlapped, repeats)
+    n = cfg.chunk_iterations // trainer.every
+    print(f"  a chunk with {n} validations ({cfg.validation_sensing}): "
+          f"{inside_s:.2f} s validated inside the chunk, {over_s:.2f} s on the second "
+          f"device while training (OverlappedChunks), {chunk_s:.2f} s without")
+    return entry(f"chunk_validated_on_second_device_{cfg.validation_sensing}", over_s,
+                 "s", "the same chunk validated inside it", inside_s)
 
 
 if __name__ == "__main__":

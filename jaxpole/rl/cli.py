@@ -15,7 +15,9 @@ exported actor ``policy_seed<k>/<task>.npz/.json``.
 With ``validation_plants > 0`` that actor is the best one by greedy validation
 (`jaxpole.rl.validation`; its iteration and score are in the JSON under
 ``selected``), the last one is exported beside it as ``<task>_last``, and the curves
-carry ``validation_success`` per chunk.
+carry ``validation_success`` per chunk. With one seed and two devices (the CLI asks
+for one per core) each validation runs on the second while the first trains on
+(`jaxpole.rl.overlap`); several seeds validate inside their vmapped chunk.
 """
 
 from __future__ import annotations
@@ -100,6 +102,7 @@ def run_training(
         latest_step,
         restore_checkpoint,
     )
+    from jaxpole.rl.overlap import OverlappedChunks
     from jaxpole.rl.train import check_finite, make_train, summarize_chunk
 
     os.makedirs(out_dir, exist_ok=True)
@@ -135,17 +138,36 @@ def run_training(
     with open(os.path.join(out_dir, "config.json"), "w") as f:
         json.dump(log, f, indent=2, sort_keys=True)
     start_chunk = int(np.max(jax.device_get(ts.iteration))) // config.chunk_iterations
+    best = ts.best
     t0 = time.perf_counter()
     steps0 = start_chunk * config.chunk_iterations * config.num_envs
+    # one seed with validation and a second device: validate there while the
+    # first trains on (jaxpole.rl.overlap; the same iterations and the same pick)
+    runner = None
+    if not many and trainer.validate is not None and len(jax.devices()) > 1:
+        runner = OverlappedChunks(trainer, jax.devices()[1])
+
+    def start(ts, c):
+        if runner is None:
+            return chunk(ts)
+        return runner.dispatch(ts, c * config.chunk_iterations)
+
     with Checkpointer(ckpt_dir) as ckpt:
-        pending = chunk(ts) if start_chunk < config.num_chunks else None
+        pending = start(ts, start_chunk) if start_chunk < config.num_chunks else None
         for c in range(start_chunk, config.num_chunks):
-            ts, m = jax.block_until_ready(pending)
+            if runner is None:
+                ts, m = jax.block_until_ready(pending)
+            else:
+                handle = pending
+                ts = jax.block_until_ready(handle.state)
             wall = time.perf_counter() - t0
             check_finite(ts)
             # dispatched before this chunk's report and checkpoint, which the host
             # does while the next chunk computes
-            pending = chunk(ts) if c + 1 < config.num_chunks else None
+            pending = start(ts, c + 1) if c + 1 < config.num_chunks else None
+            if runner is not None:  # waits for this chunk's scores only
+                ts, m = runner.collect(handle, best)
+            best = ts.best
             per_seed = (
                 [
                     summarize_chunk(jax.tree_util.tree_map(lambda x, i=i: x[i], m))

@@ -10,7 +10,7 @@ values for the CLI). `train_pair(seed, out_dir)` trains both with
                           controller_from_files(info["balance"]))
 
 ``budget="full"`` is the shipped pair's length (15000 swing-up and 4000 balance
-iterations of 32 environments, 8 updates each; 10.2 min on 2 cores, measured in
+iterations of 32 environments, 8 updates each; 8.9 min on 2 cores, measured in
 ``jaxpole/policies/README.md``);
 ``"short"`` 5000 + 3000, for the study's default budget. Scores of five seeds are in
 ``jaxpole/policies/README.md``.
@@ -184,6 +184,9 @@ def main(argv=None) -> int:
     import json
     import shutil
 
+    from jaxpole.parallel import use_all_cpu_cores
+
+    use_all_cpu_cores()  # before the first computation: validation on the 2nd core
     ap = argparse.ArgumentParser(prog="python -m jaxpole.rl.pair")
     ap.add_argument("seed", type=int)
     ap.add_argument("out")

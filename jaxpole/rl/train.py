@@ -132,6 +132,13 @@ class Trainer(NamedTuple):
     act: Any
     config: TrainConfig
     env_params: envlib.EnvParams
+    # the pieces of a validated chunk, for drivers that validate elsewhere
+    # (`jaxpole.rl.overlap`): ``advance(ts) -> (ts, metrics)`` runs ``every``
+    # iterations without validating; ``validate(actor) -> score`` (None without
+    # validation) is the score `chunk` keeps the best actor by
+    advance: Any = None
+    validate: Any = None
+    every: int | None = None
 
 
 def _load_start_states(path: str | None):
@@ -436,9 +443,11 @@ def make_train(
 
     every = config.validation_every or config.chunk_iterations
 
+    def advance(ts: TrainState):
+        return jax.lax.scan(iteration, ts, None, length=every)
+
     def validated_part(ts: TrainState, _):
-        ts, m = jax.lax.scan(iteration, ts, None, length=every)
-        return keep_best(ts, m)
+        return keep_best(*advance(ts))
 
     def chunk(ts: TrainState):
         if validate is None:
@@ -460,7 +469,8 @@ def make_train(
         return ts, jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), m)
 
     return Trainer(
-        init=init, chunk=chunk, train=train, act=act, config=config, env_params=p
+        init=init, chunk=chunk, train=train, act=act, config=config, env_params=p,
+        advance=advance, validate=validate, every=every,
     )
 
 
