@@ -202,3 +202,18 @@ def test_a_checkpoint_from_before_a_new_field_reads_it_as_its_default(
     _leaves_equal(restore_checkpoint(str(tmp_path), ts, CFG), ts)
     with pytest.raises(ValueError, match=r"\['action_history'\]"):
         restore_checkpoint(str(tmp_path), ts, CFG.replace(action_history=True))
+
+
+def test_progress_line_hand_values():
+    from jaxpole.rl.cli import _progress_line
+
+    summary = dict(episodes=32.0, mean_return=-491.66, success_rate=1.0,
+                   crash_rate=0.0, epsilon=0.0101, validation_success=0.953)
+    cfg = TrainConfig(task="swingup", iterations=15000, chunk_iterations=500)
+    line = _progress_line(cfg, 14500, summary, 1086.6, 400.4, 13.8)
+    assert line == ("[swingup] iter 14500/15000 episodes 32 return -491.7 success "
+                    "1.00 crash 0.00 greedy 0.95 eps 0.010 steps/s 1,087 "
+                    "(400 s, ~14 s left)")
+    summary["validation_success"] = float("nan")  # not validated (yet)
+    assert "greedy" not in _progress_line(cfg, 500, summary, 1.0, 1.0)
+    assert _progress_line(cfg, 500, summary, 1.0, 1.0).endswith("(1 s)")

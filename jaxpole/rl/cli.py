@@ -58,8 +58,10 @@ def build_config(args):
     return make(**overrides) if preset else TrainConfig.from_dict(overrides)
 
 
-def _progress_line(config, iteration, summary, steps_per_s, wall_s) -> str:
-    """One line of the progress display for the first seed's chunk summary."""
+def _progress_line(config, iteration, summary, steps_per_s, wall_s,
+                   left_s=None) -> str:
+    """One line of the progress display for the first seed's chunk summary;
+    ``left_s`` the estimated seconds to the end of the run."""
     import numpy as np
 
     greedy = (
@@ -74,7 +76,8 @@ def _progress_line(config, iteration, summary, steps_per_s, wall_s) -> str:
         f"episodes {summary['episodes']:.0f} return {summary['mean_return']:.1f} "
         f"success {summary['success_rate']:.2f} crash {summary['crash_rate']:.2f} "
         f"{greedy}eps {summary['epsilon']:.3f} steps/s {steps_per_s:,.0f} "
-        f"({wall_s:.0f} s)"
+        f"({wall_s:.0f} s" + ("" if left_s is None else f", ~{left_s:.0f} s left")
+        + ")"
     )
 
 
@@ -190,7 +193,9 @@ def run_training(
                 )
             if progress:
                 sps = (it * config.num_envs - steps0) * len(seeds) / max(wall, 1e-9)
-                print(_progress_line(config, it, per_seed[0], sps, wall),
+                done = it - start_chunk * config.chunk_iterations
+                left = wall / done * (config.iterations - it)
+                print(_progress_line(config, it, per_seed[0], sps, wall, left),
                       file=sys.stderr, flush=True)
             if checkpoint_every and (
                 (c + 1) % checkpoint_every == 0 or c + 1 == config.num_chunks
