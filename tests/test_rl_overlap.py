@@ -9,6 +9,7 @@ import pytest
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.overlap import OverlappedChunks
 from jaxpole.rl.train import make_train
+from tests.test_rl_checkpoint import _leaves_equal  # asserts, PRNG keys too
 
 TINY = dict(num_envs=4, iterations=40, chunk_iterations=10, buffer_size=512,
             warmup_steps=16, batch_size=8, hidden=(16, 16))
@@ -16,15 +17,6 @@ TINY = dict(num_envs=4, iterations=40, chunk_iterations=10, buffer_size=512,
 pytestmark = pytest.mark.skipif(
     len(jax.devices()) < 2, reason="needs two devices (tests/conftest.py sets them)"
 )
-
-
-def _assert_trees_equal(a, b):
-    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
-    assert len(la) == len(lb)
-    for x, y in zip(la, lb, strict=True):
-        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
-            x, y = jax.random.key_data(x), jax.random.key_data(y)
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
 def _both_ways(cfg, validate=None):
@@ -52,7 +44,7 @@ def _both_ways(cfg, validate=None):
 
 def _assert_same_runs(ref, got):
     for (ts_a, m_a), (ts_b, m_b) in zip(ref, got, strict=True):
-        _assert_trees_equal(ts_a, ts_b)
+        _leaves_equal(ts_a, ts_b)
         assert set(m_a) == set(m_b)
         for k in m_a:
             np.testing.assert_array_equal(np.asarray(m_a[k]), np.asarray(m_b[k]))
@@ -98,7 +90,7 @@ def test_run_training_interrupted_and_resumed_equals_the_pure_train(tmp_path):
     want, m = jax.jit(make_train(cfg).train)(jax.random.key(0))
     run_training(cfg.replace(iterations=20), [0], str(tmp_path), progress=False)
     got, rows = run_training(cfg, [0], str(tmp_path), resume=True, progress=False)
-    _assert_trees_equal(got, want)
+    _leaves_equal(got, want)
     assert [float(r["validation_success"]) for r in rows[1:]] == [
         float(m["validation_success"][i]) for i in (19, 29, 39)
     ]
