@@ -16,6 +16,15 @@ static.
   (default) adds ``noise_std`` (5,) to the five features; ``noise_space="state"`` adds
   ``noise_std[[0, 1, 2, 4]]`` to ``[x, x_dot, theta, theta_dot]`` *before* sin/cos,
   which is what a controller fed by `jaxpole.plant.measure` sees.
+  ``noise_space="ekf"`` measures ``[x, x_dot, theta, theta_dot]`` like ``"state"``
+  every ``dt / SENSOR_SAMPLES`` (0.01 s) and observes the features of the extended
+  Kalman filter's estimate instead (`jaxpole.controllers.observer`, (F1)-(F6), the
+  nominal plant and `NOMINAL_MODEL`'s settings): exactly what the composite sees
+  behind `jaxpole.controllers.make_filtered` in `jaxpole.evaluate`, so a policy can be
+  trained on the estimate's correlated errors. The filter starts at the first
+  measurement (``filter_start="measurement"``, as in the evaluation) or at the true
+  state (``"state"``, a proxy for a filter that has already converged, e.g. at a
+  hand-over to the balancer); ``P = R`` either way.
 * Action: force [N], clipped to ``[-force_limit, force_limit]`` (6 N), held for
   ``dt = 0.02`` s, integrated by `jaxpole.integrate.step` (RK4, ``substeps``, exact
   stick-slip friction).
@@ -48,13 +57,31 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxpole.controllers.observer import (
+    NOMINAL_MODEL,
+    acceleration_covariance,
+    predict,
+    update,
+)
 from jaxpole.dynamics import pseudo_energy, wrap_angle
 from jaxpole.integrate import step as integrate_step
-from jaxpole.params import CartPoleParams, ParamRanges, sample_params, table3_ranges
+from jaxpole.params import (
+    CartPoleParams,
+    ParamRanges,
+    nominal,
+    sample_params,
+    table3_ranges,
+)
 
 TASKS = ("swingup", "balance")
 CRASH_PENALTIES = ("paper", "remaining")
-NOISE_SPACES = ("observation", "state")
+NOISE_SPACES = ("observation", "state", "ekf")
+FILTER_STARTS = ("measurement", "state")
+# noise_space="ekf": sensor samples (filter updates) per control step, 0.01 s at
+# h = 0.02 s like `jaxpole.evaluate`'s simulation step
+SENSOR_SAMPLES = 2
+# the measured states [x, x_dot, theta, theta_dot] among the five features
+_MEASURED = np.array([0, 1, 2, 4])
 OBS_SIZE = 5
 # Near-top starts of ``top_start_fraction`` of the episodes: theta0, theta_dot0 ranges.
 TOP_START = ((-0.17, 0.17), (-1.0, 1.0))
@@ -91,7 +118,11 @@ class EnvParams:
         over, `jaxpole.rl.arrivals`); None (default) uses the ranges only.
       start_states_fraction: probability that an episode starts from a state drawn
         uniformly from ``start_states`` instead of the ranges.
-      task, max_steps, substeps, noise_space, crash_penalty, randomise: static.
+      filter_model, filter_q, filter_r: with ``noise_space="ekf"``, the filter's
+        model plant (nominal), its ``(4, 4)`` Q per sensor sample and R (the
+        measured states' noise variances); None otherwise.
+      task, max_steps, substeps, noise_space, crash_penalty, randomise,
+        filter_start: static.
     """
 
     ranges: ParamRanges
@@ -109,22 +140,36 @@ class EnvParams:
     top_start_fraction: jax.Array = 0.0
     start_states: jax.Array | None = None
     start_states_fraction: jax.Array = 0.0
+    filter_model: CartPoleParams | None = None
+    filter_q: jax.Array | None = None
+    filter_r: jax.Array | None = None
     task: str = struct.field(pytree_node=False, default="swingup")
     max_steps: int = struct.field(pytree_node=False, default=500)
     substeps: int = struct.field(pytree_node=False, default=2)
     noise_space: str = struct.field(pytree_node=False, default="observation")
     crash_penalty: str = struct.field(pytree_node=False, default="paper")
     randomise: bool = struct.field(pytree_node=False, default=True)
+    filter_start: str = struct.field(pytree_node=False, default="measurement")
+
+
+@struct.dataclass
+class FilterEstimate:
+    """The extended Kalman filter of ``noise_space="ekf"`` after the last sample."""
+
+    estimate: jax.Array  # (4,) x^ [x, x_dot, theta, theta_dot]
+    covariance: jax.Array  # (4, 4) P
 
 
 @struct.dataclass
 class EnvState:
-    """One environment: true plant state, its plant, time step and running return."""
+    """One environment: true plant state, its plant, time step and running return
+    (and, with ``noise_space="ekf"``, the filter)."""
 
     state: jax.Array  # (4,) [x, x_dot, theta, theta_dot]
     plant: CartPoleParams
     t: jax.Array  # int32 steps taken in the episode
     ep_return: jax.Array  # return so far [reward units]
+    filter: FilterEstimate | None = None
 
 
 def make_env_params(
@@ -149,6 +194,7 @@ def make_env_params(
     top_start_fraction: float = 0.0,
     start_states=None,
     start_states_fraction: float = 0.0,
+    filter_start: str = "measurement",
 ) -> EnvParams:
     """Build `EnvParams` for the ``"swingup"`` or ``"balance"`` agent (Sec. 4.2.2).
 
@@ -157,7 +203,10 @@ def make_env_params(
     rad/s]; ``None`` gives Sec. 5.3.1's (x0 (-0.03, 0.03), v0 (-0.2, 0.2); swing-up
     theta0 = pi, theta_dot0 = 0; balance (-0.17, 0.17) and (-4, 4)). Raises
     ``start_states`` ``(K, 4)`` and ``start_states_fraction`` in [0, 1]: see
-    `EnvParams`. Raises ``ValueError`` on unknown names or invalid values, before any
+    `EnvParams`. ``noise_space="ekf"`` needs a variance > 0 on every measured state
+    (``noise_variance`` components 0, 1, 2, 4: the filter's R) and ``substeps`` a
+    multiple of `SENSOR_SAMPLES`; ``filter_start`` is ``"measurement"`` or
+    ``"state"``. Raises ``ValueError`` on unknown names or invalid values, before any
     tracing.
     """
     if task not in TASKS:
@@ -170,10 +219,38 @@ def make_env_params(
         raise ValueError(
             f"crash_penalty must be one of {CRASH_PENALTIES}, got {crash_penalty!r}"
         )
+    if filter_start not in FILTER_STARTS:
+        raise ValueError(
+            f"filter_start must be one of {FILTER_STARTS}, got {filter_start!r}"
+        )
     var = np.broadcast_to(np.asarray(noise_variance, dtype=float), (OBS_SIZE,))
     if not np.all(np.isfinite(var)) or np.any(var < 0):
         raise ValueError(
             f"noise_variance = {var.tolist()} is invalid: must be finite and >= 0"
+        )
+    filter_fields = {}
+    if noise_space == "ekf":
+        if not np.all(var[_MEASURED] > 0):
+            raise ValueError(
+                "noise_space='ekf' needs a noise variance > 0 on every measured "
+                "state (components 0, 1, 2, 4 of noise_variance, the filter's R), got "
+                f"{var.tolist()}"
+            )
+        if substeps < SENSOR_SAMPLES or substeps % SENSOR_SAMPLES:
+            raise ValueError(
+                f"noise_space='ekf' measures {SENSOR_SAMPLES} times per step: substeps "
+                f"must be a multiple of {SENSOR_SAMPLES}, got {substeps!r}"
+            )
+        filter_fields = dict(
+            filter_model=jax.tree_util.tree_map(
+                lambda v: jnp.asarray(v, jnp.float32), nominal()
+            ),
+            filter_q=acceleration_covariance(
+                NOMINAL_MODEL["sigma_cart"],
+                NOMINAL_MODEL["sigma_pole"],
+                dt / SENSOR_SAMPLES,
+            ).astype(jnp.float32),
+            filter_r=jnp.diag(jnp.asarray(var[_MEASURED], jnp.float32)),
         )
     for name, v in (
         ("x_weight", x_weight),
@@ -235,6 +312,8 @@ def make_env_params(
         noise_space=noise_space,
         crash_penalty=crash_penalty,
         randomise=bool(randomise),
+        filter_start=filter_start,
+        **filter_fields,
     )
 
 
@@ -270,11 +349,18 @@ def plant_features(plant: CartPoleParams, ranges: ParamRanges) -> jax.Array:
     return jnp.stack(cols, axis=-1)
 
 
+def measure(key: jax.Array, state: jax.Array, p: EnvParams) -> jax.Array:
+    """Noisy measurement ``(4,)`` of the true state ``(4,)``: ``noise_std`` of the
+    measured components added to ``[x, x_dot, theta, theta_dot]``."""
+    std4 = p.noise_std[_MEASURED]
+    return state + std4 * jax.random.normal(key, (4,), state.dtype)
+
+
 def observe(key: jax.Array, state: jax.Array, p: EnvParams) -> jax.Array:
-    """Noisy observation ``(5,)`` of the true state ``(4,)``."""
-    if p.noise_space == "state":
-        std4 = p.noise_std[jnp.array([0, 1, 2, 4])]
-        return features(state + std4 * jax.random.normal(key, (4,), state.dtype))
+    """Noisy observation ``(5,)`` of the true state ``(4,)`` (``"observation"`` or
+    ``"state"`` noise; with ``"ekf"`` the observation is the filter's, `step`)."""
+    if p.noise_space in ("state", "ekf"):
+        return features(measure(key, state, p))
     return features(state) + p.noise_std * jax.random.normal(
         key, (OBS_SIZE,), state.dtype
     )
@@ -307,13 +393,50 @@ def reset(key: jax.Array, p: EnvParams) -> tuple[jax.Array, EnvState]:
             jax.random.fold_in(key, 5), (), 0, p.start_states.shape[0]
         )
         s0 = jnp.where(banked, p.start_states[row].astype(s0.dtype), s0)
+    filt = None
+    if p.noise_space == "ekf":  # (F1)-(F6) start: x^ = y (or the true state), P = R
+        start = measure(ko, s0, p) if p.filter_start == "measurement" else s0
+        filt = FilterEstimate(estimate=start, covariance=p.filter_r.astype(s0.dtype))
     st = EnvState(
         state=s0,
         plant=plant,
         t=jnp.zeros((), jnp.int32),
         ep_return=jnp.zeros((), s0.dtype),
+        filter=filt,
     )
-    return observe(ko, s0, p), st
+    obs = features(filt.estimate) if filt is not None else observe(ko, s0, p)
+    return obs, st
+
+
+def _filtered_advance(key, st: EnvState, force, p: EnvParams):
+    """One control step of ``noise_space="ekf"``: `SENSOR_SAMPLES` times, integrate
+    ``dt / SENSOR_SAMPLES`` with the force held, measure, and run (F1)-(F6) on the
+    nominal model with that force. Returns ``(state (4,), FilterEstimate)``."""
+    h = p.dt / SENSOR_SAMPLES
+    state, filt = st.state, st.filter
+    est, cov = filt.estimate, filt.covariance
+    for k in jax.random.split(key, SENSOR_SAMPLES):
+        state = integrate_step(
+            st.plant,
+            state,
+            force,
+            h,
+            method="rk4",
+            substeps=p.substeps // SENSOR_SAMPLES,
+            friction="exact",
+        )
+        prior, prior_cov = predict(
+            p.filter_model,
+            est,
+            cov,
+            force,
+            h,
+            p.filter_q,
+            friction=NOMINAL_MODEL["friction"],
+            smoothing=NOMINAL_MODEL["smoothing"],
+        )
+        est, cov = update(prior, prior_cov, measure(k, state, p), p.filter_r)
+    return state, FilterEstimate(estimate=est, covariance=cov)
 
 
 def reward_and_termination(state: jax.Array, t_next, p: EnvParams, plant=None):
@@ -357,28 +480,38 @@ def step(key: jax.Array, st: EnvState, action, p: EnvParams):
     k_obs, k_reset = jax.random.split(key)
     limit = st.plant.force_limit
     force = jnp.clip(jnp.asarray(action, st.state.dtype).reshape(()), -limit, limit)
-    new = integrate_step(
-        st.plant,
-        st.state,
-        force,
-        p.dt,
-        method="rk4",
-        substeps=p.substeps,
-        friction="exact",
-    )
-    nonfinite = ~jnp.all(jnp.isfinite(new))
+    filt = None
+    if p.noise_space == "ekf":
+        new, filt = _filtered_advance(k_obs, st, force, p)
+        nonfinite = ~(jnp.all(jnp.isfinite(new)) & jnp.all(jnp.isfinite(filt.estimate)))
+        filt = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(nonfinite, a, b), st.filter, filt
+        )
+    else:
+        new = integrate_step(
+            st.plant,
+            st.state,
+            force,
+            p.dt,
+            method="rk4",
+            substeps=p.substeps,
+            friction="exact",
+        )
+        nonfinite = ~jnp.all(jnp.isfinite(new))
     new = jnp.where(nonfinite, st.state, new)
     t_next = st.t + 1
     reward, terminated = reward_and_termination(new, t_next, p, st.plant)
     terminated = terminated | nonfinite
     truncated = (t_next >= p.max_steps) & ~terminated
     done = terminated | truncated
-    final_obs = observe(k_obs, new, p)
+    final_obs = features(filt.estimate) if filt is not None else observe(k_obs, new, p)
     ep_return = st.ep_return + reward
     upright = jnp.abs(wrap_angle(new[2])) < 0.1
     success = truncated & (upright if p.task == "swingup" else True)
     obs_reset, st_reset = reset(k_reset, p)
-    cont = EnvState(state=new, plant=st.plant, t=t_next, ep_return=ep_return)
+    cont = EnvState(
+        state=new, plant=st.plant, t=t_next, ep_return=ep_return, filter=filt
+    )
     out_state = jax.tree_util.tree_map(
         lambda a, b: jnp.where(done, a, b), st_reset, cont
     )

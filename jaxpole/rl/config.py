@@ -18,6 +18,10 @@ candidate of that validation; ``validation_sensing="paper_ekf"`` validates under
 the paper's sensor noise seen through the extended Kalman filter on the nominal plant
 (`jaxpole.controllers.make_filtered`), so the kept actor is the one that does best
 under that noise, not without it;
+``noise_space="ekf"`` trains on the extended Kalman filter's estimate of the noisy
+measurements (the nominal plant, as in front of the composite at evaluation;
+``filter_start`` ``"measurement"`` or ``"state"``, `jaxpole.env`), so the policy
+sees the estimate's correlated errors instead of a noise-free state;
 ``top_start_fraction`` starts a share of the episodes near the top;
 ``lr_decay = (begin, end)`` decays both learning rates linearly, over those
 iterations, to ``lr_final_fraction`` of their value (`jaxpole.rl.ddpg.lr_multiplier`);
@@ -47,7 +51,13 @@ import math
 import os
 from typing import Any
 
-from jaxpole.env import CRASH_PENALTIES, NOISE_SPACES, TASKS
+from jaxpole.env import (
+    CRASH_PENALTIES,
+    FILTER_STARTS,
+    NOISE_SPACES,
+    SENSOR_SAMPLES,
+    TASKS,
+)
 
 INIT_FIELDS = ("init_x", "init_x_dot", "init_theta", "init_theta_dot")
 # sensing of the greedy validation (`jaxpole.rl.validation`)
@@ -103,7 +113,8 @@ class TrainConfig:
     validation_sensing: str = "none"  # or "paper_ekf" (validation.VALIDATION_SENSING)
     # environment
     noise_variance: float | tuple[float, ...] = 0.01
-    noise_space: str = "observation"
+    noise_space: str = "observation"  # "state", or "ekf": the filter's estimate
+    filter_start: str = "measurement"  # or "state" (noise_space="ekf", env.py)
     crash_penalty: str = "paper"
     x_weight: float = 1.0  # weight of x^2 in Eq. (40)/(41) (paper: 1)
     x_dot_weight: float = 0.0  # weight of x_dot^2 (paper: 0, not in the reward)
@@ -146,6 +157,7 @@ class TrainConfig:
             task=TASKS,
             noise=("ou", "gaussian"),
             noise_space=NOISE_SPACES,
+            filter_start=FILTER_STARTS,
             crash_penalty=CRASH_PENALTIES,
             validation_sensing=VALIDATION_SENSING,
         )
@@ -213,6 +225,20 @@ class TrainConfig:
         ):
             if real(name) < 0:
                 bad(name, "must be >= 0")
+        if self.noise_space == "ekf":
+            var = self.noise_variance
+            var = var if isinstance(var, tuple) else (var,) * 5
+            if len(var) != 5 or not all(
+                isinstance(v, int | float) and math.isfinite(v) and v > 0
+                for v in (var[0], var[1], var[2], var[4])
+            ):
+                bad("noise_variance", "with noise_space='ekf' must be > 0 on every "
+                    "measured state (a number, or 5 values: components 0, 1, 2 and 4 "
+                    "are the filter's R)")
+            if self.substeps % SENSOR_SAMPLES:
+                bad("substeps", f"with noise_space='ekf' must be a multiple of "
+                    f"{SENSOR_SAMPLES} (the filter samples {SENSOR_SAMPLES} times per "
+                    "step)")
         if not 0.0 <= real("top_start_fraction") <= 1.0:
             bad("top_start_fraction", "must lie in [0, 1]")
         if not 0.0 <= real("start_states_fraction") <= 1.0:

@@ -161,6 +161,7 @@ def make_env_params(config: TrainConfig) -> envlib.EnvParams:
         episode_seconds=config.episode_seconds,
         substeps=config.substeps,
         noise_space=config.noise_space,
+        filter_start=config.filter_start,
         crash_penalty=config.crash_penalty,
         x0=config.init_x,
         v0=config.init_x_dot,
