@@ -1,7 +1,10 @@
 """Throughput of DDPG training: env steps/s and gradient updates/s vs the number of
-parallel environments, and 8 seeds in one vmapped call vs 8 runs one after another.
+parallel environments, 8 seeds in one vmapped call vs 8 runs one after another, and
+the cost of training on the extended Kalman filter's estimate (``noise_space="ekf"``:
+two filter updates per environment step) against plain observation noise.
 
-    .venv/bin/python benchmarks/bench_train.py [--envs 1 16 256 1024 4096] [--json out]
+    .venv/bin/python benchmarks/bench_train.py [--envs 1 16 256 1024 4096] \
+        [--filter-envs 32 1024] [--json out]
 
 Compile time is measured apart from steady state (block_until_ready; median of
 ``--repeats``). The baseline of the scaling table is ``num_envs=1``; the baseline of the
@@ -38,8 +41,9 @@ def _time(fn, arg, repeats):
     return compile_s, statistics.median(times)
 
 
-def bench_envs(n, iters, ups, repeats):
+def bench_envs(n, iters, ups, repeats, noise_space="observation"):
     cfg = TrainConfig(
+        noise_space=noise_space,
         num_envs=n,
         iterations=iters,
         chunk_iterations=iters,
@@ -104,6 +108,9 @@ def main():
     ap.add_argument("--updates", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--filter-envs", type=int, nargs="*", default=[32, 1024],
+                    help="num_envs at which noise_space='ekf' is timed against "
+                         "'observation' (8 updates per step at 32, the recipe's)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     print("devices:", jax.devices())
@@ -140,6 +147,19 @@ def main():
             ratio=s["speedup"],
         )
     )
+    for n in a.filter_envs:
+        ups = 8 if n <= 64 else a.updates
+        plain = bench_envs(n, a.iters, ups, a.repeats)
+        ekf = bench_envs(n, a.iters, ups, a.repeats, noise_space="ekf")
+        ratio = ekf["env_steps_per_s"] / plain["env_steps_per_s"]
+        print(
+            f"filter in the env, {n} envs x {ups} updates/step: "
+            f"{ekf['env_steps_per_s']:,.0f} env steps/s against "
+            f"{plain['env_steps_per_s']:,.0f} without ({ratio:.2f}x)"
+        )
+        entries.append(entry(f"env_steps_per_s[ekf,num_envs={n},updates={ups}]",
+                             ekf["env_steps_per_s"], "steps/s",
+                             "noise_space=observation", plain["env_steps_per_s"]))
     write_json(a.json, entries)
 
 

@@ -95,3 +95,54 @@ def test_probe_value_that_depends_on_the_hidden_plant():
         losses[size] = float(jnp.mean(loss[-200:]))
     assert losses[3] < 0.02
     assert losses[0] == pytest.approx(1.0 / 3.0, rel=0.25)
+
+
+@pytest.mark.parametrize("n_step", [1, 3])
+def test_privileged_state_rows_hold_the_true_state_and_the_next_one(n_step):
+    # Without sensor noise the newest observation frame is the true state's
+    # features: row i * N + j's privileged state (after the plant) must equal its
+    # obs, and its next_privileged state its next_obs, n steps later.
+    cfg = TrainConfig(**TINY, privileged_critic=True, privileged_state=True,
+                      n_step=n_step, noise_variance=0.0, obs_history=2)
+    tr = make_train(cfg)
+    ts, _ = jax.jit(tr.train)(jax.random.key(3))
+    rows = int(ts.buffer.size)
+    data = jax.tree_util.tree_map(lambda x: np.asarray(x[:rows]), ts.buffer.data)
+    f = len(tr.env_params.ranges.bounds)
+    assert data.privileged.shape == (rows, f + 5)
+    np.testing.assert_allclose(data.privileged[:, f:], data.obs[:, :5], atol=1e-6)
+    np.testing.assert_allclose(data.next_privileged[:, f:], data.next_obs[:, :5],
+                               atol=1e-6)
+    np.testing.assert_array_equal(data.next_privileged[:, :f], data.privileged[:, :f])
+    # the critic's first layer takes obs (2 frames), plant and state
+    assert ts.agent.critic["params"]["Dense_0"]["kernel"].shape[-2] == 10 + f + 5
+    assert ts.agent.actor["params"]["Dense_0"]["kernel"].shape[-2] == 10
+
+
+def test_privileged_state_differs_from_the_observation_under_noise():
+    cfg = TrainConfig(**TINY, privileged_state=True, noise_space="ekf")
+    ts, _ = jax.jit(make_train(cfg).train)(jax.random.key(4))
+    rows = int(ts.buffer.size)
+    priv = np.asarray(ts.buffer.data.privileged[:rows])
+    obs = np.asarray(ts.buffer.data.obs[:rows])
+    assert priv.shape == (rows, 5)
+    err = np.abs(priv - obs)[:, 0]  # x: truth against the filter's estimate
+    assert 1e-4 < err.mean() < 0.05
+
+
+def test_the_target_uses_next_privileged():
+    cfg = TrainConfig(critic_lr=1e-3, reward_scale=1.0, hidden=(16, 16),
+                      batch_size=8, privileged_state=True, gamma=0.9)
+    init, update, _ = make_ddpg(cfg)
+    agent = init(jax.random.key(0))
+    k = jax.random.split(jax.random.key(1), 3)
+    obs = jax.random.normal(k[0], (8, 5))
+    priv = jax.random.normal(k[1], (8, 5))
+    b = Transition(obs=obs, action=jnp.zeros(8), reward=jnp.ones(8), next_obs=obs,
+                   terminated=jnp.zeros(8), privileged=priv)
+    key = jax.random.key(2)
+    _, same = update(agent, b, key)
+    _, explicit = update(agent, b._replace(next_privileged=priv), key)
+    _, other = update(agent, b._replace(next_privileged=priv + 1.0), key)
+    assert float(same["critic_loss"]) == float(explicit["critic_loss"])
+    assert float(other["critic_loss"]) != float(same["critic_loss"])

@@ -5,7 +5,9 @@ gamma 0.95, tau 1e-3, epsilon 1 -> 0.01 with decay 0.005) and the options that m
 DDPG more robust (all off by default): ``twin_critic`` (clipped double Q, Fujimoto et
 al.), ``layer_norm`` critics/actors, ``privileged_critic`` (an asymmetric critic that
 also sees the randomised plant parameters, `jaxpole.env.plant_features`; the actor,
-and so the policy, never does), ``target_noise`` (target-policy smoothing),
+and so the policy, never does), ``privileged_state`` (the critic also sees the true,
+noise-free state, for actors that see noisy observations or the filter's estimate),
+``target_noise`` (target-policy smoothing),
 ``per_env_noise``, ``updates_per_step`` above 1 (higher update-to-data ratio), and the
 environment's ``crash_penalty="remaining"``; ``validation_plants`` keeps the actor that
 scores best greedily on a validation set (`jaxpole.rl.validation`), and
@@ -97,6 +99,7 @@ class TrainConfig:
     # stabilisers
     twin_critic: bool = False
     privileged_critic: bool = False  # the critic also sees the plant (asymmetric)
+    privileged_state: bool = False  # ... and the true state (the actor: obs only)
     layer_norm: bool = False
     target_noise: float = 0.0  # std of target-policy smoothing (normalised units)
     target_noise_clip: float = 0.5
@@ -248,7 +251,7 @@ class TrainConfig:
         ):
             bad("start_states", "must be None or the path of a .npy file of (K, 4) "
                 "states (jaxpole.rl.arrivals writes one)")
-        for name in ("action_history", "privileged_critic"):
+        for name in ("action_history", "privileged_critic", "privileged_state"):
             if not isinstance(getattr(self, name), bool):
                 bad(name, "must be True or False")
         if not 0.0 <= real("actor_average") < 1.0:

@@ -54,15 +54,24 @@ def td_loss(q, y):
     return jnp.mean((q - jax.lax.stop_gradient(y)[None]) ** 2)
 
 
+def privileged_scale(config: TrainConfig, privileged_size: int = 0) -> tuple:
+    """Input scale of what only the critic sees, after the observations:
+    ``privileged_size`` plant features (already O(1), scale 1), then with
+    ``config.privileged_state`` the true state's five features (the observations'
+    scale)."""
+    state = DEFAULT_OBS_SCALE if config.privileged_state else ()
+    return (1.0,) * privileged_size + tuple(state)
+
+
 def make_networks(config: TrainConfig, privileged_size: int = 0):
-    """``(actor, critic)``; the critic's input has ``privileged_size`` extra features
-    (already O(1), scale 1) after the observations."""
+    """``(actor, critic)``; the critic's input has the `privileged_scale` extra
+    features after the observations."""
     scale = history_scale(DEFAULT_OBS_SCALE, config.obs_history, config.action_history)
     actor = Actor(hidden=config.hidden, layer_norm=config.layer_norm, obs_scale=scale)
     critic = Critic(
         hidden=config.hidden,
         layer_norm=config.layer_norm,
-        obs_scale=scale + (1.0,) * privileged_size,
+        obs_scale=scale + privileged_scale(config, privileged_size),
     )
     return actor, critic
 
@@ -88,6 +97,9 @@ def make_ddpg(config: TrainConfig, privileged_size: int = 0):
     ``privileged_size = F > 0`` makes the critic asymmetric: it takes
     ``concat(obs, batch.privileged)`` (the plant features of the transition, the same
     for ``obs`` and ``next_obs``: an episode keeps its plant), the actor ``obs`` alone.
+    With ``config.privileged_state`` the critic also sees the true state's features
+    (5) after those: ``batch.privileged`` then ends with the state's and
+    ``batch.next_privileged`` holds the same for ``next_obs``.
 
     * ``init(key) -> AgentState``
     * ``update(agent, batch: Transition, key, actor_step=True, lr_scale=1.0) ->
@@ -115,7 +127,8 @@ def make_ddpg(config: TrainConfig, privileged_size: int = 0):
         ka, kc = jax.random.split(key)
         obs = jnp.zeros((len(actor.obs_scale),), jnp.float32)
         a_params = actor.init(ka, obs)
-        c_obs = jnp.zeros((obs.shape[0] + privileged_size,), jnp.float32)
+        extra = len(privileged_scale(config, privileged_size))
+        c_obs = jnp.zeros((obs.shape[0] + extra,), jnp.float32)
         c_params = jax.vmap(lambda k: critic.init(k, c_obs, jnp.zeros(())))(
             jax.random.split(kc, num_critics)
         )
@@ -145,19 +158,22 @@ def make_ddpg(config: TrainConfig, privileged_size: int = 0):
             eps = config.target_noise * jax.random.normal(key, next_a.shape)
             eps = jnp.clip(eps, -config.target_noise_clip, config.target_noise_clip)
             next_a = jnp.clip(next_a + eps, -1.0, 1.0)
-        def seen(obs):  # what the critic sees of a state
-            if batch.privileged is None:
+        def seen(obs, privileged):  # what the critic sees of a state
+            if privileged is None:
                 return obs
-            return jnp.concatenate([obs, batch.privileged], axis=-1)
+            return jnp.concatenate([obs, privileged], axis=-1)
 
-        q_next = q_all(agent.target_critic, seen(batch.next_obs), next_a)
+        next_privileged = (batch.privileged if batch.next_privileged is None
+                           else batch.next_privileged)
+        q_next = q_all(agent.target_critic, seen(batch.next_obs, next_privileged),
+                       next_a)
         gamma = config.gamma if batch.steps is None else config.gamma**batch.steps
         y = critic_target(
             batch.reward, batch.terminated, q_next, gamma, config.reward_scale
         )
 
         def c_loss(cp):
-            q = q_all(cp, seen(batch.obs), batch.action)
+            q = q_all(cp, seen(batch.obs, batch.privileged), batch.action)
             return td_loss(q, y), q
 
         (cl, q), cg = jax.value_and_grad(c_loss, has_aux=True)(agent.critic)
@@ -167,7 +183,8 @@ def make_ddpg(config: TrainConfig, privileged_size: int = 0):
 
         def a_loss(ap):
             return -jnp.mean(
-                critic.apply(first, seen(batch.obs), actor.apply(ap, batch.obs))
+                critic.apply(first, seen(batch.obs, batch.privileged),
+                             actor.apply(ap, batch.obs))
             )
 
         def actor_part(_):

@@ -24,7 +24,9 @@ class Transition(NamedTuple):
     sum of ``steps`` rewards and ``next_obs`` the observation ``steps`` steps later,
     so the target bootstraps with ``gamma ** steps``; ``None`` means one step.
     privileged (F,) or None: the plant's `jaxpole.env.plant_features`, seen by an
-    asymmetric critic only (``TrainConfig.privileged_critic``).
+    asymmetric critic only (``TrainConfig.privileged_critic``), then the true state's
+    features with ``TrainConfig.privileged_state``; next_privileged: the same for
+    ``next_obs``, or None where it equals ``privileged`` (the plant alone).
     """
 
     obs: jax.Array
@@ -34,6 +36,7 @@ class Transition(NamedTuple):
     terminated: jax.Array
     steps: Any = None
     privileged: Any = None
+    next_privileged: Any = None
 
 
 @struct.dataclass

@@ -88,7 +88,8 @@ class _Window(NamedTuple):
     next_obs: jax.Array
     terminated: jax.Array
     done: jax.Array
-    privileged: Any = None  # (n, N, F) plant features (privileged_critic)
+    privileged: Any = None  # (n, N, F) the critic's extra features (privileged_*)
+    next_privileged: Any = None  # (n, N, F) those of next_obs (privileged_state)
 
 
 def n_step_transition(w: _Window, gamma: float) -> Transition:
@@ -113,6 +114,9 @@ def n_step_transition(w: _Window, gamma: float) -> Transition:
     count = jnp.arange(1, n + 1, dtype=jnp.float32).reshape(disc.shape)
     steps = jnp.sum(sel * count, axis=0)
     next_obs = jnp.sum(sel[..., None] * w.next_obs, axis=0)
+    next_privileged = None
+    if w.next_privileged is not None:
+        next_privileged = jnp.sum(sel[..., None] * w.next_privileged, axis=0)
     term = jnp.sum(sel * w.terminated, axis=0)
     return Transition(
         obs=w.obs[0],
@@ -122,6 +126,7 @@ def n_step_transition(w: _Window, gamma: float) -> Transition:
         terminated=term,
         steps=steps,
         privileged=None if w.privileged is None else w.privileged[0],
+        next_privileged=next_privileged,
     )
 
 
@@ -193,8 +198,22 @@ def make_train(
     config.validate()
     p = env_params if env_params is not None else make_env_params(config)
     n = config.num_envs
-    n_priv = len(p.ranges.bounds) if config.privileged_critic else 0
-    agent_init, agent_update, act = make_ddpg(config, n_priv)
+    n_plant = len(p.ranges.bounds) if config.privileged_critic else 0
+    n_priv = n_plant + (envlib.OBS_SIZE if config.privileged_state else 0)
+    agent_init, agent_update, act = make_ddpg(config, n_plant)
+
+    def critic_extra(plant, state):
+        """``(N, n_priv)`` what only the critic sees of envs with these plants in
+        these true states, or None."""
+        parts = []
+        if config.privileged_critic:
+            parts.append(envlib.plant_features(plant, p.ranges))
+        if config.privileged_state:
+            parts.append(envlib.features(state))
+        if not parts:
+            return None
+        return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=-1)
+
     buf_init, buf_add, buf_sample = make_replay(config.buffer_size)
     v_reset = jax.vmap(envlib.reset, in_axes=(0, None))
     v_step = jax.vmap(envlib.step, in_axes=(0, 0, 0, None))
@@ -233,6 +252,9 @@ def make_train(
             terminated=z,
             steps=z if ns > 1 else None,
             privileged=jnp.zeros((n_priv,), jnp.float32) if n_priv else None,
+            next_privileged=jnp.zeros((n_priv,), jnp.float32)
+            if config.privileged_state
+            else None,
         )
         window = None
         if ns > 1:
@@ -245,6 +267,9 @@ def make_train(
                 terminated=zn,
                 done=zn,
                 privileged=jnp.zeros((ns, n, n_priv), jnp.float32) if n_priv else None,
+                next_privileged=jnp.zeros((ns, n, n_priv), jnp.float32)
+                if config.privileged_state
+                else None,
             )
         i0 = jnp.zeros((), jnp.int32)
         return TrainState(
@@ -306,9 +331,11 @@ def make_train(
             reward=reward,
             next_obs=next_obs,
             terminated=term.astype(jnp.float32),
-            privileged=envlib.plant_features(ts.env_state.plant, p.ranges)
-            if n_priv
-            else None,  # the plant of this transition, before any reset
+            # the plant and state of this transition, before any reset
+            privileged=critic_extra(ts.env_state.plant, ts.env_state.state),
+            next_privileged=critic_extra(ts.env_state.plant, info["final_state"])
+            if config.privileged_state
+            else None,
         )
         window = ts.window
         if config.n_step > 1:
@@ -320,6 +347,7 @@ def make_train(
                 terminated=tr.terminated,
                 done=done.astype(jnp.float32),
                 privileged=tr.privileged,
+                next_privileged=tr.next_privileged,
             )
             window = jax.tree_util.tree_map(
                 lambda w, x: jnp.concatenate([w[1:], x[None]], axis=0), window, step_w
