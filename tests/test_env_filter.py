@@ -170,3 +170,17 @@ def test_training_with_the_filter_is_deterministic_and_feeds_it_the_estimate():
     np.testing.assert_allclose(newest, env.features(ts.env_state.filter.estimate),
                                atol=1e-6)
     assert not np.allclose(newest, env.features(ts.env_state.state), atol=1e-3)
+
+
+def test_noise_fraction_leaves_the_last_envs_noise_free():
+    from jaxpole.rl.train import make_train
+
+    cfg = TrainConfig(num_envs=4, iterations=12, chunk_iterations=6,
+                      buffer_size=512, warmup_steps=16, batch_size=8,
+                      hidden=(16, 16), noise_space="ekf", noise_fraction=0.5)
+    ts, _ = jax.jit(make_train(cfg).train)(jax.random.key(1))
+    truth = np.asarray(env.features(ts.env_state.state))
+    np.testing.assert_array_equal(np.asarray(ts.obs[2:]), truth[2:])
+    assert np.all(np.abs(np.asarray(ts.obs[:2]) - truth[:2]).max(axis=1) > 1e-4)
+    with pytest.raises(ValueError, match="noise_fraction"):
+        TrainConfig(noise_fraction=0.0)

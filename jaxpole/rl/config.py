@@ -24,6 +24,8 @@ under that noise, not without it;
 measurements (the nominal plant, as in front of the composite at evaluation;
 ``filter_start`` ``"measurement"`` or ``"state"``, `jaxpole.env`), so the policy
 sees the estimate's correlated errors instead of a noise-free state;
+``noise_fraction`` lets only that share of the environments observe with noise (the
+others see the true state);
 ``top_start_fraction`` starts a share of the episodes near the top;
 ``lr_decay = (begin, end)`` decays both learning rates linearly, over those
 iterations, to ``lr_final_fraction`` of their value (`jaxpole.rl.ddpg.lr_multiplier`);
@@ -118,6 +120,8 @@ class TrainConfig:
     noise_variance: float | tuple[float, ...] = 0.01
     noise_space: str = "observation"  # "state", or "ekf": the filter's estimate
     filter_start: str = "measurement"  # or "state" (noise_space="ekf", env.py)
+    noise_fraction: float = 1.0  # share of the envs that observe with noise (the
+    # others the true state), in (0, 1]
     crash_penalty: str = "paper"
     x_weight: float = 1.0  # weight of x^2 in Eq. (40)/(41) (paper: 1)
     x_dot_weight: float = 0.0  # weight of x_dot^2 (paper: 0, not in the reward)
@@ -242,6 +246,9 @@ class TrainConfig:
                 bad("substeps", f"with noise_space='ekf' must be a multiple of "
                     f"{SENSOR_SAMPLES} (the filter samples {SENSOR_SAMPLES} times per "
                     "step)")
+        if not 0.0 < real("noise_fraction") <= 1.0:
+            bad("noise_fraction", "must lie in (0, 1] (the share of the environments "
+                "that observe with sensor noise)")
         if not 0.0 <= real("top_start_fraction") <= 1.0:
             bad("top_start_fraction", "must lie in [0, 1]")
         if not 0.0 <= real("start_states_fraction") <= 1.0:

@@ -237,10 +237,20 @@ def make_train(
                 "(action_history), this run's history has none"
             )
 
+    # noise_fraction < 1: the last envs observe the true state (static mask)
+    n_noisy = round(config.noise_fraction * n)
+    clean = None if n_noisy == n else (jnp.arange(n) >= n_noisy)[:, None]
+
+    def seen_by_actor(obs, state):
+        """``(N, 5)``: the env's observation, or the true state's features in the
+        noise-free envs of ``noise_fraction``."""
+        return obs if clean is None else jnp.where(clean, envlib.features(state), obs)
+
     def init(key) -> TrainState:
         k_agent, k_env, k_run = jax.random.split(key, 3)
         agent = agent_init(k_agent)
         obs, env_state = v_reset(jax.random.split(k_env, n), p)
+        obs = seen_by_actor(obs, env_state.state)
         obs = jnp.tile(make_frame(obs, 0.0, with_actions), (1, k_hist))
         z = jnp.zeros((), jnp.float32)
         ns = config.n_step
@@ -309,11 +319,13 @@ def make_train(
             jax.random.split(k_env, n), ts.env_state, force, p
         )
         done = term | trunc
+        obs = seen_by_actor(obs, env_state.state)
+        final_obs = seen_by_actor(info["final_obs"], info["final_state"])
         if with_actions or k_hist > 1:  # newest first (history.py)
             applied = force / force_limit if with_actions else None
             older = ts.obs[:, : (k_hist - 1) * frame_width(with_actions)]
             next_obs = jnp.concatenate(
-                [make_frame(info["final_obs"], applied, with_actions), older], axis=1
+                [make_frame(final_obs, applied, with_actions), older], axis=1
             )
             first = make_frame(obs, 0.0, with_actions)  # a new episode: filled
             latest = make_frame(obs, applied, with_actions)
@@ -323,7 +335,7 @@ def make_train(
                 jnp.concatenate([latest, older], axis=1),
             )
         else:
-            next_obs = info["final_obs"]
+            next_obs = final_obs
         noise_state = jnp.where(done, 0.0, noise_state)
         tr = Transition(
             obs=ts.obs,
