@@ -71,6 +71,8 @@ COMMON = dict(
 # 0.993-0.996 / 0.970 / 0.968.
 # (Tried and left out: 30 % near-top starts, a Coulomb feed-forward on the actor's
 # force, `action_friction`, the applied force in the history, `action_history`;
+# training on the filter's estimate, `noise_space="ekf"`, also with
+# `privileged_state` or `noise_fraction=0.5`: seeds at 95 % behind the filter 3 -> 2;
 # jaxpole/policies/README.md.)
 SWINGUP = dict(
     COMMON,
