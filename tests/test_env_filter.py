@@ -184,3 +184,5 @@ def test_noise_fraction_leaves_the_last_envs_noise_free():
     assert np.all(np.abs(np.asarray(ts.obs[:2]) - truth[:2]).max(axis=1) > 1e-4)
     with pytest.raises(ValueError, match="noise_fraction"):
         TrainConfig(noise_fraction=0.0)
+    with pytest.raises(ValueError, match="leaves none of the 32 environments"):
+        TrainConfig(num_envs=32, noise_fraction=0.01)

@@ -249,6 +249,9 @@ class TrainConfig:
         if not 0.0 < real("noise_fraction") <= 1.0:
             bad("noise_fraction", "must lie in (0, 1] (the share of the environments "
                 "that observe with sensor noise)")
+        if round(self.noise_fraction * self.num_envs) < 1:
+            bad("noise_fraction", f"leaves none of the {self.num_envs} environments "
+                "observing with noise: round(noise_fraction * num_envs) must be >= 1")
         if not 0.0 <= real("top_start_fraction") <= 1.0:
             bad("top_start_fraction", "must lie in [0, 1]")
         if not 0.0 <= real("start_states_fraction") <= 1.0:
