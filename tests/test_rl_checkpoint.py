@@ -204,6 +204,38 @@ def test_a_checkpoint_from_before_a_new_field_reads_it_as_its_default(
         restore_checkpoint(str(tmp_path), ts, CFG.replace(action_history=True))
 
 
+def test_a_checkpoint_from_before_a_new_state_field_restores(trainer, tmp_path):
+    # Write the state as a checkpoint from before `EnvState.filter` and
+    # `Transition.next_privileged` existed would hold it: those keys absent.
+    import orbax.checkpoint as ocp
+
+    from jaxpole.rl.checkpoint import _manager
+
+    tr, init, chunk = trainer
+    ts, _ = chunk(init(jax.random.key(5)))
+    save_checkpoint(str(tmp_path / "new"), ts, CFG)
+    with _manager(str(tmp_path / "new"), create=False) as mgr:
+        raw = mgr.restore(10, args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()))
+    state = raw["state"]
+    state["env_state"].pop("filter", None)
+    state["buffer"]["data"].pop("next_privileged", None)
+    assert "filter" not in state["env_state"]
+    with _manager(str(tmp_path / "old")) as mgr:
+        mgr.save(10, args=ocp.args.Composite(
+            state=ocp.args.StandardSave(state),
+            config=ocp.args.JsonSave(raw["config"])))
+    _leaves_equal(restore_checkpoint(str(tmp_path / "old"), ts, CFG), ts)
+    # an array missing on disk is still an error
+    state["buffer"]["data"].pop("reward")
+    with _manager(str(tmp_path / "broken")) as mgr:
+        mgr.save(10, args=ocp.args.Composite(
+            state=ocp.args.StandardSave(state),
+            config=ocp.args.JsonSave(raw["config"])))
+    with pytest.raises(ValueError, match="does not match"):
+        restore_checkpoint(str(tmp_path / "broken"), ts, CFG)
+
+
 def test_progress_line_hand_values():
     from jaxpole.rl.cli import _progress_line
 

@@ -15,7 +15,10 @@ save of the recipe's swing-up state, 30 saves per run).
 
 `restore_checkpoint` needs the trainer (for the structure, shapes and dtypes) and
 raises ``FileNotFoundError`` when there is no complete checkpoint and ``ValueError``
-when one is corrupt or belongs to another configuration.
+when one is corrupt or belongs to another configuration. A checkpoint written before
+an optional field of the state was added (one that is None in this run, such as
+``EnvState.filter``) still restores: the saved tree is then mapped onto the state by
+field name.
 
 `export_policy` / `load_actor` save and read an actor alone (a few hundred kB): the
 flattened parameters in ``<name>.npz`` and the architecture in ``<name>.json``.
@@ -148,10 +151,13 @@ def restore_checkpoint(
                 ),
             )
         except Exception as err:  # orbax raises many kinds; report them uniformly
-            raise ValueError(
-                f"checkpoint {directory!r} step {step} is corrupt or does not match "
-                f"this training state: {type(err).__name__}: {err}"
-            ) from err
+            try:  # written before an optional (None here) field existed?
+                out = _restore_without_new_fields(mgr, step, abstract)
+            except Exception:
+                raise ValueError(
+                    f"checkpoint {directory!r} step {step} is corrupt or does not "
+                    f"match this training state: {type(err).__name__}: {err}"
+                ) from err
     if config is not None:
         saved, now = out["config"], json.loads(config.to_json())
         # a field added since the checkpoint was written reads as its default there
@@ -168,6 +174,41 @@ def restore_checkpoint(
                 f"(only {list(EXTENDABLE)} may change, to extend a run)"
             )
     return _from_saveable(out["state"])
+
+
+def _restore_without_new_fields(mgr, step, abstract):
+    """Restore a checkpoint written before some optional fields of the state existed
+    (e.g. ``EnvState.filter``): the saved tree read as nested dicts, mapped onto
+    ``abstract`` by field name. A field that is None in ``abstract`` may be absent
+    on disk; every array must be there with its shape and dtype, else ``KeyError``
+    or ``ValueError``."""
+    out = mgr.restore(
+        step,
+        args=ocp.args.Composite(
+            state=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()
+        ),
+    )
+    raw = out["state"]
+    paths, treedef = jax.tree_util.tree_flatten_with_path(
+        abstract, is_leaf=lambda x: x is None
+    )
+    leaves = []
+    for path, want in paths:
+        if want is None:
+            leaves.append(None)
+            continue
+        node = raw
+        for k in path:
+            name = getattr(k, "name", getattr(k, "key", getattr(k, "idx", None)))
+            node = node[name] if isinstance(node, dict) else node[int(name)]
+        if node.shape != want.shape or node.dtype != want.dtype:
+            raise ValueError(
+                f"{jax.tree_util.keystr(path)}: saved {node.shape} {node.dtype}, "
+                f"expected {want.shape} {want.dtype}"
+            )
+        leaves.append(jnp.asarray(node))
+    return {"state": jax.tree_util.tree_unflatten(treedef, leaves),
+            "config": out["config"]}
 
 
 def export_policy(path_prefix: str, actor_params, meta: dict) -> None:
