@@ -106,8 +106,9 @@ def test_observation_noise_statistics_per_component():
     np.testing.assert_allclose(err.var(0), var, rtol=0.05, atol=1e-9)
 
 
-def test_jit_equals_eager_and_vmap_equals_loop():
-    p = env.make_env_params("swingup")
+@pytest.mark.parametrize("noise_space", env.NOISE_SPACES)
+def test_jit_equals_eager_and_vmap_equals_loop(noise_space):
+    p = env.make_env_params("swingup", noise_space=noise_space)
     k = jax.random.key(3)
     o, st = env.reset(k, p)
     oj, stj = jax.jit(env.reset, static_argnums=())(k, p)
@@ -116,11 +117,18 @@ def test_jit_equals_eager_and_vmap_equals_loop():
     outj = jax.jit(env.step)(k, st, 3.0, p)
     np.testing.assert_allclose(out[0], outj[0], rtol=1e-5, atol=1e-6)
     keys = jax.random.split(k, 3)
+    actions = jnp.array([3.0, -2.0, 0.5])
     reset_b, step_b = env.make_env(p)
     ob, sb = reset_b(keys)
+    ob2, sb2, *_ = step_b(keys, sb, actions)
     for i in range(3):
-        oi, _ = env.reset(keys[i], p)
+        oi, si = env.reset(keys[i], p)
         np.testing.assert_allclose(ob[i], oi, rtol=1e-6)
+        oi2, si2, *_ = env.step(keys[i], si, actions[i], p)
+        np.testing.assert_allclose(ob2[i], oi2, rtol=1e-5, atol=1e-6)
+        if si2.filter is not None:
+            np.testing.assert_allclose(sb2.filter.covariance[i], si2.filter.covariance,
+                                       rtol=1e-5, atol=1e-9)
 
 
 def test_bad_arguments_raise_clear_errors():

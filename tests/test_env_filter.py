@@ -1,6 +1,7 @@
 """Tests of jaxpole.env's ``noise_space="ekf"``: the policy observes the extended
 Kalman filter's estimate, computed exactly as `jaxpole.controllers.make_filtered`
-computes it in front of a controller in `jaxpole.evaluate`."""
+computes it in front of a controller in `jaxpole.evaluate`. (jit = eager and vmap =
+loop for every noise space: `tests/test_env.py`.)"""
 
 import jax
 import jax.numpy as jnp
@@ -100,25 +101,6 @@ def test_filter_start_state_starts_at_the_true_state_and_resets_with_episodes():
     obs, st, _, term, trunc, info = env.step(jax.random.key(7), st, 0.0, p)
     assert bool(trunc | term) and int(st.t) == 0
     np.testing.assert_array_equal(st.filter.estimate, st.state)  # a new episode
-
-
-def test_jit_equals_eager_and_vmap_equals_loop_with_the_filter():
-    p = env.make_env_params("swingup", noise_space="ekf")
-    k = jax.random.key(8)
-    _, st = env.reset(k, p)
-    eager = env.step(k, st, 1.0, p)
-    jitted = jax.jit(env.step)(k, st, 1.0, p)
-    np.testing.assert_allclose(eager[0], jitted[0], rtol=1e-5, atol=1e-6)
-    keys = jax.random.split(k, 3)
-    reset_b, step_b = env.make_env(p)
-    ob, sb = reset_b(keys)
-    ob2, sb2, *_ = step_b(keys, sb, jnp.array([1.0, -2.0, 0.5]))
-    for i, a in enumerate([1.0, -2.0, 0.5]):
-        oi, si = env.reset(keys[i], p)
-        oi2, si2, *_ = env.step(keys[i], si, a, p)
-        np.testing.assert_allclose(ob2[i], oi2, rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(sb2.filter.covariance[i], si2.filter.covariance,
-                                   rtol=1e-5, atol=1e-9)
 
 
 def test_grad_flows_through_the_filtered_step():
