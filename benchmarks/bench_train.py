@@ -1,10 +1,12 @@
 """Throughput of DDPG training: env steps/s and gradient updates/s vs the number of
-parallel environments, 8 seeds in one vmapped call vs 8 runs one after another, and
-the cost of training on the extended Kalman filter's estimate (``noise_space="ekf"``:
-two filter updates per environment step) against plain observation noise.
+parallel environments, 8 seeds in one vmapped call vs 8 runs one after another, the
+cost of training on the extended Kalman filter's estimate (``noise_space="ekf"``:
+two filter updates per environment step) against plain observation noise, and
+`jaxpole.rl.train_pair`'s two swing-up candidates trained side by side (one per
+device) against one after another (``--candidate-iters``, 0 to skip).
 
     .venv/bin/python benchmarks/bench_train.py [--envs 1 16 256 1024 4096] \
-        [--filter-envs 32 1024] [--json out]
+        [--filter-envs 32 1024] [--candidate-iters 100] [--json out]
 
 Compile time is measured apart from steady state (block_until_ready; median of
 ``--repeats``). The baseline of the scaling table is ``num_envs=1``; the baseline of the
@@ -101,6 +103,45 @@ def bench_seeds(n_seeds, repeats):
     )
 
 
+def bench_candidates(iters, repeats):
+    """The recipe's swing-up candidates (`swingup_candidates`, the shipped balancer
+    in the loop, no validation): ``iters`` iterations of each, one after another on
+    the first device, against both at once, one per device."""
+    import os
+
+    from jaxpole.rl.pair import swingup_candidates
+    from jaxpole.rl.policy import SHIPPED
+
+    devices = jax.devices()
+    if len(devices) < 2:
+        raise SystemExit("bench_candidates needs two devices (use_all_cpu_cores)")
+    runs = []
+    for i, cfg in enumerate(swingup_candidates("full").values()):
+        cfg = cfg.replace(handover=os.path.join(SHIPPED, "balance"),
+                          validation_plants=0, iterations=iters,
+                          chunk_iterations=iters)
+        tr = make_train(cfg)
+        chunk = jax.jit(tr.chunk)
+        ts = jax.device_put(jax.jit(tr.init)(jax.random.key(0)), devices[i])
+        while int(ts.buffer.size) < cfg.warmup_steps + cfg.batch_size:
+            ts = jax.block_until_ready(chunk(ts)[0])  # compile, and past warm-up
+        runs.append([chunk, ts])
+    alone, both = [], []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for run in runs:
+            run[1] = jax.block_until_ready(run[0](run[1])[0])
+        alone.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        out = [run[0](run[1])[0] for run in runs]  # dispatched, then awaited
+        jax.block_until_ready(out)
+        both.append(time.perf_counter() - t)
+        for run, ts in zip(runs, out, strict=True):
+            run[1] = ts
+    return dict(sequential_s=statistics.median(alone),
+                side_by_side_s=statistics.median(both))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--envs", type=int, nargs="+", default=[1, 16, 256, 1024, 4096])
@@ -111,6 +152,9 @@ def main():
     ap.add_argument("--filter-envs", type=int, nargs="*", default=[32, 1024],
                     help="num_envs at which noise_space='ekf' is timed against "
                          "'observation' (8 updates per step at 32, the recipe's)")
+    ap.add_argument("--candidate-iters", type=int, default=100,
+                    help="iterations of each swing-up candidate timed side by side "
+                         "against one after another (0: skip)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     print("devices:", jax.devices())
@@ -160,6 +204,19 @@ def main():
         entries.append(entry(f"env_steps_per_s[ekf,num_envs={n},updates={ups}]",
                              ekf["env_steps_per_s"], "steps/s",
                              "noise_space=observation", plain["env_steps_per_s"]))
+    if a.candidate_iters:
+        c = bench_candidates(a.candidate_iters, a.repeats)
+        ratio = c["sequential_s"] / c["side_by_side_s"]
+        print(
+            f"two swing-up candidates x {a.candidate_iters} iterations: side by side "
+            f"{c['side_by_side_s']:.2f} s, one after another {c['sequential_s']:.2f} s "
+            f"({ratio:.2f}x)"
+        )
+        entries.append(dict(
+            name=f"swingup_candidates_side_by_side[{a.candidate_iters}_iterations]",
+            value=c["side_by_side_s"], unit="s", baseline="one after another",
+            baseline_value=c["sequential_s"], ratio=ratio,
+        ))
     write_json(a.json, entries)
 
 

@@ -164,7 +164,8 @@ def test_public_api_of_jaxpole_rl():
 
     assert set(rl.__all__) >= {"load_policy", "make_train", "TrainConfig",
                                "paper_config", "stable_config", "make_replay",
-                               "train_pair", "pair_configs", "evaluate_pair"}
+                               "train_pair", "pair_configs", "evaluate_pair",
+                               "swingup_candidates"}
     for name in rl.__all__:
         assert hasattr(rl, name), name
     ctrl = rl.load_policy()

@@ -131,7 +131,7 @@ def test_pair_configs_match_cli_files_and_budgets():
     import os
 
     from jaxpole.rl.cli import build_config
-    from jaxpole.rl.pair import pair_configs
+    from jaxpole.rl.pair import pair_configs, swingup_candidates
 
     root = os.path.join(os.path.dirname(__file__), "..", "train", "configs")
     for budget in ("short", "full"):
@@ -139,7 +139,8 @@ def test_pair_configs_match_cli_files_and_budgets():
         assert cfgs["swingup"].task == "swingup" and cfgs["balance"].task == "balance"
     full, short = pair_configs("full"), pair_configs("short")
     assert short["swingup"].iterations < full["swingup"].iterations
-    for task in ("swingup", "balance"):
+    files = dict(full, swingup_estimate=swingup_candidates("full")["estimate"])
+    for task in ("swingup", "balance", "swingup_estimate"):
         path = os.path.join(root, f"pair_{task}.json")
 
         class A:
@@ -148,7 +149,7 @@ def test_pair_configs_match_cli_files_and_budgets():
             set = None
             preset = None
 
-        assert build_config(A) == full[task], task
+        assert build_config(A) == files[task], task
         assert json.load(open(path))["preset"] == "stable"
     with pytest.raises(ValueError, match="budget must be one of"):
         pair_configs("long")
@@ -165,8 +166,9 @@ def test_train_pair_rejects_bad_arguments(tmp_path):
 
 @pytest.mark.slow
 def test_train_pair_reproduces_the_shipped_pair(tmp_path):
-    """train_pair(seed, budget="full") (~8 min) with the shipped seed gives the
-    shipped pair bit for bit (on the development machine) and its score
+    """train_pair(seed, budget="full") (~9 min) with the shipped seed gives the
+    shipped pair bit for bit (on the development machine), keeps the same swing-up
+    candidate by the same validation scores, and gives its score
     (jaxpole/policies/evaluation.json) on the same 1000 Table-3 plants."""
     import json
     import os
@@ -176,8 +178,12 @@ def test_train_pair_reproduces_the_shipped_pair(tmp_path):
     from jaxpole.rl.policy import SHIPPED
 
     with open(os.path.join(SHIPPED, "swingup.json")) as f:
-        seed = json.load(f)["seed"]
+        meta = json.load(f)
+    seed = meta["seed"]
     info = train_pair(seed, str(tmp_path), budget="full", progress=False)
+    assert info["choice"] == meta["candidates"]["kept"]
+    assert {n: c["validation_success"] for n, c in info["candidates"].items()} == \
+        meta["candidates"]["validation_success"]
     assert set(info["wall_s"]) == {"swingup", "balance"}
     chunks = pair_configs("full")["swingup"].num_chunks
     assert len(info["curves"]["swingup"]["mean_return"]) == chunks

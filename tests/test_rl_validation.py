@@ -181,7 +181,7 @@ def test_paper_ekf_validation_equals_jaxpole_evaluate_of_the_filtered_composite(
     from jaxpole.rl.checkpoint import load_actor
     from jaxpole.rl.policy import load_policy
 
-    n = 32
+    n = 64
     params, meta = load_actor(os.path.join(SHIPPED, "swingup"))
     cfg = stable_config(task="swingup", validation_plants=n,
                         handover=os.path.join(SHIPPED, "balance"),
@@ -200,11 +200,12 @@ def test_paper_ekf_validation_equals_jaxpole_evaluate_of_the_filtered_composite(
     raw = float(jax.jit(clean)(params)) * n
     # Under this noise a marginal episode can flip with the float rounding of a
     # differently fused program: the same controller on the same keys gave 45 and
-    # 47 of 48 through evaluate and through the validation. Measured here (32
-    # plants): 31 through both, 32 without noise. So the two agree to two episodes,
-    # and the noise is applied (fewer successes than without it).
+    # 47 of 48 through evaluate and through the validation. Measured here (64
+    # plants): 61 through evaluate, 60 through the validation, 63 without noise.
+    # So the two agree to two episodes, and the noise is applied (fewer successes
+    # than without it).
     assert abs(got - expected) <= 2 + 1e-4
-    assert 28 <= expected <= 31
+    assert 58 <= expected <= 62
     assert got < raw - 0.5
 
 
@@ -325,16 +326,54 @@ def test_handover_actor_drives_the_env_near_the_top_only(tmp_path):
 def test_train_pair_trains_the_balancer_first_and_hands_over_to_it(tmp_path,
                                                                    monkeypatch):
     from jaxpole.rl import pair
+    from jaxpole.rl.checkpoint import load_actor
+    from jaxpole.rl.cli import run_training
 
-    tiny = {t: TrainConfig(**TINY, task=t) for t in ("swingup", "balance")}
+    tiny = {
+        "swingup": TrainConfig(**TINY, task="swingup", validation_plants=8),
+        "balance": TrainConfig(**TINY, task="balance"),
+    }
     monkeypatch.setattr(pair, "pair_configs", lambda budget: tiny)
+    assert len(jax.devices()) >= 2  # so the candidates train side by side
     info = pair.train_pair(0, str(tmp_path), budget="short", progress=False)
-    log = json.loads((tmp_path / "swingup" / "config.json").read_text())
-    assert log["config"]["handover"] == info["balance"]
-    assert os.path.isfile(info["balance"] + ".npz")
-    assert os.path.isfile(info["swingup"] + ".npz")
     assert json.loads((tmp_path / "balance" / "config.json").read_text())[
         "config"]["handover"] is None
+    assert os.path.isfile(info["balance"] + ".npz")
+    assert set(info["candidates"]) == set(pair.CANDIDATES) == {"state", "estimate"}
+    scores = {}
+    for name, cand in info["candidates"].items():
+        log = json.loads((tmp_path / f"swingup_{name}" / "config.json").read_text())
+        assert log["config"]["handover"] == info["balance"]
+        want = tiny["swingup"].replace(handover=info["balance"],
+                                       **pair.CANDIDATES[name])
+        assert log["config"] == json.loads(want.to_json())
+        # trained beside the other candidate on its own device, it is the same
+        # actor as the same configuration trained alone
+        run_training(want, [0], str(tmp_path / f"alone_{name}"), progress=False)
+        alone = tmp_path / f"alone_{name}" / "policy_seed0" / "swingup"
+        assert _leaves_equal(load_actor(cand["swingup"])[0],
+                             load_actor(str(alone))[0])
+        selected = json.loads(open(cand["swingup"] + ".json").read())["selected"]
+        assert selected == json.loads(open(str(alone) + ".json").read())["selected"]
+        scores[name] = selected["validation_success"]
+        assert cand["validation_success"] == scores[name]
+    assert info["choice"] == pair.choose_candidate(scores)
+    assert info["swingup"] == info["candidates"][info["choice"]]["swingup"]
+    meta = json.loads(open(info["swingup"] + ".json").read())
+    assert meta["candidates"]["kept"] == info["choice"]
+    assert meta["candidates"]["validation_success"] == scores
+    assert info["curves"]["swingup"] == info["candidates"][info["choice"]]["curves"]
+
+
+def test_choose_candidate_keeps_the_best_score_and_the_first_of_ties():
+    from jaxpole.rl.pair import choose_candidate
+
+    assert choose_candidate({"state": 0.9, "estimate": 0.95}) == "estimate"
+    assert choose_candidate({"state": 0.95, "estimate": 0.9}) == "state"
+    assert choose_candidate({"state": 0.95, "estimate": 0.95}) == "state"
+    assert choose_candidate({"a": None, "b": 0.1}) == "b"
+    assert choose_candidate({"a": 0.0, "b": None}) == "a"
+    assert choose_candidate({"a": None, "b": None}) == "a"
 
 
 def test_paper_ekf_setting_puts_the_filter_in_front_of_the_composite():

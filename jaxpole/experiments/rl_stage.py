@@ -20,6 +20,10 @@ from jaxpole.rl.policy import controller_from_files, load_policy, make_composite
 TASKS = ("swingup", "balance")
 
 
+def _score_text(score) -> str:
+    return "-" if score is None else f"{score:.3f}"
+
+
 def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
     """Train (``cfg.train``) or load the agents; score the composite on both weeks."""
     from jaxpole.experiments import scenario
@@ -45,6 +49,18 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
                 "env_steps": c.iterations * c.num_envs,
                 "curves": info["curves"][task],
             }
+        out["swingup_candidates"] = {
+            "kept": info["choice"],
+            "validation_success": {
+                n: c["validation_success"] for n, c in info["candidates"].items()
+            },
+        }
+        scores = out["swingup_candidates"]["validation_success"]
+        log(
+            "[study] swing-up candidates (validation success): "
+            + ", ".join(f"{n} {_score_text(v)}" for n, v in scores.items())
+            + f"; kept {info['choice']}"
+        )
         controller = make_composite(
             controller_from_files(info["swingup"], "ddpg_swingup"),
             controller_from_files(info["balance"], "ddpg_balance"),

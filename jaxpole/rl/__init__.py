@@ -46,6 +46,7 @@ __all__ = [
     "save_checkpoint",
     "soft_update",
     "stable_config",
+    "swingup_candidates",
     "td_loss",
     "train_pair",
 ]
@@ -54,7 +55,7 @@ __all__ = [
 def __getattr__(name):
     # `jaxpole.rl.pair` is also a script (``python -m jaxpole.rl.pair``): imported
     # here eagerly, runpy would warn that it ran a module already imported
-    if name in ("pair_configs", "train_pair"):
+    if name in ("pair_configs", "swingup_candidates", "train_pair"):
         from jaxpole.rl import pair
 
         return getattr(pair, name)

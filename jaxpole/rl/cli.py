@@ -17,7 +17,8 @@ With ``validation_plants > 0`` that actor is the best one by greedy validation
 ``selected``), the last one is exported beside it as ``<task>_last``, and the curves
 carry ``validation_success`` per chunk. With one seed and two devices (the CLI asks
 for one per core) each validation runs on the second while the first trains on
-(`jaxpole.rl.overlap`); several seeds validate inside their vmapped chunk.
+(`jaxpole.rl.overlap`); with one device, after each part on that device, as the
+same program; several seeds validate inside their vmapped chunk.
 """
 
 from __future__ import annotations
@@ -90,8 +91,17 @@ def run_training(
     checkpoint_every=1,
     progress=True,
     command=None,
+    device=None,
+    label=None,
 ):
     """Host driver: train ``seeds`` (vmapped when more than one) chunk by chunk.
+
+    ``device``: a JAX device to hold the whole run (its validations too), so that
+    another run can train on another device at the same time (`train_pair`'s
+    swing-up candidates); None: the default device, validating on the second one
+    when there is one. Either way a single seed's validations run as their own
+    program (`jaxpole.rl.overlap`), so a run scores its actors alike wherever it
+    runs. ``label`` prefixes the progress lines.
 
     Returns ``(train_state, rows)``; writes the files listed in the module docstring.
     Raises ``FloatingPointError`` at a non-finite loss (naming the update).
@@ -115,6 +125,8 @@ def run_training(
     init = jax.jit(jax.vmap(trainer.init)) if many else jax.jit(trainer.init)
     chunk = jax.jit(jax.vmap(trainer.chunk)) if many else jax.jit(trainer.chunk)
     ts = init(keys if many else keys[0])
+    if device is not None:  # every chunk then runs there (jit follows its input)
+        ts = jax.device_put(ts, device)
     ckpt_dir = os.path.join(out_dir, "checkpoints")
     rows = []
     curves_path = os.path.join(out_dir, "curves.csv")
@@ -125,6 +137,8 @@ def run_training(
         )
     if resume and latest_step(ckpt_dir) is not None:
         ts = restore_checkpoint(ckpt_dir, ts, config)
+        if device is not None:
+            ts = jax.device_put(ts, device)
         if os.path.isfile(curves_path):
             with open(curves_path) as f:
                 rows = [dict(r) for r in csv.DictReader(f)]
@@ -144,11 +158,16 @@ def run_training(
     best = ts.best
     t0 = time.perf_counter()
     steps0 = start_chunk * config.chunk_iterations * config.num_envs
-    # one seed with validation and a second device: validate there while the
-    # first trains on (jaxpole.rl.overlap; the same iterations and the same pick)
+    # one seed with validation: validate on the second device while the first
+    # trains on (jaxpole.rl.overlap: the same iterations). With ``device`` given,
+    # validate there, after each part: the same validation program, so the same
+    # scores and pick as a run validated on a second device
     runner = None
-    if not many and trainer.validate is not None and len(jax.devices()) > 1:
-        runner = OverlappedChunks(trainer, jax.devices()[1])
+    if not many and trainer.validate is not None:
+        if device is not None:
+            runner = OverlappedChunks(trainer, device)
+        elif len(jax.devices()) > 1:
+            runner = OverlappedChunks(trainer, jax.devices()[1])
 
     def start(ts, c):
         if runner is None:
@@ -195,7 +214,8 @@ def run_training(
                 sps = (it * config.num_envs - steps0) * len(seeds) / max(wall, 1e-9)
                 done = it - start_chunk * config.chunk_iterations
                 left = wall / done * (config.iterations - it)
-                print(_progress_line(config, it, per_seed[0], sps, wall, left),
+                line = _progress_line(config, it, per_seed[0], sps, wall, left)
+                print(line if label is None else f"{label} {line}",
                       file=sys.stderr, flush=True)
             if checkpoint_every and (
                 (c + 1) % checkpoint_every == 0 or c + 1 == config.num_chunks

@@ -11,8 +11,19 @@ to the later actor; before ``validation_from`` nothing is scored).
 
 The training itself is the same computation as ``chunk``'s; that the kept actor,
 its score and iteration and the whole training state come out equal is tested
-(``tests/test_rl_overlap.py``). `jaxpole.rl.cli.run_training` uses it for a single
-seed when the host has two devices (`jaxpole.parallel.use_all_cpu_cores`).
+(``tests/test_rl_overlap.py``, small networks, no noise). The validation is
+compiled as its own program here and fused into the chunk's there, and a 20 s
+rollout under noise behind the filter amplifies the rounding differences: for the
+shipped recipe's seed 3 (paper noise + EKF, 512 plants) the same actor of
+iteration 13200 scored 0.967 here and 0.961 inside ``chunk``. The trained states
+stay bit-identical; the scores, and so the pick, are those of the program that
+ran. `jaxpole.rl.cli.run_training` uses this class for every single-seed run
+that validates (on the second device when the host has two,
+`jaxpole.parallel.use_all_cpu_cores`, or on the run's own ``device``), so a run
+scores its actors alike wherever it runs.
+
+``device`` may also be the training's own device: each validation then runs after
+the part of the chunk it scores, on the same core.
 
     runner = OverlappedChunks(trainer, jax.devices()[1])
     handle = runner.dispatch(ts, first_iteration)   # returns at once

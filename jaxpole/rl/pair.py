@@ -2,15 +2,27 @@
 
 `pair_configs(budget)` gives the two `TrainConfig` (the stabilised recipe documented
 in ``jaxpole/policies/README.md``; ``train/configs/pair_{task}.json`` hold the same
-values for the CLI). `train_pair(seed, out_dir)` trains both with
-`jaxpole.rl.cli.run_training` and returns where the actors are::
+values for the CLI). `swingup_candidates(budget)` gives the swing-up agent's two
+candidates: that recipe on the true state, and the same on the extended Kalman
+filter's estimate at the paper's noise (``train/configs/pair_swingup_estimate.json``).
+`train_pair(seed, out_dir)` trains the balancer, then both candidates at once (one
+per CPU device) with that balancer in the loop, and keeps the candidate whose best
+actor scores higher in the keep-best validation (512 plants of the validation seed,
+never the scoring plants; a tie keeps the first). It returns where the actors are::
 
     info = train_pair(0, "runs/pair0", budget="short")
     ctrl = make_composite(controller_from_files(info["swingup"]),
                           controller_from_files(info["balance"]))
+    info["choice"], info["candidates"]["estimate"]["validation_success"]
+
+Why two: each candidate alone brings 3 (on the state) and 2 (on the estimate) of
+five seeds to 95 % at the paper's noise behind the filter, and they fail on
+different seeds; the better-validated one of the two reaches 95 % on 4 of 5
+(``jaxpole/policies/README.md``). On a host with two cores both train in about the
+time of one; with one device they train one after another.
 
 ``budget="full"`` is the shipped pair's length (15000 swing-up and 4000 balance
-iterations of 32 environments, 8 updates each; 8.9 min on 2 cores, measured in
+iterations of 32 environments, 8 updates each; wall time on 2 cores measured in
 ``jaxpole/policies/README.md``);
 ``"short"`` 5000 + 3000, for the study's default budget. Scores of five seeds are in
 ``jaxpole/policies/README.md``.
@@ -19,8 +31,10 @@ iterations of 32 environments, 8 updates each; 8.9 min on 2 cores, measured in
 from __future__ import annotations
 
 import csv
+import json
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 from jaxpole.rl.config import TrainConfig, stable_config
 
@@ -71,9 +85,10 @@ COMMON = dict(
 # 0.993-0.996 / 0.970 / 0.968.
 # (Tried and left out: 30 % near-top starts, a Coulomb feed-forward on the actor's
 # force, `action_friction`, the applied force in the history, `action_history`;
-# training on the filter's estimate, `noise_space="ekf"`, also with
-# `privileged_state` or `noise_fraction=0.5`: seeds at 95 % behind the filter 3 -> 2;
-# jaxpole/policies/README.md.)
+# training on the filter's estimate, `noise_space="ekf"`, instead of the state, also
+# with `privileged_state` or `noise_fraction=0.5`: seeds at 95 % behind the filter
+# 3 -> 2; jaxpole/policies/README.md. On the estimate it is kept as the second
+# candidate, `CANDIDATES`: it fails on other seeds than the recipe does.)
 SWINGUP = dict(
     COMMON,
     task="swingup",
@@ -112,6 +127,14 @@ ITERATIONS = {
 }
 # first validated iteration of the swing-up agent (the last 2000 / 2500 iterations)
 VALIDATION_FROM = {"short": 2500, "full": 13000}
+# The swing-up agent's candidates, in order of preference at a tied validation
+# score: the recipe on the true state, and the recipe on the filter's estimate
+# (`noise_space="ekf"`: the paper's noise measured every 0.01 s, the EKF on the
+# nominal plant, the policy acting on its estimate, as behind `make_filtered`).
+CANDIDATES = {
+    "state": {},
+    "estimate": dict(noise_space="ekf", noise_variance=0.01),
+}
 
 
 def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
@@ -132,6 +155,14 @@ def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
     }
 
 
+def swingup_candidates(budget: str = "full") -> dict[str, TrainConfig]:
+    """``{name: TrainConfig}`` of the swing-up agent's candidates (`CANDIDATES`, the
+    first is ``pair_configs(budget)["swingup"]``), without the handover that
+    `train_pair` sets."""
+    recipe = pair_configs(budget)["swingup"]
+    return {name: recipe.replace(**change) for name, change in CANDIDATES.items()}
+
+
 def _read_curves(path: str) -> dict[str, list[float]]:
     with open(path) as f:
         rows = list(csv.DictReader(f))
@@ -143,39 +174,112 @@ def _read_curves(path: str) -> dict[str, list[float]]:
 def train_pair(
     seed: int, out_dir: str, *, budget: str = "short", progress: bool = True
 ) -> dict:
-    """Train the balance agent, then the swing-up agent with that balancer frozen in
-    the loop (`TrainConfig.handover`), both with ``seed``; write under
-    ``out_dir/{balance,swingup}`` (config log, curves, checkpoints, exported actor).
+    """Train the balance agent, then the swing-up candidates (`swingup_candidates`)
+    with that balancer frozen in the loop (`TrainConfig.handover`), all with
+    ``seed``, and keep the better-validated candidate. Writes under
+    ``out_dir/balance`` and ``out_dir/swingup_<candidate>`` (config log, curves,
+    checkpoints, exported actor); the kept actor's JSON records the choice under
+    ``candidates``.
 
-    Returns ``{"swingup": prefix, "balance": prefix, "wall_s": {task: s},
+    With two or more JAX devices (`jaxpole.parallel.use_all_cpu_cores`) the
+    candidates train at the same time, one per device, each validating on its own;
+    otherwise one after another.
+
+    Returns ``{"swingup": prefix, "balance": prefix, "choice": name,
+    "candidates": {name: {"swingup": prefix, "validation_success": float,
+    "iteration": int, "curves": ...}}, "wall_s": {task: s},
     "curves": {task: {column: [values per chunk]}}}`` where each prefix is an
-    exported actor, for `jaxpole.rl.policy.controller_from_files`. Raises
-    ``ValueError`` on an unknown budget and ``FileExistsError`` if ``out_dir``
-    already holds checkpoints of a run.
+    exported actor, for `jaxpole.rl.policy.controller_from_files` (``"swingup"``
+    and its curves are the kept candidate's). Raises ``ValueError`` on an unknown
+    budget and ``FileExistsError`` if ``out_dir`` already holds checkpoints of a
+    run.
     """
+    import jax
+
     from jaxpole.rl.cli import run_training
 
     configs = pair_configs(budget)
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ValueError(f"seed must be an int, got {seed!r}")
+    command = f"jaxpole.rl.train_pair({seed}, budget={budget!r})"
     out: dict = {"wall_s": {}, "curves": {}}
-    for task in ("balance", "swingup"):
-        task_dir = os.path.join(out_dir, task)
-        config = configs[task]
-        if task == "swingup":
-            config = config.replace(handover=out["balance"])
-        start = time.perf_counter()
+    start = time.perf_counter()
+    task_dir = os.path.join(out_dir, "balance")
+    run_training(configs["balance"], [seed], task_dir, progress=progress,
+                 command=command)
+    out["wall_s"]["balance"] = time.perf_counter() - start
+    out["curves"]["balance"] = _read_curves(os.path.join(task_dir, "curves.csv"))
+    out["balance"] = os.path.join(task_dir, f"policy_seed{seed}", "balance")
+
+    candidates = {
+        name: config.replace(handover=out["balance"])
+        for name, config in swingup_candidates(budget).items()
+    }
+    devices = jax.devices()
+    side_by_side = len(devices) >= len(candidates)
+
+    def train_candidate(i: int, name: str) -> dict:
+        cand_dir = os.path.join(out_dir, f"swingup_{name}")
         run_training(
-            config,
-            [seed],
-            task_dir,
-            progress=progress,
-            command=f"jaxpole.rl.train_pair({seed}, budget={budget!r})",
+            candidates[name], [seed], cand_dir, progress=progress,
+            command=f"{command}, swing-up candidate {name!r}",
+            device=devices[i] if side_by_side else None,
+            label=f"<{name}>",
         )
-        out["wall_s"][task] = time.perf_counter() - start
-        out["curves"][task] = _read_curves(os.path.join(task_dir, "curves.csv"))
-        out[task] = os.path.join(task_dir, f"policy_seed{seed}", task)
+        prefix = os.path.join(cand_dir, f"policy_seed{seed}", "swingup")
+        with open(prefix + ".json") as f:
+            selected = json.load(f).get("selected") or {}
+        return dict(
+            swingup=prefix,
+            validation_success=selected.get("validation_success"),
+            iteration=selected.get("iteration"),
+            curves=_read_curves(os.path.join(cand_dir, "curves.csv")),
+        )
+
+    start = time.perf_counter()
+    if side_by_side:
+        with ThreadPoolExecutor(len(candidates)) as pool:
+            futures = {name: pool.submit(train_candidate, i, name)
+                       for i, name in enumerate(candidates)}
+            results = {name: fut.result() for name, fut in futures.items()}
+    else:
+        results = {name: train_candidate(i, name)
+                   for i, name in enumerate(candidates)}
+    out["wall_s"]["swingup"] = time.perf_counter() - start
+    out["choice"] = choose_candidate(
+        {name: r["validation_success"] for name, r in results.items()}
+    )
+    out["candidates"] = results
+    out["swingup"] = results[out["choice"]]["swingup"]
+    out["curves"]["swingup"] = results[out["choice"]]["curves"]
+    _record_choice(out["swingup"] + ".json", out["choice"], results)
     return out
+
+
+def choose_candidate(scores: dict[str, float | None]) -> str:
+    """The candidate with the highest validation score; the first of those tied.
+    A candidate without a score (a configuration with no validation) is never
+    preferred to one with a score; with no scores at all the first is kept."""
+    best = None
+    for name, score in scores.items():
+        if score is not None and (best is None or score > scores[best]):
+            best = name
+    return next(iter(scores)) if best is None else best
+
+
+def _record_choice(meta_path: str, choice: str, results: dict) -> None:
+    """Add which candidate this actor is, and every candidate's score, to its JSON."""
+    with open(meta_path) as f:
+        meta = json.load(f)
+    meta["candidates"] = dict(
+        kept=choice,
+        validation_success={n: r["validation_success"] for n, r in results.items()},
+        rule="the highest validation_success; a tie keeps the first listed",
+    )
+    tmp = meta_path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(meta, f, indent=2)
+    os.replace(tmp, meta_path)
 
 
 def main(argv=None) -> int:
@@ -183,7 +287,6 @@ def main(argv=None) -> int:
     pair, copy both actors to ``OUT/policy/`` and score them (none/lab/paper sensing)
     into ``OUT/policy/evaluation.json``."""
     import argparse
-    import json
     import shutil
 
     from jaxpole.parallel import use_all_cpu_cores
@@ -201,7 +304,13 @@ def main(argv=None) -> int:
     for task in TASKS:
         for ext in (".npz", ".json"):
             shutil.copyfile(info[task] + ext, os.path.join(pol, task + ext))
-    summary = {"seed": a.seed, "budget": a.budget, "wall_s": info["wall_s"]}
+    summary = {
+        "seed": a.seed, "budget": a.budget, "wall_s": info["wall_s"],
+        "swingup_candidate": info["choice"],
+        "validation_success": {
+            n: c["validation_success"] for n, c in info["candidates"].items()
+        },
+    }
     if a.n:
         from jaxpole.rl.evaluation import evaluate_pair
 
