@@ -94,3 +94,37 @@ def test_run_training_interrupted_and_resumed_equals_the_pure_train(tmp_path):
     assert [float(r["validation_success"]) for r in rows[1:]] == [
         float(m["validation_success"][i]) for i in (19, 29, 39)
     ]
+
+
+def test_run_training_on_a_given_device_keeps_the_run_and_its_validation_there(
+        tmp_path, monkeypatch):
+    # `device=` (train_pair's candidates): the state lives on that device and every
+    # validation runs there as the stand-alone program of OverlappedChunks, the
+    # program a run on the default device validates with on the second one (a
+    # score fused into the chunk can differ under noise: jaxpole/rl/overlap.py)
+    from jaxpole.rl import overlap
+    from jaxpole.rl.cli import run_training
+
+    used = []
+
+    class Recording(OverlappedChunks):
+        def __init__(self, trainer, device):
+            used.append(device)
+            super().__init__(trainer, device)
+
+    monkeypatch.setattr(overlap, "OverlappedChunks", Recording)
+    cfg = TrainConfig(**TINY, validation_plants=4, validation_every=5,
+                      validation_from=15)
+    dev = jax.devices()[1]
+    got, rows = run_training(cfg, [0], str(tmp_path / "on1"), progress=False,
+                             device=dev)
+    assert used == [dev]
+    for leaf in jax.tree_util.tree_leaves(got.agent):
+        assert leaf.devices() == {dev}
+    ref, ref_rows = run_training(cfg, [0], str(tmp_path / "default"), progress=False)
+    assert used == [dev, jax.devices()[1]]
+    _leaves_equal(got, ref)
+    np.testing.assert_array_equal(  # NaN before validation_from
+        [float(r["validation_success"]) for r in rows],
+        [float(r["validation_success"]) for r in ref_rows],
+    )

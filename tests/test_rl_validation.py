@@ -347,14 +347,15 @@ def test_train_pair_trains_the_balancer_first_and_hands_over_to_it(tmp_path,
         want = tiny["swingup"].replace(handover=info["balance"],
                                        **pair.CANDIDATES[name])
         assert log["config"] == json.loads(want.to_json())
-        # trained beside the other candidate on its own device, it is the same
-        # actor as the same configuration trained alone
-        run_training(want, [0], str(tmp_path / f"alone_{name}"), progress=False)
-        alone = tmp_path / f"alone_{name}" / "policy_seed0" / "swingup"
-        assert _leaves_equal(load_actor(cand["swingup"])[0],
-                             load_actor(str(alone))[0])
         selected = json.loads(open(cand["swingup"] + ".json").read())["selected"]
-        assert selected == json.loads(open(str(alone) + ".json").read())["selected"]
+        if name == "estimate":
+            # trained beside the other candidate on the second device, validated
+            # there: the same actor, iteration and score as the same configuration
+            # trained alone (first device, validated on the second)
+            run_training(want, [0], str(tmp_path / "alone"), progress=False)
+            alone = str(tmp_path / "alone" / "policy_seed0" / "swingup")
+            assert _leaves_equal(load_actor(cand["swingup"])[0], load_actor(alone)[0])
+            assert selected == json.loads(open(alone + ".json").read())["selected"]
         scores[name] = selected["validation_success"]
         assert cand["validation_success"] == scores[name]
     assert info["choice"] == pair.choose_candidate(scores)
