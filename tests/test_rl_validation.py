@@ -366,6 +366,28 @@ def test_train_pair_trains_the_balancer_first_and_hands_over_to_it(tmp_path,
     assert info["curves"]["swingup"] == info["candidates"][info["choice"]]["curves"]
 
 
+def test_train_pair_finishes_the_other_candidate_when_one_fails(tmp_path,
+                                                                monkeypatch):
+    # a candidate that stops (e.g. at a non-finite loss) raises out of train_pair,
+    # but only after the other candidate has finished and exported its actor
+    from jaxpole.rl import cli, pair
+
+    tiny = {t: TrainConfig(**TINY, task=t) for t in ("swingup", "balance")}
+    monkeypatch.setattr(pair, "pair_configs", lambda budget: tiny)
+    real = cli.run_training
+
+    def failing(config, seeds, out_dir, **kw):
+        if out_dir.endswith("swingup_estimate"):
+            raise FloatingPointError("non-finite critic loss at update 7")
+        return real(config, seeds, out_dir, **kw)
+
+    monkeypatch.setattr(cli, "run_training", failing)
+    with pytest.raises(FloatingPointError, match="update 7") as err:
+        pair.train_pair(0, str(tmp_path), budget="short", progress=False)
+    assert "swing-up candidate 'estimate'" in "".join(err.value.__notes__)
+    assert (tmp_path / "swingup_state" / "policy_seed0" / "swingup.npz").is_file()
+
+
 def test_choose_candidate_keeps_the_best_score_and_the_first_of_ties():
     from jaxpole.rl.pair import choose_candidate
 

@@ -183,7 +183,8 @@ def train_pair(
 
     With two or more JAX devices (`jaxpole.parallel.use_all_cpu_cores`) the
     candidates train at the same time, one per device, each validating on its own;
-    otherwise one after another.
+    otherwise one after another. A candidate's error (e.g. a non-finite loss) is
+    raised, naming the candidate, once the other has finished.
 
     Returns ``{"swingup": prefix, "balance": prefix, "choice": name,
     "candidates": {name: {"swingup": prefix, "validation_success": float,
@@ -220,12 +221,16 @@ def train_pair(
 
     def train_candidate(i: int, name: str) -> dict:
         cand_dir = os.path.join(out_dir, f"swingup_{name}")
-        run_training(
-            candidates[name], [seed], cand_dir, progress=progress,
-            command=f"{command}, swing-up candidate {name!r}",
-            device=devices[i] if side_by_side else None,
-            label=f"<{name}>",
-        )
+        try:
+            run_training(
+                candidates[name], [seed], cand_dir, progress=progress,
+                command=f"{command}, swing-up candidate {name!r}",
+                device=devices[i] if side_by_side else None,
+                label=f"<{name}>",
+            )
+        except Exception as err:
+            err.add_note(f"in train_pair's swing-up candidate {name!r} ({cand_dir})")
+            raise
         prefix = os.path.join(cand_dir, f"policy_seed{seed}", "swingup")
         with open(prefix + ".json") as f:
             selected = json.load(f).get("selected") or {}
