@@ -279,11 +279,12 @@ def _record_choice(meta_path: str, choice: str, results: dict) -> None:
     meta["candidates"] = dict(
         kept=choice,
         validation_success={n: r["validation_success"] for n, r in results.items()},
-        rule="the highest validation_success; a tie keeps the first listed",
+        rule="the highest validation_success; a tie keeps the first of "
+        f"jaxpole.rl.pair.CANDIDATES ({next(iter(results))})",
     )
     tmp = meta_path + ".tmp"
     with open(tmp, "w") as f:
-        json.dump(meta, f, indent=2)
+        json.dump(meta, f, indent=2, sort_keys=True)  # as export_policy writes it
     os.replace(tmp, meta_path)
 
 
