@@ -18,7 +18,7 @@ With ``validation_plants > 0`` that actor is the best one by greedy validation
 carry ``validation_success`` per chunk. With one seed and two devices (the CLI asks
 for one per core) each validation runs on the second while the first trains on
 (`jaxpole.rl.overlap`); with one device, after each part on that device, as the
-same program; several seeds validate inside their vmapped chunk.
+same stand-alone program; several seeds validate inside their vmapped chunk.
 """
 
 from __future__ import annotations
@@ -160,14 +160,13 @@ def run_training(
     steps0 = start_chunk * config.chunk_iterations * config.num_envs
     # one seed with validation: validate on the second device while the first
     # trains on (jaxpole.rl.overlap: the same iterations). With ``device`` given,
-    # validate there, after each part: the same validation program, so the same
-    # scores and pick as a run validated on a second device
+    # or with one device only, validate there, after each part: the same
+    # validation program, so the same scores and pick wherever the run ran
     runner = None
     if not many and trainer.validate is not None:
-        if device is not None:
-            runner = OverlappedChunks(trainer, device)
-        elif len(jax.devices()) > 1:
-            runner = OverlappedChunks(trainer, jax.devices()[1])
+        devices = jax.devices()
+        away = device if device is not None else devices[min(1, len(devices) - 1)]
+        runner = OverlappedChunks(trainer, away)
 
     def start(ts, c):
         if runner is None:
