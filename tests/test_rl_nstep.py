@@ -182,8 +182,7 @@ def test_train_pair_reproduces_the_shipped_pair(tmp_path):
     seed = meta["seed"]
     info = train_pair(seed, str(tmp_path), budget="full", progress=False)
     assert info["choice"] == meta["candidates"]["kept"]
-    assert {n: c["validation_success"] for n, c in info["candidates"].items()} == \
-        meta["candidates"]["validation_success"]
+    assert info["validation_success"] == meta["candidates"]["validation_success"]
     assert set(info["wall_s"]) == {"swingup", "balance"}
     chunks = pair_configs("full")["swingup"].num_chunks
     assert len(info["curves"]["swingup"]["mean_return"]) == chunks

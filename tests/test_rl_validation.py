@@ -359,6 +359,7 @@ def test_train_pair_trains_the_balancer_first_and_hands_over_to_it(tmp_path,
         scores[name] = selected["validation_success"]
         assert cand["validation_success"] == scores[name]
     assert info["choice"] == pair.choose_candidate(scores)
+    assert info["validation_success"] == scores
     assert info["swingup"] == info["candidates"][info["choice"]]["swingup"]
     meta = json.loads(open(info["swingup"] + ".json").read())
     assert meta["candidates"]["kept"] == info["choice"]

@@ -49,13 +49,9 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
                 "env_steps": c.iterations * c.num_envs,
                 "curves": info["curves"][task],
             }
-        out["swingup_candidates"] = {
-            "kept": info["choice"],
-            "validation_success": {
-                n: c["validation_success"] for n, c in info["candidates"].items()
-            },
-        }
-        scores = out["swingup_candidates"]["validation_success"]
+        scores = info["validation_success"]
+        out["swingup_candidates"] = {"kept": info["choice"],
+                                     "validation_success": scores}
         log(
             "[study] swing-up candidates (validation success): "
             + ", ".join(f"{n} {_score_text(v)}" for n, v in scores.items())

@@ -125,8 +125,6 @@ def run_training(
     init = jax.jit(jax.vmap(trainer.init)) if many else jax.jit(trainer.init)
     chunk = jax.jit(jax.vmap(trainer.chunk)) if many else jax.jit(trainer.chunk)
     ts = init(keys if many else keys[0])
-    if device is not None:  # every chunk then runs there (jit follows its input)
-        ts = jax.device_put(ts, device)
     ckpt_dir = os.path.join(out_dir, "checkpoints")
     rows = []
     curves_path = os.path.join(out_dir, "curves.csv")
@@ -137,14 +135,14 @@ def run_training(
         )
     if resume and latest_step(ckpt_dir) is not None:
         ts = restore_checkpoint(ckpt_dir, ts, config)
-        if device is not None:
-            ts = jax.device_put(ts, device)
         if os.path.isfile(curves_path):
             with open(curves_path) as f:
                 rows = [dict(r) for r in csv.DictReader(f)]
         done_iter = int(np.max(jax.device_get(ts.iteration)))
         rows = [r for r in rows if int(float(r["iteration"])) <= done_iter]
         print(f"resumed from iteration {done_iter}", file=sys.stderr)
+    if device is not None:  # every chunk then runs there (jit follows its input)
+        ts = jax.device_put(ts, device)
     log = dict(
         config=config.to_dict(),
         seeds=list(map(int, seeds)),

@@ -187,6 +187,7 @@ def train_pair(
     raised, naming the candidate, once the other has finished.
 
     Returns ``{"swingup": prefix, "balance": prefix, "choice": name,
+    "validation_success": {name: float or None},
     "candidates": {name: {"swingup": prefix, "validation_success": float,
     "iteration": int, "curves": ...}}, "wall_s": {task: s},
     "curves": {task: {column: [values per chunk]}}}`` where each prefix is an
@@ -251,13 +252,13 @@ def train_pair(
         results = {name: train_candidate(i, name)
                    for i, name in enumerate(candidates)}
     out["wall_s"]["swingup"] = time.perf_counter() - start
-    out["choice"] = choose_candidate(
-        {name: r["validation_success"] for name, r in results.items()}
-    )
+    scores = {name: r["validation_success"] for name, r in results.items()}
+    out["choice"] = choose_candidate(scores)
+    out["validation_success"] = scores
     out["candidates"] = results
     out["swingup"] = results[out["choice"]]["swingup"]
     out["curves"]["swingup"] = results[out["choice"]]["curves"]
-    _record_choice(out["swingup"] + ".json", out["choice"], results)
+    _record_choice(out["swingup"] + ".json", out["choice"], scores)
     return out
 
 
@@ -272,15 +273,15 @@ def choose_candidate(scores: dict[str, float | None]) -> str:
     return next(iter(scores)) if best is None else best
 
 
-def _record_choice(meta_path: str, choice: str, results: dict) -> None:
+def _record_choice(meta_path: str, choice: str, scores: dict) -> None:
     """Add which candidate this actor is, and every candidate's score, to its JSON."""
     with open(meta_path) as f:
         meta = json.load(f)
     meta["candidates"] = dict(
         kept=choice,
-        validation_success={n: r["validation_success"] for n, r in results.items()},
+        validation_success=scores,
         rule="the highest validation_success; a tie keeps the first of "
-        f"jaxpole.rl.pair.CANDIDATES ({next(iter(results))})",
+        f"jaxpole.rl.pair.CANDIDATES ({next(iter(scores))})",
     )
     tmp = meta_path + ".tmp"
     with open(tmp, "w") as f:
@@ -313,9 +314,7 @@ def main(argv=None) -> int:
     summary = {
         "seed": a.seed, "budget": a.budget, "wall_s": info["wall_s"],
         "swingup_candidate": info["choice"],
-        "validation_success": {
-            n: c["validation_success"] for n, c in info["candidates"].items()
-        },
+        "validation_success": info["validation_success"],
     }
     if a.n:
         from jaxpole.rl.evaluation import evaluate_pair
