@@ -227,6 +227,30 @@ def update(prior, prior_covariance, measurement, measurement_covariance):
     return prior + jnp.sum(gain * innovation, axis=1), covariance
 
 
+def sample(model, estimate, covariance, force, measurement, period,
+           process_covariance, measurement_covariance, *,
+           friction: str = NOMINAL_MODEL["friction"],
+           smoothing: float = NOMINAL_MODEL["smoothing"]):
+    """One sensor sample of the filter, (F1)-(F6): `predict` from the last estimate
+    with the force held since it, then `update` with the new measurement.
+
+    The step shared by `make_filtered` (in front of a controller) and
+    `jaxpole.env.FilteredObservation` (in front of a policy in training).
+
+    Args:
+      model: one `CartPoleParams`. estimate: ``(4,)`` x^ after the last sample.
+      covariance: ``(4, 4)`` P. force: [N] the bounded force held since then.
+      measurement: ``(4,)`` y now. period: h [s]. process_covariance,
+      measurement_covariance: ``(4, 4)`` Q and R. friction, smoothing: static.
+    Returns:
+      ``(x^, P)`` after this sample.
+    """
+    prior, prior_cov = predict(model, estimate, covariance, force, period,
+                               process_covariance, friction=friction,
+                               smoothing=smoothing)
+    return update(prior, prior_cov, measurement, measurement_covariance)
+
+
 @dataclasses.dataclass(frozen=True)
 class _FilteredInit:
     def __call__(self, data: FilterData, key):
@@ -252,11 +276,11 @@ class _FilteredAct:
 
     def __call__(self, data: FilterData, state: FilterState, obs, key):
         obs = jnp.asarray(obs, dtype=state.estimate.dtype)
-        prior, prior_cov = predict(
-            data.model, state.estimate, state.covariance, state.force, self.period,
-            data.process_covariance, friction=self.friction, smoothing=self.smoothing,
+        est, cov = sample(
+            data.model, state.estimate, state.covariance, state.force, obs,
+            self.period, data.process_covariance, data.measurement_covariance,
+            friction=self.friction, smoothing=self.smoothing,
         )
-        est, cov = update(prior, prior_cov, obs, data.measurement_covariance)
         est = jnp.where(state.started, est, obs)
         cov = jnp.where(state.started, cov, data.measurement_covariance)
 

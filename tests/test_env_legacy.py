@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxpole import env
+from jaxpole.env import _legacy as env
 from jaxpole.params import CartPoleParams
 
 

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxpole import env
+from jaxpole.env import _legacy as env
 from jaxpole.controllers.base import Controller
 from jaxpole.controllers.observer import make_filtered
 from jaxpole.integrate import step as integrate_step

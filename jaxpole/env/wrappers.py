@@ -1,0 +1,341 @@
+"""Wrappers over the environment core, each owning its state (gymnax's style).
+
+Every wrapper has the core's signatures (``reset``, ``step``, ``reset_env``,
+``step_env``, ``default_params``, ``observation_size``, ``true_state``) and transforms
+the observation in `step_env` / `reset_env`; `Environment.step` then resets on
+``terminated | truncated``, so ``obs`` and ``info["final_obs"]`` are transformed the
+same way. Compose by nesting, e.g.
+``ObservationHistory(FilteredObservation(CartPole("balance")), 3)``.
+
+* `ObservationNoise`: zero-mean Gaussian sensor noise (Sec. 4.3), on the five
+  features (``space="observation"``) or on ``[x, x_dot, theta, theta_dot]`` before
+  sin/cos (``space="state"``, what a controller fed by `jaxpole.plant.measure` sees).
+* `FilteredObservation`: the paper's noise measured every ``sensor_period`` (0.01 s);
+  the policy sees the features of the extended Kalman filter's estimate on the nominal
+  plant, computed by `jaxpole.controllers.observer.sample`, the step of
+  `jaxpole.controllers.make_filtered` (the measurements are the core's
+  ``info["substates"]``).
+* `ObservationHistory`: the last ``k`` observations, newest first, ``(k * obs,)``.
+* `Handover`: a frozen balancer ``force_fn(obs) -> force [N]`` acts instead of the
+  agent while ``|theta|`` of the newest observation is below ``threshold``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxpole.controllers.observer import (
+    NOMINAL_MODEL,
+    acceleration_covariance,
+    measurement_covariance,
+    sample,
+)
+from jaxpole.dynamics import check_friction_mode
+from jaxpole.env.core import OBS_SIZE, Environment, check_action, features
+from jaxpole.params import CartPoleParams, nominal
+from jaxpole.plant import Realism, measure
+
+NOISE_SPACES = ("observation", "state")
+
+
+class Wrapper(Environment):
+    """Base of the wrappers: attributes it does not define come from ``env``."""
+
+    def __init__(self, env: Environment):
+        if not isinstance(env, Environment):
+            raise TypeError(
+                f"{type(self).__name__}: env must be a jaxpole.env Environment "
+                f"(CartPole or a wrapper), got {type(env)}")
+        self._env = env
+
+    def __getattr__(self, name):
+        if name.startswith("__") or name == "_env":
+            raise AttributeError(name)
+        return getattr(self._env, name)
+
+    @property
+    def unwrapped(self) -> Environment:
+        env = self._env
+        return env.unwrapped if isinstance(env, Wrapper) else env
+
+    @property
+    def default_params(self):
+        return self._env.default_params
+
+    def reset_env(self, key, params):
+        return self._env.reset_env(key, params)
+
+    def step_env(self, key, state, action, params):
+        return self._env.step_env(key, state, action, params)
+
+    def true_state(self, state):
+        return self._env.true_state(state)
+
+    def __repr__(self):
+        return f"{type(self).__name__}({self._env!r})"
+
+
+def _variance(name, variance, size):
+    var = np.asarray(variance, dtype=float)
+    if var.shape not in ((), (size,)):
+        raise ValueError(
+            f"{name}: variance must be a scalar or shape ({size},), got shape "
+            f"{var.shape}")
+    var = np.broadcast_to(var, (size,))
+    if not np.all(np.isfinite(var)) or np.any(var < 0):
+        raise ValueError(
+            f"{name}: variance = {var.tolist()} is invalid: must be finite and >= 0")
+    return var
+
+
+def _check_features(name, env):
+    if env.observation_size != OBS_SIZE:
+        raise ValueError(
+            f"{name} observes the plant's state: it must wrap an environment whose "
+            f"observation is the {OBS_SIZE} exact features (CartPole), got "
+            f"observation_size {env.observation_size}")
+
+
+class ObservationNoise(Wrapper):
+    """Gaussian sensor noise of ``variance`` on the observation (stateless).
+
+    Args:
+      env: the environment; for ``space="state"`` its observation must be the five
+        features (the core), which this wrapper replaces by those of the measured
+        state.
+      variance: scalar, or per component: ``(obs,)`` for ``"observation"``, ``(4,)``
+        ``[x, x_dot, theta, theta_dot]`` for ``"state"`` (default 0.01, Sec. 4.3).
+      space: ``"observation"`` (noise on the features, sin/cos included) or
+        ``"state"`` (`jaxpole.plant.measure` of the true state, then the features).
+    """
+
+    def __init__(self, env: Environment, variance=0.01, space: str = "observation"):
+        super().__init__(env)
+        if space not in NOISE_SPACES:
+            raise ValueError(
+                f"ObservationNoise: space must be one of {NOISE_SPACES}, got {space!r}")
+        self.space = space
+        if space == "state":
+            _check_features("ObservationNoise(space='state')", env)
+            var = _variance("ObservationNoise", variance, 4)
+            self.realism = Realism(noise_std=np.sqrt(var))
+        else:
+            var = _variance("ObservationNoise", variance, env.observation_size)
+        self.std = np.sqrt(var)
+
+    def _observe(self, key, obs, state):
+        if self.space == "state":
+            s = self.true_state(state)
+            return features(measure(self.realism, s, key)).astype(obs.dtype)
+        noise = jax.random.normal(key, obs.shape, obs.dtype)
+        return obs + jnp.asarray(self.std, obs.dtype) * noise
+
+    def reset_env(self, key, params):
+        k_env, k_obs = jax.random.split(key)
+        obs, state = self._env.reset_env(k_env, params)
+        return self._observe(k_obs, obs, state), state
+
+    def step_env(self, key, state, action, params):
+        k_env, k_obs = jax.random.split(key)
+        obs, state, reward, terminated, truncated, info = self._env.step_env(
+            k_env, state, action, params)
+        obs = self._observe(k_obs, obs, state)
+        return obs, state, reward, terminated, truncated, info
+
+
+@struct.dataclass
+class FilteredState:
+    """`FilteredObservation`'s state: the inner env's and the filter's after the
+    last sensor sample."""
+
+    env_state: object
+    estimate: jax.Array  # (4,) x^ [x, x_dot, theta, theta_dot]
+    covariance: jax.Array  # (4, 4) P
+
+
+class FilteredObservation(Wrapper):
+    """The policy sees the extended Kalman filter's estimate, as behind
+    `jaxpole.controllers.make_filtered` in `jaxpole.evaluate`.
+
+    Every ``sensor_period`` inside a control step the true state (the core's
+    ``info["substates"]``) is measured with Gaussian noise of ``variance``
+    (`jaxpole.plant.measure`), and one filter sample (F1)-(F6) runs on ``model``
+    with the applied force (``info["force"]``): `jaxpole.controllers.observer.sample`.
+    The reset starts the filter at the first measurement, ``x^ = y``, ``P = R``.
+    The observation is ``features(x^)`` (5,). A non-finite estimate terminates the
+    episode (``info["nonfinite"]``) and keeps the last one.
+
+    Args:
+      env: an environment whose observation is the five features and whose
+        ``info`` has ``substates`` and ``force`` (the core, or a wrapper of it).
+      variance: scalar or ``(4,)``, > 0 (the filter's R; default 0.01).
+      sensor_period: [s] (0.01); ``dt / sensor_period`` must be a whole number that
+        divides ``substeps``.
+      model: the filter's plant (nominal). sigma_cart, sigma_pole, friction,
+        smoothing: as `make_filtered` (default `NOMINAL_MODEL`).
+    """
+
+    def __init__(self, env: Environment, variance=0.01, *,
+                 sensor_period: float = 0.01, model: CartPoleParams | None = None,
+                 sigma_cart: float = NOMINAL_MODEL["sigma_cart"],
+                 sigma_pole: float = NOMINAL_MODEL["sigma_pole"],
+                 friction: str = NOMINAL_MODEL["friction"],
+                 smoothing: float = NOMINAL_MODEL["smoothing"]):
+        super().__init__(env)
+        _check_features("FilteredObservation", env)
+        var = _variance("FilteredObservation", variance, 4)
+        if not np.all(var > 0):
+            raise ValueError(
+                "FilteredObservation: the filter needs a variance > 0 on every "
+                f"measured state, got {var.tolist()}")
+        samples = env.dt / float(sensor_period)
+        n = int(round(samples))
+        if n < 1 or abs(samples - n) > 1e-9 or env.substeps % n:
+            raise ValueError(
+                f"FilteredObservation: sensor_period = {sensor_period!r} s must divide "
+                f"dt = {env.dt} s into a whole number of samples that divides "
+                f"substeps = {env.substeps}")
+        check_friction_mode(friction)
+        self.samples = n
+        self.sensor_period = float(sensor_period)
+        self.realism = Realism(noise_std=np.sqrt(var))
+        self.model = nominal() if model is None else model
+        self.sigma = (float(sigma_cart), float(sigma_pole))
+        self.friction = friction
+        self.smoothing = float(smoothing)
+
+    def _covariances(self, dtype):
+        q = acceleration_covariance(*self.sigma, self.sensor_period).astype(dtype)
+        return q, measurement_covariance(self.realism).astype(dtype)
+
+    def reset_env(self, key, params):
+        k_env, k_obs = jax.random.split(key)
+        _, state = self._env.reset_env(k_env, params)
+        s0 = self._env.true_state(state)
+        y0 = measure(self.realism, s0, k_obs).astype(s0.dtype)
+        _, r = self._covariances(s0.dtype)
+        return features(y0), FilteredState(env_state=state, estimate=y0,
+                                           covariance=r)
+
+    def true_state(self, state: FilteredState):
+        return self._env.true_state(state.env_state)
+
+    def step_env(self, key, state: FilteredState, action, params):
+        k_env, k_obs = jax.random.split(key)
+        _, env_state, reward, terminated, truncated, info = self._env.step_env(
+            k_env, state.env_state, action, params)
+        est, cov = state.estimate, state.covariance
+        dtype = est.dtype
+        q, r = self._covariances(dtype)
+        model = jax.tree_util.tree_map(lambda v: jnp.asarray(v, dtype), self.model)
+        force = info["force"].astype(dtype)
+        stride = info["substates"].shape[0] // self.samples
+        for j, k in enumerate(jax.random.split(k_obs, self.samples)):
+            y = measure(self.realism, info["substates"][(j + 1) * stride - 1], k)
+            est, cov = sample(model, est, cov, force, y.astype(dtype),
+                              self.sensor_period, q, r, friction=self.friction,
+                              smoothing=self.smoothing)
+        bad = ~(jnp.all(jnp.isfinite(est)) & jnp.all(jnp.isfinite(cov)))
+        est = jnp.where(bad, state.estimate, est)
+        cov = jnp.where(bad, state.covariance, cov)
+        info = {**info, "nonfinite": info["nonfinite"] | bad}
+        terminated = terminated | bad
+        truncated = truncated & ~bad
+        out = FilteredState(env_state=env_state, estimate=est, covariance=cov)
+        return features(est), out, reward, terminated, truncated, info
+
+
+@struct.dataclass
+class HistoryState:
+    """`ObservationHistory`'s state: the inner env's and the last ``k`` frames."""
+
+    env_state: object
+    frames: jax.Array  # (k, obs) newest first
+
+
+class ObservationHistory(Wrapper):
+    """The last ``k`` observations, newest first, flattened to ``(k * obs,)``; a
+    reset fills all ``k`` frames with the first observation."""
+
+    def __init__(self, env: Environment, k: int):
+        super().__init__(env)
+        if not isinstance(k, int | np.integer) or isinstance(k, bool) or k < 1:
+            raise ValueError(f"ObservationHistory: k must be an int >= 1, got {k!r}")
+        self.k = int(k)
+        self.observation_size = self.k * env.observation_size
+
+    def reset_env(self, key, params):
+        obs, state = self._env.reset_env(key, params)
+        frames = jnp.broadcast_to(obs, (self.k, *obs.shape))
+        return frames.reshape(-1), HistoryState(env_state=state, frames=frames)
+
+    def true_state(self, state: HistoryState):
+        return self._env.true_state(state.env_state)
+
+    def step_env(self, key, state: HistoryState, action, params):
+        obs, env_state, reward, terminated, truncated, info = self._env.step_env(
+            key, state.env_state, action, params)
+        frames = jnp.concatenate([obs[None], state.frames[:-1]], axis=0)
+        out = HistoryState(env_state=env_state, frames=frames)
+        return frames.reshape(-1), out, reward, terminated, truncated, info
+
+
+@struct.dataclass
+class HandoverState:
+    """`Handover`'s state: the inner env's and its newest observation."""
+
+    env_state: object
+    obs: jax.Array
+
+
+class Handover(Wrapper):
+    """A frozen balancer acts instead of the agent near the top (Sec. 4.2.2's
+    switch, 0.17 rad).
+
+    At each step, if ``|theta|`` of the newest observation (``atan2`` of its entries
+    2 and 3, the newest frame's sin and cos) is below ``threshold``, the force is
+    ``force_fn(obs)`` [N] (the observation of the inner env, e.g. a history) instead
+    of the agent's action; ``info["handed_over"]`` (bool) says which acted.
+    ``force_fn`` is any pure jittable function, e.g. a trained balancer's actor
+    closed over its weights.
+    """
+
+    def __init__(self, env: Environment, force_fn: Callable, threshold: float = 0.17):
+        super().__init__(env)
+        if not callable(force_fn):
+            raise TypeError(f"Handover: force_fn must be callable, got {force_fn!r}")
+        threshold = float(threshold)
+        if not (np.isfinite(threshold) and threshold > 0):
+            raise ValueError(
+                f"Handover: threshold must be a finite angle > 0 [rad], got "
+                f"{threshold!r}")
+        self.force_fn = force_fn
+        self.threshold = threshold
+
+    def handed_over(self, obs) -> jax.Array:
+        """Whether the balancer acts on observation ``obs`` (bool)."""
+        return jnp.abs(jnp.arctan2(obs[2], obs[3])) < self.threshold
+
+    def reset_env(self, key, params):
+        obs, state = self._env.reset_env(key, params)
+        return obs, HandoverState(env_state=state, obs=obs)
+
+    def true_state(self, state: HandoverState):
+        return self._env.true_state(state.env_state)
+
+    def step_env(self, key, state: HandoverState, action, params):
+        action = check_action(action)
+        handed = self.handed_over(state.obs)
+        balancer = check_action(self.force_fn(state.obs))
+        dtype = jnp.result_type(state.obs)
+        force = jnp.where(handed, balancer.astype(dtype), action.astype(dtype))
+        obs, env_state, reward, terminated, truncated, info = self._env.step_env(
+            key, state.env_state, force, params)
+        info = {**info, "handed_over": handed}
+        out = HandoverState(env_state=env_state, obs=obs)
+        return obs, out, reward, terminated, truncated, info
