@@ -18,6 +18,9 @@ beyond the bound is therefore *allowed*; it is not a failure, and the time spent
 commanding beyond it is reported as ``saturation_time``.
 
 Failure codes (``EpisodeMetrics.failure``, names in `FAILURE_NAMES`), first match wins:
+5 invalid plant (a parameter outside its physical set, `jaxpole.params.is_valid`: a
+plant sampled under jit from unchecked ranges, or built with ``tree_unflatten``; every
+other metric of that episode is NaN, since no number describes an unphysical plant);
 4 non-finite state or command; 1 rail hit (``abs(x) > L`` at some step); 0 success;
 2 fell after reaching upright (the pole was within ``SUCCESS_ANGLE`` at some step
 before the final ``HOLD_TIME`` window began, but not throughout the window); 3 never
@@ -31,7 +34,6 @@ spreads the batch over all local devices (`jaxpole.parallel.shard_batch`).
 
 from __future__ import annotations
 
-import functools
 import math
 
 import jax
@@ -41,7 +43,7 @@ from flax import struct
 
 from jaxpole.controllers.base import Controller
 from jaxpole.dynamics import wrap_angle
-from jaxpole.params import CartPoleParams
+from jaxpole.params import CartPoleParams, is_valid
 from jaxpole.plant import Realism
 from jaxpole.simulate import Rollout, simulate_batch
 
@@ -49,13 +51,14 @@ SUCCESS_ANGLE = 0.1  # [rad], upright tolerance on the wrapped angle
 HOLD_TIME = 5.0  # [s], the pole must stay upright for this final stretch
 DURATION = 20.0  # [s], default episode length
 
-SUCCESS, RAIL_HIT, FELL, NEVER_UPRIGHT, NONFINITE = 0, 1, 2, 3, 4
+SUCCESS, RAIL_HIT, FELL, NEVER_UPRIGHT, NONFINITE, INVALID_PLANT = 0, 1, 2, 3, 4, 5
 FAILURE_NAMES: tuple[str, ...] = (
     "success",
     "rail_hit",
     "fell_after_upright",
     "never_upright",
     "nonfinite",
+    "invalid_plant",
 )
 
 
@@ -67,6 +70,8 @@ class EpisodeMetrics:
       success: bool, see the module docstring.
       time_to_upright: [s] first time the pole is within ``SUCCESS_ANGLE`` of upright
         (``inf`` if never).
+      (For an invalid plant, failure code ``invalid_plant``, every float field is
+      NaN and ``success`` is False.)
       max_abs_x: [m] largest ``abs(x)`` over the episode.
       final_angle_error: [rad] ``abs(wrap(theta))`` at the end of the episode.
       effort: [N^2 s] control effort ``integral F^2 dt`` of the *applied* (bounded)
@@ -122,31 +127,37 @@ def episode_metrics(rollout: Rollout, params: CartPoleParams, dt: float
         ),
     ).astype(jnp.int32)
     saturated = jnp.abs(rollout.commanded) > params.force_limit
+    valid = is_valid(params)
+
+    def masked(v):
+        v = jnp.asarray(v, states.dtype)
+        return jnp.where(valid, v, jnp.nan)
+
     return EpisodeMetrics(
-        success=success,
-        time_to_upright=t_up.astype(states.dtype),
-        max_abs_x=jnp.max(jnp.abs(states[:, 0])),
-        final_angle_error=err[-1],
-        effort=dt * jnp.sum(rollout.forces**2),
-        saturation_time=dt * jnp.sum(saturated).astype(states.dtype),
-        failure=failure,
+        success=success & valid,
+        time_to_upright=masked(t_up),
+        max_abs_x=masked(jnp.max(jnp.abs(states[:, 0]))),
+        final_angle_error=masked(err[-1]),
+        effort=masked(dt * jnp.sum(rollout.forces**2)),
+        saturation_time=masked(dt * jnp.sum(saturated)),
+        failure=jnp.where(valid, failure, INVALID_PLANT).astype(jnp.int32),
     )
 
 
-@functools.partial(
-    jax.jit,
-    static_argnames=(
-        "n_steps", "dt", "method", "substeps", "friction", "batched_controller",
-    ),
-)
-def _evaluate_jit(controller, params, keys, states0, realism, *, n_steps, dt, method,
-                  substeps, friction, batched_controller):
+_STATIC = ("n_steps", "dt", "method", "substeps", "friction", "batched_controller")
+
+
+def _evaluate_impl(controller, params, keys, states0, realism, *, n_steps, dt, method,
+                   substeps, friction, batched_controller):
     rollouts = simulate_batch(
         params, controller, states0, keys, batched_controller=batched_controller,
         n_steps=n_steps, dt=dt, method=method, substeps=substeps, friction=friction,
-        realism=realism,
+        realism=realism, record_observations=False,
     )
     return jax.vmap(lambda r, p: episode_metrics(r, p, dt))(rollouts, params)
+
+
+_evaluate_jit = jax.jit(_evaluate_impl, static_argnames=_STATIC)
 
 
 def _batch_size(params: CartPoleParams) -> int:
@@ -160,7 +171,19 @@ def _batch_size(params: CartPoleParams) -> int:
     return int(shape[0])
 
 
-def evaluate(
+def rollout_bytes(batch: int, n_steps: int, dtype=None) -> int:
+    """Estimated peak memory [bytes] of `evaluate` on ``batch`` episodes of
+    ``n_steps`` steps: the rollouts the metrics are computed from (states
+    ``(B, N+1, 4)``, commanded and applied forces ``(B, N)``, the angle error and the
+    upright flags ``(B, N+1)``, two bool flags ``(B, N+1)``) plus the plants. Used by
+    the CLI to refuse a batch that cannot fit before any work is done."""
+    item = np.dtype(dtype if dtype is not None else jnp.zeros(()).dtype).itemsize
+    per_episode = (4 * (n_steps + 1) + 2 * n_steps + (n_steps + 1)) * item + 3 * (
+        n_steps + 1) + 16 * item
+    return int(batch) * int(per_episode)
+
+
+def _prepare(
     controller: Controller,
     params: CartPoleParams,
     key: jax.Array,
@@ -174,29 +197,8 @@ def evaluate(
     substeps: int = 1,
     friction: str = "exact",
     shard: bool = False,
-) -> EpisodeMetrics:
-    """Run ``controller`` on every plant of ``params`` and score each episode.
-
-    Args:
-      controller: any `Controller`; with ``batched_controller=True`` its data carry the
-        batch axis (one controller per plant, e.g. built from each plant's parameters).
-      params: `CartPoleParams` batch, leaves of shape ``(B,)`` (a plant with shape-()
-        leaves is not accepted; stack it).
-      key: PRNG key, split into one key per episode (sensor noise, stochastic
-        controllers). Same key, same metrics, bit for bit.
-      states0: ``(B, 4)`` or ``(4,)`` initial states; default hanging ``[0, 0, pi, 0]``.
-      duration: episode length [s] (static; ``round(duration/dt)`` steps, >= HOLD_TIME).
-      dt: simulation step [s] (static Python float; the controller's ``period`` must be
-        a whole multiple).
-      realism: optional `jaxpole.plant.Realism` (sensor noise, quantisation, delay).
-      method, substeps, friction: integrator settings (static), default RK4 with the
-        exact stick-slip friction of Eq. (5).
-      shard: place the batch on all local devices (B divisible by the device count)
-        so the one jitted call uses every CPU core.
-    Returns:
-      `EpisodeMetrics` with ``(B,)`` fields. One jit, compiled once per controller
-      structure, batch size and static settings.
-    """
+):
+    """`evaluate`'s checks and placement: ``(args, static)`` for `_evaluate_jit`."""
     if not isinstance(controller, Controller):
         raise TypeError(
             f"evaluate: controller must be a jaxpole Controller, got {type(controller)}"
@@ -251,24 +253,108 @@ def evaluate(
 
         params, states0, keys = shard_batch((params, states0, keys))
         controller = (shard_batch if batched_controller else replicate)(controller)
-    return _evaluate_jit(
-        controller, params, keys, states0, realism, n_steps=n_steps, dt=dt,
-        method=method, substeps=substeps, friction=friction,
-        batched_controller=batched_controller,
+    static = dict(n_steps=n_steps, dt=dt, method=method, substeps=substeps,
+                  friction=friction, batched_controller=batched_controller)
+    return (controller, params, keys, states0, realism), static
+
+
+def evaluate(
+    controller: Controller,
+    params: CartPoleParams,
+    key: jax.Array,
+    *,
+    states0=None,
+    duration: float = DURATION,
+    dt: float = 0.01,
+    realism: Realism | None = None,
+    batched_controller: bool = False,
+    method: str = "rk4",
+    substeps: int = 1,
+    friction: str = "exact",
+    shard: bool = False,
+) -> EpisodeMetrics:
+    """Run ``controller`` on every plant of ``params`` and score each episode.
+
+    Args:
+      controller: any `Controller`; with ``batched_controller=True`` its data carry the
+        batch axis (one controller per plant, e.g. built from each plant's parameters).
+      params: `CartPoleParams` batch, leaves of shape ``(B,)`` (a plant with shape-()
+        leaves is not accepted; stack it). An element outside the physical set
+        (`jaxpole.params.is_valid`) is scored ``invalid_plant`` with NaN metrics.
+      key: PRNG key, split into one key per episode (sensor noise, stochastic
+        controllers). Same key, same metrics, bit for bit.
+      states0: ``(B, 4)`` or ``(4,)`` initial states; default hanging ``[0, 0, pi, 0]``.
+      duration: episode length [s] (static; ``round(duration/dt)`` steps, >= HOLD_TIME).
+      dt: simulation step [s] (static Python float; the controller's ``period`` must be
+        a whole multiple).
+      realism: optional `jaxpole.plant.Realism` (sensor noise, quantisation, delay).
+      method, substeps, friction: integrator settings (static), default RK4 with the
+        exact stick-slip friction of Eq. (5).
+      shard: place the batch on all local devices (B divisible by the device count)
+        so the one jitted call uses every CPU core.
+    Returns:
+      `EpisodeMetrics` with ``(B,)`` fields. One jit, compiled once per controller
+      structure, batch size and static settings.
+    """
+    args, static = _prepare(
+        controller, params, key, states0=states0, duration=duration, dt=dt,
+        realism=realism, batched_controller=batched_controller, method=method,
+        substeps=substeps, friction=friction, shard=shard,
     )
+    return _evaluate_jit(*args, **static)
+
+
+def compile_evaluation(controller: Controller, params: CartPoleParams,
+                       key: jax.Array, **kwargs):
+    """`evaluate` split into its compilation and its run (for progress messages).
+
+    Takes `evaluate`'s arguments; returns ``run``, a function of no arguments giving
+    the same `EpisodeMetrics` as ``evaluate(controller, params, key, **kwargs)``.
+    The XLA compilation happens here (ahead of time), so timing this call times the
+    compile and timing ``run()`` the evaluation itself.
+    """
+    args, static = _prepare(controller, params, key, **kwargs)
+    compiled = _evaluate_jit.lower(*args, **static).compile()
+    return lambda: compiled(*args)
+
+
+Z95 = 1.959963984540054  # standard normal quantile 0.975: two-sided 95 %
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (default 95 %).
+
+    With ``p = successes / n``: centre ``(p + z^2/2n) / (1 + z^2/n)``, half width
+    ``z sqrt(p(1-p)/n + z^2/4n^2) / (1 + z^2/n)`` (Wilson 1927). Unlike the normal
+    approximation it stays inside [0, 1] and is not empty at 0 or n successes.
+    Returns ``(nan, nan)`` for ``n == 0``.
+    """
+    if n <= 0:
+        return math.nan, math.nan
+    if not 0 <= successes <= n:
+        raise ValueError(f"wilson_interval: successes = {successes} not in [0, {n}]")
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def summarize(metrics: EpisodeMetrics) -> dict:
     """Host-side summary of a batch of `EpisodeMetrics` (plain Python numbers).
 
-    Returns a dict with ``n``, ``success_rate``, ``failure_counts`` (name -> count),
-    and for each of ``time_to_upright`` (finite values only; ``n_reached`` counts
-    them), ``max_abs_x``, ``final_angle_error``, ``effort``, ``saturation_time``: a dict
-    of ``mean``, ``p05``, ``p50``, ``p95``, ``max`` (NaN when empty).
+    Returns a dict with ``n``, ``success_rate``, ``success_ci95`` (the 95 % Wilson
+    interval, `wilson_interval`), ``failure_counts`` (name -> count, every name of
+    `FAILURE_NAMES`), and for each of ``time_to_upright`` (finite values only;
+    ``n_reached`` counts them), ``max_abs_x``, ``final_angle_error``, ``effort``,
+    ``saturation_time``: a dict of ``mean``, ``p05``, ``p50``, ``p90``, ``p95``,
+    ``max`` over the finite values (NaN when there are none; invalid plants' NaN
+    metrics are left out).
     """
     m = jax.tree_util.tree_map(np.asarray, metrics)
     n = int(m.success.shape[0])
     out: dict = {"n": n, "success_rate": float(np.mean(m.success)) if n else math.nan}
+    out["success_ci95"] = list(wilson_interval(int(np.sum(m.success)), n))
     out["failure_counts"] = {
         name: int(np.sum(m.failure == i)) for i, name in enumerate(FAILURE_NAMES)
     }
@@ -277,10 +363,10 @@ def summarize(metrics: EpisodeMetrics) -> dict:
         v = np.asarray(v, dtype=float)
         v = v[np.isfinite(v)]
         if v.size == 0:
-            return {k: math.nan for k in ("mean", "p05", "p50", "p95", "max")}
-        p05, p50, p95 = np.percentile(v, [5, 50, 95])
+            return {k: math.nan for k in ("mean", "p05", "p50", "p90", "p95", "max")}
+        p05, p50, p90, p95 = np.percentile(v, [5, 50, 90, 95])
         return {"mean": float(v.mean()), "p05": float(p05), "p50": float(p50),
-                "p95": float(p95), "max": float(v.max())}
+                "p90": float(p90), "p95": float(p95), "max": float(v.max())}
 
     out["n_reached"] = int(np.sum(np.isfinite(m.time_to_upright)))
     for field in ("time_to_upright", "max_abs_x", "final_angle_error", "effort",

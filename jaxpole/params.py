@@ -29,6 +29,8 @@ _FIELDS: dict[str, tuple[float | None, str]] = {
     "force_limit": (6.0, "positive"),
 }
 FIELD_NAMES: tuple[str, ...] = tuple(_FIELDS)
+# What a field may hold: a number or an array (concrete or traced).
+_LEAF_TYPES = (int, float, np.number, np.ndarray, np.bool_, jax.Array)
 
 _ALLOWED = {"positive": "a finite value > 0", "nonnegative": "a finite value >= 0"}
 
@@ -47,6 +49,30 @@ def uniform_pole_inertia(pole_mass, pole_com):
 
 def _is_concrete(value: Any) -> bool:
     return not isinstance(value, jax.core.Tracer)
+
+
+def _check_leaves(values: dict[str, Any]) -> None:
+    """TypeError for a field that is not a number or an array (a list, a dict, a
+    string would become several pytree leaves or none, and fail later inside vmap);
+    ValueError when the concrete fields do not all have one shape (a batch carries
+    its leading axis on every field, or vmap over the plant fails)."""
+    for name, value in values.items():
+        if not isinstance(value, _LEAF_TYPES) or isinstance(value, str | bytes):
+            raise TypeError(
+                f"CartPoleParams.{name} = {value!r} ({type(value).__name__}) is not "
+                "a number or an array; pass a float or an array, e.g. "
+                "jnp.asarray([...]) for a batch"
+            )
+    shapes = {n: tuple(np.shape(v)) for n, v in values.items()}
+    if len(set(shapes.values())) > 1:
+        common = max(set(shapes.values()), key=list(shapes.values()).count)
+        odd = ", ".join(f"{n} {s}" for n, s in shapes.items() if s != common)
+        parts = f"{odd}, the other fields {common}"
+        raise ValueError(
+            f"CartPoleParams fields have mismatched shapes ({parts}); every field "
+            "must have the same shape: build one plant and call .broadcast((B,)), "
+            "or use stack_params / sample_params for a batch"
+        )
 
 
 @jax.tree_util.register_pytree_node_class
@@ -102,12 +128,23 @@ class CartPoleParams:
         for name, value in values.items():
             object.__setattr__(self, name, value)
         if all(_is_concrete(v) for v in values.values()):
+            _check_leaves(values)
             self.validate()
 
     def __setattr__(self, name, value):
         raise dataclasses.FrozenInstanceError(
             f"CartPoleParams is immutable; use params.replace({name}=...)"
         )
+
+    # -- pickle / copy: the default protocol restores slots with setattr, which this
+    # immutable class refuses; restore them with object.__setattr__ instead (no
+    # validation: the pickled plant was valid when built, or is a raw pytree). --
+    def __getstate__(self):
+        return {n: getattr(self, n) for n in FIELD_NAMES}
+
+    def __setstate__(self, state):
+        for name in FIELD_NAMES:
+            object.__setattr__(self, name, state[name])
 
     # -- pytree protocol (unflatten bypasses __init__, so no validation of tracers) --
     def tree_flatten(self):
@@ -221,19 +258,25 @@ def plant_from_xi(xi_, coulomb_friction, viscous_friction, *, pole_mass=0.12,
     Eq. (4) depends on the masses only through xi, so any split of xi gives the same
     motion; this one keeps ``pole_mass`` m and sets ``l = ml / m``,
     ``J = (J+ml^2) - m l^2``, ``M = (M+m) - m``. The rail and force bound come from
-    ``base`` (default `nominal`). Raises ValueError (from `CartPoleParams.validate`)
-    when that split leaves a non-positive mass or inertia.
+    ``base`` (default `nominal`). ``xi_`` of shape ``(3,)`` gives one plant,
+    ``(B, 3)`` a batch (every field then has shape ``(B,)``). Raises ValueError (from
+    `CartPoleParams.validate`) when that split leaves a non-positive mass or inertia.
     """
     xi_ = jnp.asarray(xi_, dtype=float)
     total, ml, inertia = (xi_[..., i] for i in range(3))
     com = ml / pole_mass
     base = nominal() if base is None else base
+    values = dict(
+        base.asdict(), cart_mass=total - pole_mass, pole_mass=pole_mass, pole_com=com,
+        pole_inertia=inertia - pole_mass * com**2, gravity=gravity,
+        coulomb_friction=coulomb_friction, viscous_friction=viscous_friction,
+    )
+    if xi_.ndim > 1:  # a batch of xi: every field carries the batch axis
+        shape = jnp.broadcast_shapes(*(jnp.shape(v) for v in values.values()))
+        values = {n: jnp.broadcast_to(jnp.asarray(v, float), shape)
+                  for n, v in values.items()}
     try:
-        return base.replace(
-            cart_mass=total - pole_mass, pole_mass=pole_mass, pole_com=com,
-            pole_inertia=inertia - pole_mass * com**2, gravity=gravity,
-            coulomb_friction=coulomb_friction, viscous_friction=viscous_friction,
-        )
+        return CartPoleParams(**values)
     except ValueError as err:
         raise ValueError(
             f"plant_from_xi: xi = {np.asarray(xi_).tolist()} split with pole_mass = "
@@ -368,6 +411,10 @@ def sample_params(
     Returns:
       `CartPoleParams` with leaves of shape ``(n,)`` (or scalars when ``n`` is None).
     Jittable (``n`` static); the same key gives the same plants bit for bit.
+    Under jit the ranges are not validated: a range with ``low > high`` (or a
+    non-finite bound) gives NaN in that field, a range reaching unphysical values
+    gives unphysical plants; `is_valid` flags both and `jaxpole.evaluate` scores them
+    ``invalid_plant``.
     """
     ranges = ranges if ranges is not None else table3_ranges()
     base = base if base is not None else CartPoleParams()
@@ -379,7 +426,11 @@ def sample_params(
     for k, name in zip(keys, FIELD_NAMES, strict=True):
         if name in ranges.bounds:
             lo, hi = ranges.bounds[name]
-            values[name] = jax.random.uniform(k, shape, minval=lo, maxval=hi)
+            u = jax.random.uniform(k, shape, minval=lo, maxval=hi)
+            # traced bounds skip `ParamRanges.validate`: an inverted (or non-finite)
+            # range gives NaN plants (flagged by `is_valid`), not the lower bound
+            ok = jnp.isfinite(lo) & jnp.isfinite(hi) & (lo <= hi)
+            values[name] = jnp.where(ok, u, jnp.nan)
         else:
             values[name] = jnp.broadcast_to(
                 jnp.asarray(getattr(base, name), float), shape

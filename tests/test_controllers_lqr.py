@@ -172,3 +172,60 @@ def test_bad_inputs(kwargs, match, solver):
 def test_control_solver_refuses_tracers():
     with pytest.raises(ValueError, match='solver="jax"'):
         jax.jit(lambda v: lqr_gain(v))(jnp.asarray(XI_NOMINAL))
+
+
+# Under jit the Python-side checks cannot run: every invalid problem of
+# test_bad_inputs whose shapes are right must give NaN gains, never a plausible one.
+_INVALID_TRACED = [
+    dict(Q=-np.eye(4)),
+    dict(Q=np.diag([1.0, 1.0, 1.0, -0.5])),
+    dict(Q=np.triu(np.ones((4, 4)))),
+    dict(Q=np.diag([1.0, np.nan, 1.0, 1.0])),
+    dict(R=0.0),
+    dict(R=-1.0),
+    dict(xi=[1.18, 0.0, 0.007744]),
+    dict(xi=[1.18, -0.02, 0.007744]),
+    dict(xi=[1.18, 0.2, 0.007744]),
+    dict(xi=[-1.0, 0.0264, 0.007744]),
+    dict(xi=[1.18, np.inf, 0.007744]),
+    dict(gravity=0.0),
+    dict(gravity=-9.81),
+]
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_jax_gain_under_jit_is_nan_for_invalid_problems(dtype):
+    with jax.enable_x64(dtype == "float64"):
+        gain = jax.jit(lambda v, q, r, g: lqr_gain(v, q, r, g, solver="jax"))
+        base = dict(xi=XI_NOMINAL, Q=Q_PAPER, R=1.0, gravity=9.81)
+        args = [jnp.asarray(base[k], dtype) for k in ("xi", "Q", "R", "gravity")]
+        good = np.asarray(gain(*args))
+        assert np.all(np.isfinite(good))
+        np.testing.assert_allclose(good, lqr_gain(XI_NOMINAL, gravity=9.81),
+                                   rtol=1e-3 if dtype == "float32" else 1e-9)
+        # a PSD Q with zero eigenvalues is valid
+        semi = gain(args[0], jnp.diag(jnp.asarray([20.0, 0.0, 100.0, 0.0], dtype)),
+                    *args[2:])
+        assert np.all(np.isfinite(np.asarray(semi)))
+        for bad in _INVALID_TRACED:
+            kw = dict(base, **bad)
+            K = gain(*[jnp.asarray(kw[k], dtype) for k in ("xi", "Q", "R", "gravity")])
+            assert np.all(np.isnan(np.asarray(K))), bad
+        # a batch: only the invalid element is NaN
+        xs = jnp.asarray([XI_NOMINAL, [1.18, -0.02, 0.007744], XI_IDENTIFIED], dtype)
+        Kb = np.asarray(jax.jit(lambda v: lqr_gain_jax(v))(xs))
+        assert np.isnan(Kb[1]).all() and np.isfinite(Kb[[0, 2]]).all()
+
+
+def test_invalid_plant_under_vmap_gives_a_nan_gain_and_valid_grad_stays(x64):
+    from jaxpole.params import sample_params
+
+    plants = sample_params(jax.random.PRNGKey(0), n=3)
+    m = plants.pole_mass.at[1].set(-0.1)
+    bad = CartPoleParams.tree_unflatten(
+        None, [m if n == "pole_mass" else getattr(plants, n) for n in plants.asdict()])
+    K = np.asarray(jax.vmap(lambda p: lqr_gain_jax(xi(p), gravity=p.gravity))(bad))
+    assert np.isnan(K[1]).all() and np.isfinite(K[[0, 2]]).all()
+    # the mask does not disturb the gradient of a valid problem
+    g = jax.grad(lambda v: lqr_gain_jax(v)[2])(jnp.asarray(XI_NOMINAL))
+    assert np.all(np.isfinite(g))

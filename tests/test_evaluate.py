@@ -189,3 +189,99 @@ def test_one_compile_per_structure():
                  duration=5.0, batched_controller=True)
     assert _evaluate_jit._cache_size() == size
     assert m.success.shape == (2,)
+
+
+def _with(plants, **fields):
+    return CartPoleParams.tree_unflatten(
+        None, [fields.get(n, getattr(plants, n)) for n in plants.asdict()])
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_invalid_plant_is_its_own_failure_with_nan_metrics(dtype):
+    from jaxpole.controllers import model_based_from_params
+
+    with jax.enable_x64(dtype == "float64"):
+        plants = sample_params(jax.random.PRNGKey(1), n=4)
+        ctrl = model_based_from_params(plants)  # built from the valid plants
+        bad = _with(plants,
+                    cart_mass=plants.cart_mass.at[1].set(-1.0),
+                    pole_mass=plants.pole_mass.at[2].set(jnp.nan),
+                    viscous_friction=plants.viscous_friction.at[3].set(-0.5))
+        m = evaluate(ctrl, bad, KEY, duration=5.0, batched_controller=True)
+        ref = evaluate(ctrl, plants, KEY, duration=5.0, batched_controller=True)
+        assert FAILURE_NAMES[5] == "invalid_plant"
+        np.testing.assert_array_equal(m.failure, [int(ref.failure[0]), 5, 5, 5])
+        assert not np.any(np.asarray(m.success)[1:])
+        for field in ("time_to_upright", "max_abs_x", "final_angle_error", "effort",
+                      "saturation_time"):
+            v = np.asarray(getattr(m, field))
+            assert v.dtype == np.dtype(dtype)
+            assert np.isnan(v[1:]).all(), field
+            np.testing.assert_array_equal(v[0], np.asarray(getattr(ref, field))[0])
+        s = summarize(m)
+        assert s["failure_counts"]["invalid_plant"] == 3
+        assert sum(s["failure_counts"].values()) == 4
+        assert s["max_abs_x"]["max"] == pytest.approx(float(ref.max_abs_x[0]))
+
+        # plants sampled under jit from an inverted range: all invalid_plant
+        @jax.jit
+        def run(lo, hi):
+            from jaxpole.params import ParamRanges
+
+            ps = sample_params(KEY, ParamRanges({"pole_mass": (lo, hi)}), n=2)
+            return evaluate(make_constant(0.0), ps, KEY, duration=5.0).failure
+
+        np.testing.assert_array_equal(run(0.14, 0.1), [5, 5])
+        np.testing.assert_array_equal(run(0.1, 0.14), [3, 3])  # never upright
+
+
+def test_wilson_interval_against_hand_values():
+    from jaxpole.evaluate import wilson_interval
+
+    # Wilson (1927) by hand, z = 1.96: 8 of 10 -> (0.4902, 0.9433);
+    # 0 of 10 -> (0, 0.2775); 10 of 10 -> (0.7225, 1)
+    np.testing.assert_allclose(wilson_interval(8, 10), (0.4902, 0.9433), atol=1e-4)
+    np.testing.assert_allclose(wilson_interval(0, 10), (0.0, 0.2775), atol=1e-4)
+    np.testing.assert_allclose(wilson_interval(10, 10), (0.7225, 1.0), atol=1e-4)
+    # an independent formula: the roots in p of (k/n - p)^2 = z^2 p (1 - p) / n
+    k, n, z = 37, 50, 1.959963984540054
+    a, b, c = 1 + z * z / n, -(2 * k / n + z * z / n), (k / n) ** 2
+    roots = np.sort(np.roots([a, b, c]))
+    np.testing.assert_allclose(wilson_interval(k, n), roots, rtol=1e-12)
+    assert all(np.isnan(wilson_interval(0, 0)))
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(11, 10)
+
+
+def test_summary_percentiles_and_interval():
+    n = 20
+    m = EpisodeMetrics(
+        success=jnp.arange(n) < 15, time_to_upright=jnp.arange(n, dtype=float),
+        max_abs_x=jnp.full(n, 0.1), final_angle_error=jnp.zeros(n),
+        effort=jnp.ones(n), saturation_time=jnp.zeros(n),
+        failure=jnp.where(jnp.arange(n) < 15, 0, 1).astype(jnp.int32))
+    from jaxpole.evaluate import wilson_interval
+
+    s = summarize(m)
+    assert s["time_to_upright"]["p90"] == pytest.approx(np.percentile(np.arange(n), 90))
+    lo, hi = s["success_ci95"]
+    assert lo < 0.75 < hi and (lo, hi) == pytest.approx(wilson_interval(15, 20))
+
+
+def test_no_retrace_through_evaluate(monkeypatch):
+    import importlib
+
+    import chex
+
+    ev = importlib.import_module("jaxpole.evaluate")  # the module, not the function
+
+    counted = jax.jit(chex.assert_max_traces(ev._evaluate_impl, n=1),
+                      static_argnames=ev._STATIC)
+    monkeypatch.setattr(ev, "_evaluate_jit", counted)
+    chex.clear_trace_counter()
+    from jaxpole.controllers import model_based_from_params
+
+    for seed in (20, 21, 22):  # new plants, keys and gains: one trace
+        ps = sample_params(jax.random.PRNGKey(seed), n=2)
+        ev.evaluate(model_based_from_params(ps, f_max=2.0 + 0.1 * seed), ps,
+                    jax.random.PRNGKey(seed), duration=5.0, batched_controller=True)

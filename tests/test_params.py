@@ -104,7 +104,7 @@ def test_invalid_parameters_are_rejected_with_a_clear_message(field, value, allo
 def test_invalid_element_of_a_batch_names_its_index():
     masses = jnp.array([1.0, 1.1, -0.5, 1.2])
     with pytest.raises(ValueError, match=r"cart_mass = -0.5 at batch index \(2,\)"):
-        CartPoleParams(cart_mass=masses)
+        CartPoleParams().broadcast(4).replace(cart_mass=masses)
 
 
 def test_traced_values_are_not_validated_but_is_valid_reports_them():
@@ -181,3 +181,56 @@ def test_ranges_are_traced_data():
     f = jax.jit(mean_mass)
     assert float(f(1.0)) == pytest.approx(1.05, abs=0.02)
     assert float(f(2.0)) == pytest.approx(2.05, abs=0.02)
+
+
+def test_fields_must_be_numbers_or_arrays_of_one_shape():
+    with pytest.raises(TypeError, match=r"CartPoleParams.cart_mass = \[1.0, 1.1\] "
+                                        r"\(list\) is not a number or an array"):
+        CartPoleParams(cart_mass=[1.0, 1.1])
+    with pytest.raises(TypeError, match="gravity"):
+        CartPoleParams(gravity="9.81")
+    with pytest.raises(ValueError, match=r"mismatched shapes \(cart_mass \(4,\), the "
+                                         r"other fields \(\)\).*broadcast"):
+        CartPoleParams(cart_mass=jnp.full(4, 1.0))
+    with pytest.raises(ValueError, match=r"pole_mass \(3,\)"):
+        CartPoleParams().broadcast(4).replace(pole_mass=jnp.full(3, 0.1))
+    # the remedies work, and one shape of every kind of number is accepted
+    ok = CartPoleParams().broadcast(4).replace(cart_mass=jnp.full(4, 1.0))
+    assert ok.batch_shape == (4,)
+    assert CartPoleParams(cart_mass=np.float32(1.0), pole_mass=np.array(0.1),
+                          pole_com=jnp.asarray(0.2), gravity=9).batch_shape == ()
+    # traced construction is not checked (mixed shapes inside vmap are the caller's)
+    m = jax.vmap(lambda c: CartPoleParams(cart_mass=c).cart_mass)(jnp.ones(3))
+    assert m.shape == (3,)
+
+
+def test_plant_from_xi_batch_has_one_shape():
+    ident = jnp.asarray([[1.1796, 0.0261, 0.0075], [1.18, 0.0264, 0.007744]])
+    p = plant_from_xi(ident, 2.0, 4.0)
+    assert {np.shape(v) for v in p.asdict().values()} == {(2,)}
+    np.testing.assert_allclose(jax.vmap(xi)(p), ident, rtol=1e-6)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_sample_params_under_jit_with_inverted_bounds_gives_nan_plants(dtype):
+    with jax.enable_x64(dtype == "float64"):
+        def sample(lo, hi):
+            r = ParamRanges({"cart_mass": (lo, hi), "pole_mass": (0.1, 0.14)})
+            return sample_params(jax.random.key(0), r, n=8)
+
+        f = jax.jit(sample)
+        good = f(jnp.asarray(1.0, dtype), jnp.asarray(1.2, dtype))
+        assert np.all(jax.vmap(is_valid)(good))
+        # same bits as the eager (validated) sampler for a valid range
+        eager = sample(1.0, 1.2)
+        np.testing.assert_array_equal(good.cart_mass, eager.cart_mass)
+        # inverted: NaN, flagged, not every plant at the lower bound
+        bad = f(jnp.asarray(1.2, dtype), jnp.asarray(1.0, dtype))
+        assert np.all(np.isnan(bad.cart_mass))
+        assert not np.any(jax.vmap(is_valid)(bad))
+        assert np.all(np.isfinite(bad.pole_mass))  # other fields keep their samples
+        nan_bound = f(jnp.asarray(jnp.nan, dtype), jnp.asarray(1.0, dtype))
+        assert not np.any(jax.vmap(is_valid)(nan_bound))
+        # unphysical (negative) range under jit: plants flagged by is_valid
+        neg = f(jnp.asarray(-1.0, dtype), jnp.asarray(-0.5, dtype))
+        assert not np.any(jax.vmap(is_valid)(neg))

@@ -204,10 +204,34 @@ def solve_care(A, B, Q, R, *, sign_iters: int = _SIGN_ITERS,
     return _kleinman(A, B, Q, Rinv, jax.lax.stop_gradient(P))
 
 
+def valid_problem(xi, Q, R, gravity) -> jax.Array:
+    """Traceable form of the checks of `check_xi`, `check_gravity` and `_weights`:
+    True when ``xi`` ``(3,)`` is a stabilisable cart-pole (finite, ``M+m``, ``ml``,
+    ``J+ml^2`` and ``Xi`` > 0), ``g > 0``, ``Q`` ``(4, 4)`` symmetric PSD and
+    ``R`` ``(1, 1)`` > 0, all finite. Tolerances scale with the dtype's epsilon."""
+    xi, Q, R, gravity = jax.lax.stop_gradient(
+        tuple(jnp.asarray(v, dtype=float) for v in (xi, Q, R, gravity)))
+    eps = jnp.finfo(Q.dtype).eps
+    big_xi = xi[2] * xi[0] - xi[1] ** 2
+    ok_xi = jnp.all(jnp.isfinite(xi)) & jnp.all(xi > 0) & (big_xi > 0)
+    ok_g = jnp.isfinite(gravity) & (gravity > 0)
+    finite_q = jnp.all(jnp.isfinite(Q))
+    q = jnp.where(finite_q, Q, 0.0)
+    scale = jnp.maximum(1.0, jnp.max(jnp.abs(q)))
+    tol = jnp.maximum(1e-10, 100 * eps) * scale
+    symmetric = jnp.all(jnp.abs(q - q.T) <= tol)
+    psd = jnp.min(jnp.linalg.eigvalsh(0.5 * (q + q.T))) >= -tol
+    ok_r = jnp.all(jnp.isfinite(R)) & (R.reshape(-1)[0] > 0)
+    return ok_xi & ok_g & finite_q & symmetric & psd & ok_r
+
+
 def _gain_jax(xi, Q, R, gravity):
     A, B = linearize(xi, gravity)
     P = solve_care(A, B, Q, R)
-    return (jnp.linalg.inv(R) @ B.T @ P).reshape(4)
+    K = (jnp.linalg.inv(R) @ B.T @ P).reshape(4)
+    # under jit the Python-side checks are skipped: an invalid problem gives NaN,
+    # never a plausible gain
+    return jnp.where(valid_problem(xi, Q, R, gravity), K, jnp.nan)
 
 
 @jax.jit
@@ -225,7 +249,9 @@ def lqr_gain_jax(xi, Q=None, R=None, gravity=9.81):
         weight > 0 (default 1). gravity: g [m/s^2] (scalar).
     Returns:
       K ``(..., 4)``. Jittable, vmappable, differentiable in xi, Q, R and gravity.
-      Concrete inputs are checked first (ValueError naming the argument).
+      Concrete inputs are checked first (ValueError naming the argument); traced
+      ones cannot be, so a gain whose problem is invalid (`valid_problem`: Q not
+      PSD, R <= 0, xi not a stabilisable cart-pole, g <= 0, non-finite) is NaN.
     """
     check_xi(xi, batched=True)
     check_gravity(gravity)
