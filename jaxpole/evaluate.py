@@ -144,11 +144,15 @@ def episode_metrics(rollout: Rollout, params: CartPoleParams, dt: float
     )
 
 
-_STATIC = ("n_steps", "dt", "method", "substeps", "friction", "batched_controller")
+_STATIC = ("n_steps", "dt", "method", "substeps", "friction", "batched_controller",
+           "realism_tree")
 
 
-def _evaluate_impl(controller, params, keys, states0, realism, *, n_steps, dt, method,
-                   substeps, friction, batched_controller):
+def _evaluate_impl(controller, params, keys, states0, realism_leaves, *, n_steps, dt,
+                   method, substeps, friction, batched_controller, realism_tree):
+    # `Realism` goes in as leaves + static tree: AOT lowering rebuilds pytree
+    # arguments from placeholders, which Realism's construction checks refuse
+    realism = jax.tree_util.tree_unflatten(realism_tree, realism_leaves)
     rollouts = simulate_batch(
         params, controller, states0, keys, batched_controller=batched_controller,
         n_steps=n_steps, dt=dt, method=method, substeps=substeps, friction=friction,
@@ -174,12 +178,14 @@ def _batch_size(params: CartPoleParams) -> int:
 def rollout_bytes(batch: int, n_steps: int, dtype=None) -> int:
     """Estimated peak memory [bytes] of `evaluate` on ``batch`` episodes of
     ``n_steps`` steps: the rollouts the metrics are computed from (states
-    ``(B, N+1, 4)``, commanded and applied forces ``(B, N)``, the angle error and the
-    upright flags ``(B, N+1)``, two bool flags ``(B, N+1)``) plus the plants. Used by
-    the CLI to refuse a batch that cannot fit before any work is done."""
+    ``(B, N+1, 4)``, commanded and applied forces ``(B, N)``, bool flags
+    ``(B, N+1)``) and XLA's temporaries of the metrics (about three more values per
+    step), plus the plants. Calibrated on CPU: 2048 -> 16384 episodes of 20 s
+    (float32) raised the peak RSS of ``jaxpole evaluate`` by 78 KB per episode; this
+    gives 78 KB. Used by the CLI to refuse a batch that cannot fit before any work."""
     item = np.dtype(dtype if dtype is not None else jnp.zeros(()).dtype).itemsize
-    per_episode = (4 * (n_steps + 1) + 2 * n_steps + (n_steps + 1)) * item + 3 * (
-        n_steps + 1) + 16 * item
+    steps = n_steps + 1
+    per_episode = (4 * steps + 2 * n_steps + 3 * steps) * item + 3 * steps + 16 * item
     return int(batch) * int(per_episode)
 
 
@@ -253,9 +259,11 @@ def _prepare(
 
         params, states0, keys = shard_batch((params, states0, keys))
         controller = (shard_batch if batched_controller else replicate)(controller)
+    realism_leaves, realism_tree = jax.tree_util.tree_flatten(realism)
     static = dict(n_steps=n_steps, dt=dt, method=method, substeps=substeps,
-                  friction=friction, batched_controller=batched_controller)
-    return (controller, params, keys, states0, realism), static
+                  friction=friction, batched_controller=batched_controller,
+                  realism_tree=realism_tree)
+    return (controller, params, keys, states0, tuple(realism_leaves)), static
 
 
 def evaluate(

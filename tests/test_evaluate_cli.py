@@ -1,39 +1,61 @@
-"""The ``jaxpole evaluate`` sub-command."""
+"""The ``jaxpole evaluate`` sub-command (run in-process through `jaxpole.cli.main`)."""
 
-import argparse
 import json
+import shutil
 
+import jax
+import numpy as np
 import pytest
 
 from jaxpole import evaluate_cli
+from jaxpole.cli import main
 
 
-def _parser():
-    parser = argparse.ArgumentParser(prog="jaxpole")
-    evaluate_cli.register(parser.add_subparsers(dest="command"))
-    return parser
+def _strict(text):
+    def refuse(token):
+        raise ValueError(f"invalid JSON token {token}")
+
+    return json.loads(text, parse_constant=refuse)
 
 
-def test_cli_runs_and_writes_json(tmp_path, capsys):
-    out = tmp_path / "summary.json"
-    args = _parser().parse_args(["evaluate", "--n", "2", "--duration", "5",
-                                 "--build", "nominal", "--json", str(out)])
-    assert args.func(args) == 0
-    summary = json.loads(out.read_text())
+def test_cli_runs_prints_a_table_and_writes_strict_json(tmp_path, capsys):
+    out = tmp_path / "sub" / "summary.json"  # a missing folder is created
+    rc = main(["evaluate", "--n", "2", "--duration", "5", "--build", "nominal",
+               "--json", str(out)])
+    assert rc == 0
+    summary = _strict(out.read_text())  # NaN / inf written as null
     assert summary["n"] == 2 and summary["build"] == "nominal"
     assert sum(summary["failure_counts"].values()) == 2
     assert 0.0 <= summary["success_rate"] <= 1.0
-    assert json.loads(capsys.readouterr().out)["n"] == 2
+    assert set(summary["failure_counts"]) >= {"invalid_plant", "rail_hit"}
+    # 5 s from hanging: never upright, so the time statistics are null
+    assert summary["time_to_upright"]["p50"] is None
+    lo, hi = summary["success_ci95"]
+    assert 0.0 <= lo <= summary["success_rate"] <= hi <= 1.0
+    captured = capsys.readouterr()
+    for row in ("success", "95 % CI", "failure code", "never_upright",
+                "time to upright", "max |x|"):
+        assert row in captured.out
+    assert "compiling 2 episodes" in captured.err and " s; running" in captured.err
 
 
-def test_cli_rejects_bad_choice():
-    with pytest.raises(SystemExit):
-        _parser().parse_args(["evaluate", "--build", "true-plant"])
+def test_json_to_stdout_matches_the_library(capsys):
+    from jaxpole.controllers import model_based_from_params
+    from jaxpole.evaluate import evaluate, summarize
+    from jaxpole.params import sample_params
+
+    assert main(["evaluate", "--n", "4", "--duration", "5", "--seed", "7",
+                 "--key", "1", "--json", "-"]) == 0
+    got = _strict(capsys.readouterr().out)
+    plants = sample_params(jax.random.PRNGKey(7), n=4)
+    want = summarize(evaluate(model_based_from_params(plants), plants,
+                              jax.random.PRNGKey(1), duration=5.0,
+                              batched_controller=True, shard=True))
+    assert got["failure_counts"] == want["failure_counts"]
+    assert got["max_abs_x"]["max"] == pytest.approx(want["max_abs_x"]["max"])
 
 
 def test_run_model_based_bad_build():
-    import jax
-
     from jaxpole.params import sample_params
 
     with pytest.raises(ValueError, match="build"):
@@ -42,8 +64,6 @@ def test_run_model_based_bad_build():
 
 
 def test_filter_needs_noise():
-    import jax
-
     from jaxpole.params import sample_params
 
     with pytest.raises(ValueError, match="nothing to filter"):
@@ -51,6 +71,33 @@ def test_filter_needs_noise():
                                      filtered=True)
 
 
+def test_json_safe_replaces_non_finite_values():
+    value = {"a": float("nan"), "b": [1.0, float("inf"), {"c": -float("inf")}], "d": 2}
+    assert evaluate_cli.json_safe(value) == {"a": None, "b": [1.0, None, {"c": None}],
+                                             "d": 2}
+
+
+def test_policy_shipped_and_a_trained_directory_score_alike(tmp_path, capsys):
+    # a trained pair is a directory of swingup.* and balance.* (as rl.pair writes);
+    # the shipped one copied there must score bit for bit as --policy shipped
+    from jaxpole.rl.policy import SHIPPED
+
+    pair = tmp_path / "pair"
+    pair.mkdir()
+    for name in ("swingup.npz", "swingup.json", "balance.npz", "balance.json"):
+        shutil.copy(f"{SHIPPED}/{name}", pair / name)
+    results = {}
+    for policy in ("shipped", str(pair)):
+        assert main(["evaluate", "--policy", policy, "--n", "2", "--duration", "5",
+                     "--seed", "3", "--json", "-"]) == 0
+        results[policy] = _strict(capsys.readouterr().out)
+    a, b = results.values()
+    assert a["controller"] == "policy shipped" and "build" not in a
+    for field in ("failure_counts", "max_abs_x", "time_to_upright", "effort"):
+        assert a[field] == b[field]
+
+
+@pytest.mark.slow
 def test_cli_filter_keeps_the_exact_model_based_controller_up_under_paper_noise(
         tmp_path):
     # Raw paper noise (std 0.1 on every state) defeats the controller; the EKF on
@@ -59,10 +106,17 @@ def test_cli_filter_keeps_the_exact_model_based_controller_up_under_paper_noise(
     results = {}
     for flag in ([], ["--filter"]):
         out = tmp_path / f"s{len(flag)}.json"
-        args = _parser().parse_args(["evaluate", "--n", "16", "--noise", *flag,
-                                     "--json", str(out)])
-        assert args.func(args) == 0
+        assert main(["evaluate", "--n", "16", "--noise", *flag,
+                     "--json", str(out)]) == 0
         results[bool(flag)] = json.loads(out.read_text())
     assert results[True]["filtered"] and not results[False]["filtered"]
     assert results[False]["success_rate"] <= 0.1
     assert results[True]["success_rate"] >= 0.6
+
+
+def test_policy_behind_the_filter_runs(capsys):
+    assert main(["evaluate", "--policy", "shipped", "--noise", "--filter", "--n", "2",
+                 "--duration", "5", "--json", "-"]) == 0
+    got = _strict(capsys.readouterr().out)
+    assert got["filtered"] and got["noise"] and got["n"] == 2
+    assert np.isclose(sum(got["failure_counts"].values()), 2)

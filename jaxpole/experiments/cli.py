@@ -1,13 +1,29 @@
-"""``jaxpole study``: the paper's study end to end, written as a report."""
+"""``jaxpole study``: the paper's study end to end, written as a report.
+
+Every input is checked before any work (`check_args`): ``--out`` a writable directory
+(not a file), ``--trials`` / ``--population`` even and within memory, ``--seed`` a
+32-bit seed, ``--data-dir`` a folder holding ``complexpendulum/`` with the real pushes
+(a wrong folder is refused, never silently skipped).
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import os
+
+from jaxpole.cli import (
+    UsageError,
+    check_memory,
+    check_output_dir,
+    even_int,
+    seed,
+)
+
+STUDY_STEPS = 2000  # 20 s at dt = 0.01 s, every scored trial of the study
 
 
-def _main(args) -> int:
-    from jaxpole.experiments.report import write_report
-    from jaxpole.experiments.study import BUDGETS, run_study
+def _config(args):
+    from jaxpole.experiments.study import BUDGETS
 
     cfg = BUDGETS[args.budget]
     changes = {}
@@ -23,7 +39,44 @@ def _main(args) -> int:
         changes["seed"] = args.seed
     if args.data_dir is not None:
         changes["data_dir"] = args.data_dir
-    cfg = dataclasses.replace(cfg, **changes)
+    return dataclasses.replace(cfg, **changes)
+
+
+def check_data_dir(path: str) -> None:
+    """UsageError unless ``path/complexpendulum`` holds the lab pushes (CSV files and
+    params.xml)."""
+    folder = os.path.join(path, "complexpendulum")
+    allowed = ("allowed: a folder holding complexpendulum/ with the lab pushes "
+               "(*.csv and params.xml)")
+    if not os.path.isdir(path):
+        raise UsageError(f"--data-dir {path!r}: no such directory; {allowed}")
+    if not os.path.isdir(folder):
+        raise UsageError(f"--data-dir {path!r} has no complexpendulum/ folder; "
+                         f"{allowed}")
+    names = os.listdir(folder)
+    if "params.xml" not in names or not any(n.endswith(".csv") for n in names):
+        raise UsageError(f"--data-dir {path!r}: complexpendulum/ lacks params.xml or "
+                         f"CSV files; {allowed}")
+
+
+def check_args(args, cfg) -> None:
+    """Every input of ``jaxpole study`` checked before any work (UsageError)."""
+    from jaxpole.evaluate import rollout_bytes
+
+    check_output_dir("--out", args.out)
+    if args.data_dir is not None:
+        check_data_dir(args.data_dir)
+    per_episode = rollout_bytes(1, STUDY_STEPS)
+    for option, value in (("--trials", cfg.trials), ("--population", cfg.population)):
+        check_memory(option, value, value * per_episode, per_unit=per_episode)
+
+
+def _main(args) -> int:
+    cfg = _config(args)
+    check_args(args, cfg)
+    from jaxpole.experiments.report import write_report
+    from jaxpole.experiments.study import run_study
+
     results = run_study(cfg, args.out)
     path = write_report(results, args.out)
     print(f"report written to {path}")
@@ -45,8 +98,9 @@ def register(subparsers) -> None:
         default="short",
         help="short (default, minutes) or full (larger batches)",
     )
-    p.add_argument("--trials", type=int, help="episodes per table cell (even)")
-    p.add_argument("--population", type=int, help="Table 3 plants (even)")
+    p.add_argument("--trials", type=even_int,
+                   help="episodes per table cell (even, >= 2)")
+    p.add_argument("--population", type=even_int, help="Table 3 plants (even, >= 2)")
     p.add_argument(
         "--no-train",
         action="store_true",
@@ -57,6 +111,7 @@ def register(subparsers) -> None:
         choices=["short", "full"],
         help="DDPG training length (default: the budget's; full = the shipped pair's)",
     )
-    p.add_argument("--seed", type=int, help="root seed (default 0)")
-    p.add_argument("--data-dir", help="folder holding complexpendulum/ (real pushes)")
+    p.add_argument("--seed", type=seed, help="root seed (default 0)")
+    p.add_argument("--data-dir", help="folder holding complexpendulum/ (real pushes); "
+                                      "default ../shared/data, skipped when absent")
     p.set_defaults(func=_main)
