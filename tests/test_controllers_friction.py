@@ -67,3 +67,19 @@ def test_bad_inputs(arg):
         make_friction_compensation(c, kw.pop("coulomb"), kw.pop("viscous"), **kw)
     with pytest.raises(TypeError, match="controller"):
         make_friction_compensation("lqr", 1.0, 1.0)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_traced_invalid_friction_model_commands_nan(dtype):
+    with jax.enable_x64(dtype == "float64"):
+        obs = jnp.asarray([0.0, 0.3, 0.1, 0.0], dtype)
+
+        @jax.jit
+        def force(coulomb, viscous):
+            c = make_friction_compensation(make_constant(1.0), coulomb, viscous)
+            return c.act((), obs, KEY)[0]
+
+        one = jnp.ones((), dtype)
+        assert float(force(2.0 * one, 4.0 * one)) == pytest.approx(1 + 2 + 4 * 0.3)
+        assert np.isnan(float(force(-2.0 * one, 4.0 * one)))
+        assert np.isnan(float(force(2.0 * one, jnp.nan * one)))

@@ -13,6 +13,7 @@ from jaxpole.simulate import simulate
 
 P = CartPoleParams()
 HANG = np.array([0.0, 0.0, np.pi, 0.0])
+KEY = jax.random.PRNGKey(0)
 
 
 def _eq29(p, state, force):
@@ -143,3 +144,26 @@ def test_bad_inputs(kwargs, match):
         make_swing_up(xi(P), **kw)
     with pytest.raises(ValueError, match="xi"):
         make_swing_up(jnp.ones(4), f_max=2.0)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_traced_invalid_data_command_nan(dtype):
+    # under jit the Python checks of test_bad_inputs cannot run: NaN, flagged
+    with jax.enable_x64(dtype == "float64"):
+        good = dict(xi=xi(P), f_max=2.0, x_max=0.2, v_max=1.0, k_x=0.25, k_v=3.0,
+                    gravity=9.81)
+
+        @jax.jit
+        def force(kw):
+            c = make_swing_up(kw.pop("xi"), **kw)
+            return c.act((), jnp.asarray([0.05, 0.1, 3.0, 0.5], dtype), KEY)[0]
+
+        kw = {k: jnp.asarray(v, dtype) for k, v in good.items()}
+        eager = make_swing_up(xi(P), **{k: v for k, v in good.items() if k != "xi"})
+        want = eager.act((), jnp.asarray([0.05, 0.1, 3.0, 0.5], dtype), KEY)[0]
+        np.testing.assert_allclose(force(dict(kw)), want, rtol=1e-6)
+        for name, value in (("f_max", -2.0), ("x_max", 0.0), ("v_max", -1.0),
+                            ("k_x", -0.1), ("k_v", np.nan), ("gravity", -9.81),
+                            ("xi", [1.18, -0.0264, 0.007744])):
+            bad = dict(kw, **{name: jnp.asarray(value, dtype)})
+            assert np.isnan(float(force(bad))), name

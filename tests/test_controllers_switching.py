@@ -153,3 +153,20 @@ def test_bad_inputs():
         make_switching(slow, bal)
     ok = make_switching(slow, bal.replace(period=0.02))
     assert ok.period == 0.02
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_traced_invalid_threshold_commands_nan(dtype):
+    with jax.enable_x64(dtype == "float64"):
+        @jax.jit
+        def force(threshold, release):
+            c = make_switching(make_constant(-1.0), make_constant(1.0), threshold,
+                               release=release)
+            return c.act(c.init(KEY), _obs(0.1), KEY)[0]
+
+        one = jnp.ones((), dtype)
+        assert float(force(0.17 * one, 0.17 * one)) == 1.0
+        assert float(force(np.pi * one, np.pi * one)) == 1.0  # the bound is allowed
+        for thr, rel in ((-0.17, 0.17), (0.0, 0.0), (4.0, 4.0), (0.3, 0.2),
+                         (np.nan, np.nan)):
+            assert np.isnan(float(force(thr * one, rel * one))), (thr, rel)

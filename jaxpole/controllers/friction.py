@@ -64,7 +64,12 @@ def _act(data, ctrl_state, obs, key):
     u = jnp.asarray(u)
     ff = friction_feedforward(u, obs[1], data.coulomb, data.viscous, data.v_rest,
                               data.u_rest)
-    return u + ff, ctrl_state
+    # traced values skip `make_friction_compensation`'s checks: a negative or
+    # non-finite friction model commands NaN, never a plausible force
+    ok = jnp.asarray(True)
+    for v in (data.coulomb, data.viscous, data.v_rest, data.u_rest):
+        ok = ok & jnp.isfinite(v) & (v >= 0)
+    return jnp.where(ok, u + ff, jnp.nan), ctrl_state
 
 
 def _nonneg(name, value):

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
@@ -108,6 +109,19 @@ def swing_up_force(data: SwingUpData, obs, *, barriers: bool = True,
     return pump + bars
 
 
+def valid_data(data: SwingUpData) -> jax.Array:
+    """Traceable form of `make_swing_up`'s checks: xi a cart-pole (finite,
+    ``M+m``, ``ml``, ``J+ml^2`` and ``Xi`` > 0), ``g``, ``f_max``, ``x_max``,
+    ``v_max`` finite and > 0, ``k_x``, ``k_v`` finite and >= 0."""
+    xi = data.xi
+    ok = jnp.all(jnp.isfinite(xi)) & jnp.all(xi > 0) & (xi[2] * xi[0] - xi[1] ** 2 > 0)
+    for v in (data.gravity, data.f_max, data.x_max, data.v_max):
+        ok = ok & jnp.isfinite(v) & (v > 0)
+    for v in (data.k_x, data.k_v):
+        ok = ok & jnp.isfinite(v) & (v >= 0)
+    return ok
+
+
 def _no_state(data, key):
     del data, key
     return ()
@@ -122,7 +136,9 @@ class _SwingUpAct:
         del key
         force = swing_up_force(data, obs, barriers=self.barriers,
                                barriers_always=self.barriers_always)
-        return force, ctrl_state
+        # data built under jit skip the checks: invalid ones command NaN (the
+        # rollout flags it), never a plausible force
+        return jnp.where(valid_data(data), force, jnp.nan), ctrl_state
 
 
 def _positive(name, value, allow_zero=False):
@@ -163,7 +179,9 @@ def make_swing_up(
       period: sample period [s] or None (every simulation step).
     Returns:
       A stateless `Controller` (data `SwingUpData`). Jittable; batch by building it
-      inside ``jax.vmap`` (every leaf then carries the batch axis).
+      inside ``jax.vmap`` (every leaf then carries the batch axis). Concrete inputs
+      are checked here; traced ones cannot be, so data failing `valid_data` make
+      the controller command NaN (failure ``nonfinite`` in `jaxpole.evaluate`).
     """
     check_xi(xi)
     check_gravity(gravity)

@@ -95,6 +95,11 @@ class _SwitchAct:
         f_s, s_s = data.swing_up.act(state.swing_up, obs, k_s)
         f_b, s_b = data.balance.act(state.balance, obs, k_b)
         force = jnp.where(use_balance, jnp.asarray(f_b), jnp.asarray(f_s))
+        # traced angles skip `make_switching`'s checks: an invalid switch commands
+        # NaN, never a plausible force
+        valid = ((data.threshold > 0) & (data.threshold <= jnp.pi)
+                 & (data.release >= data.threshold) & (data.release <= jnp.pi))
+        force = jnp.where(valid, force, jnp.nan)
 
         # Only the active sub-controller's state advances.
         def pick(new, old, active):
