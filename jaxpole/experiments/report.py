@@ -209,17 +209,11 @@ def write_report(results: dict, out_dir: str) -> str:
             f"| {t['wall_s']:.0f} s |"
             for task, t in rl["training"].items()
         ]
-        cands = rl.get("swingup_candidates")
-        if cands:
-            lines += [
-                "",
-                "The swing-up agent is the better of two candidates trained side by "
-                "side, one per core (`jaxpole.rl.train_pair`): greedy validation "
-                "success behind the filter at the paper's noise, "
-                + ", ".join(f"{n} {_percent(v)}"
-                            for n, v in cands["validation_success"].items())
-                + f"; kept: **{cands['kept']}** (its curves below).",
-            ]
+        lines += [
+            "",
+            "Both agents are the last actors of their runs (no selection; the "
+            "recipe `jaxpole.rl.pair.RECIPE`).",
+        ]
         lines += ["", f"![Fig. 10]({os.path.basename(fig['10'])})", ""]
     rows = [("trained in this run" if rl["trained"] else "shipped pair", rl["scores"])]
     if rl.get("shipped_scores"):

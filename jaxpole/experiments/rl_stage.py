@@ -1,7 +1,8 @@
 """Stage 4 of the study: the two DDPG agents (Sec. 4), trained or loaded, and scored.
 
-Training uses `jaxpole.rl.train_pair` (the shipped recipe: Table 2 plus the documented
-stabilisers, see ``jaxpole/policies/README.md``) with the study's seed and budget
+Training uses `jaxpole.rl.train_pair` (the shipped recipe, `jaxpole.rl.pair.RECIPE`:
+Table 2 plus the stabilisers documented in ``jaxpole/policies/README.md``; the last
+actors are scored) with the study's seed and budget
 (``StudyConfig.rl_budget``). Without training the shipped pair
 (`jaxpole.rl.load_policy()`) is scored instead.
 """
@@ -20,10 +21,6 @@ from jaxpole.rl.policy import controller_from_files, load_policy, make_composite
 TASKS = ("swingup", "balance")
 
 
-def _score_text(score) -> str:
-    return "-" if score is None else f"{score:.3f}"
-
-
 def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
     """Train (``cfg.train``) or load the agents; score the composite on both weeks."""
     from jaxpole.experiments import scenario
@@ -39,7 +36,8 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
                 f"[study] {task} agent: {c.iterations} iterations x {c.num_envs} "
                 f"environments, {c.updates_per_step} updates per step"
             )
-        info = train_pair(cfg.seed, rl_dir, budget=cfg.rl_budget, progress=True)
+        info = train_pair(cfg.seed, rl_dir, budget=cfg.rl_budget, progress=True,
+                          overwrite=True)
         for task in TASKS:
             c = configs[task]
             out["training"][task] = {
@@ -49,14 +47,6 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
                 "env_steps": c.iterations * c.num_envs,
                 "curves": info["curves"][task],
             }
-        scores = info["validation_success"]
-        out["swingup_candidates"] = {"kept": info["choice"],
-                                     "validation_success": scores}
-        log(
-            "[study] swing-up candidates (validation success): "
-            + ", ".join(f"{n} {_score_text(v)}" for n, v in scores.items())
-            + f"; kept {info['choice']}"
-        )
         controller = make_composite(
             controller_from_files(info["swingup"], "ddpg_swingup"),
             controller_from_files(info["balance"], "ddpg_balance"),

@@ -1,16 +1,19 @@
-"""Massively parallel DDPG for the paper's two agents (Sec. 4): networks, replay,
-noise, losses, the jitted training loop, checkpoints and the composite policy."""
+"""Massively parallel DDPG for the paper's two agents (Sec. 4): the agent
+(`make_agent`), the training run (`make_train`), the host driver (`run_training`),
+checkpoints, the exported policies and the shipped recipe (`train_pair`)."""
 
+from jaxpole.rl.agent import Hyper, critic_target, make_agent, td_loss
 from jaxpole.rl.checkpoint import (
-    Checkpointer,
     export_policy,
     load_actor,
-    restore_checkpoint,
+    restore_latest,
     save_checkpoint,
 )
-from jaxpole.rl.config import TrainConfig, paper_config, stable_config
-from jaxpole.rl.ddpg import critic_target, make_ddpg, soft_update, td_loss
+from jaxpole.rl.config import EnvConfig, TrainConfig, paper_config
+from jaxpole.rl.driver import run_training
+from jaxpole.rl.envs import make_env
 from jaxpole.rl.evaluation import evaluate_pair, lab_realism
+from jaxpole.rl.nstep import n_step_transition
 from jaxpole.rl.policy import (
     controller_from_files,
     load_policy,
@@ -18,10 +21,11 @@ from jaxpole.rl.policy import (
     make_policy_controller,
 )
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
-from jaxpole.rl.train import TrainState, check_finite, make_train, n_step_transition
+from jaxpole.rl.train import TrainState, check_finite, make_train
 
 __all__ = [
-    "Checkpointer",
+    "EnvConfig",
+    "Hyper",
     "ReplayBuffer",
     "TrainConfig",
     "TrainState",
@@ -34,19 +38,18 @@ __all__ = [
     "lab_realism",
     "load_actor",
     "load_policy",
+    "make_agent",
     "make_composite",
-    "make_ddpg",
+    "make_env",
     "make_policy_controller",
     "make_replay",
     "make_train",
     "n_step_transition",
     "pair_configs",
     "paper_config",
-    "restore_checkpoint",
+    "restore_latest",
+    "run_training",
     "save_checkpoint",
-    "soft_update",
-    "stable_config",
-    "swingup_candidates",
     "td_loss",
     "train_pair",
 ]
@@ -55,7 +58,7 @@ __all__ = [
 def __getattr__(name):
     # `jaxpole.rl.pair` is also a script (``python -m jaxpole.rl.pair``): imported
     # here eagerly, runpy would warn that it ran a module already imported
-    if name in ("pair_configs", "swingup_candidates", "train_pair"):
+    if name in ("pair_configs", "train_pair"):
         from jaxpole.rl import pair
 
         return getattr(pair, name)

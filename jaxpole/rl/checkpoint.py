@@ -1,33 +1,28 @@
 """Checkpoints of the whole training state (orbax) and policy export (npz + json).
 
-`save_checkpoint` writes the complete `TrainState` (actor, critic, targets, optimiser
-states, the replay buffer, the environments, the noise state, the PRNG key, counters)
-plus the `TrainConfig` as JSON, under ``directory/<iteration>``. Orbax writes into a
-temporary directory and renames it when complete, so a process killed mid-save leaves
-at most an unfinished temporary directory that `restore_checkpoint` ignores: the last
-complete checkpoint is never replaced by a partial one. ``max_to_keep`` (default 2)
-bounds the disk use (the 1e6-entry buffer is about 52 MB).
+A checkpoint is orbax's step directory ``directory/<iteration>`` holding the complete
+`TrainState` (agent, optimiser states with their rates, the replay buffer, the
+environments, the noise state, the key, counters) and a JSON record of the run
+(``{"config": TrainConfig.to_dict(), "seeds": [...]}``). Orbax writes into a temporary
+directory and renames it when complete, so a process killed mid-save never replaces
+the last complete checkpoint. Only orbax's own step directories count (`steps`: a
+directory named by an integer that holds orbax's ``_CHECKPOINT_METADATA``); a stray
+``checkpoints/999`` is ignored.
 
-`Checkpointer` writes the same checkpoints in the background (orbax's asynchronous
-save, the same atomic commit): `jaxpole.rl.cli.run_training` saves after every chunk
-while the next one computes, instead of stopping for each write (about 0.45 s per
-save of the recipe's swing-up state, 30 saves per run).
+`Checkpointer` saves in the background (orbax's asynchronous save, the same atomic
+commit) while the next chunk trains. `restore_latest` restores the newest step that
+reads back intact, falling back to older ones, and says which it used and why the
+newer ones were skipped.
 
-`restore_checkpoint` needs the trainer (for the structure, shapes and dtypes) and
-raises ``FileNotFoundError`` when there is no complete checkpoint and ``ValueError``
-when one is corrupt or belongs to another configuration. A checkpoint written before
-an optional field of the state was added (one that is None in this run, such as
-``EnvState.filter``) still restores: the saved tree is then mapped onto the state by
-field name.
-
-`export_policy` / `load_actor` save and read an actor alone (a few hundred kB): the
-flattened parameters in ``<name>.npz`` and the architecture in ``<name>.json``.
+`export_policy` / `load_actor` save and read an actor alone: the flattened
+parameters in ``<name>.npz`` and the architecture in ``<name>.json``.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -35,7 +30,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from flax import traverse_util
 
-from jaxpole.rl.config import TrainConfig
+MAX_TO_KEEP = 3
 
 
 def _to_saveable(ts):
@@ -46,70 +41,64 @@ def _from_saveable(ts):
     return ts.replace(key=jax.random.wrap_key_data(ts.key))
 
 
-def _manager(directory, max_to_keep=2, create=True, asynchronous=False):
+def _manager(directory, create=True, asynchronous=False):
     opts = ocp.CheckpointManagerOptions(
-        max_to_keep=max_to_keep, create=create,
+        max_to_keep=MAX_TO_KEEP, create=create,
         enable_async_checkpointing=asynchronous,
     )
     return ocp.CheckpointManager(
-        os.path.abspath(directory), options=opts, item_names=("state", "config")
+        os.path.abspath(directory), options=opts, item_names=("state", "record")
     )
 
 
-# Fields a resumed run may change: nothing in a chunk depends on the total length
-# (exploration decays per env step), so extending ``iterations`` continues the run
-# exactly as a longer one from the start would have gone.
-EXTENDABLE = ("iterations",)
+def steps(directory: str) -> list[int]:
+    """The complete orbax step directories under ``directory``, oldest first."""
+    if not os.path.isdir(directory):
+        return []
+    out = []
+    for name in os.listdir(directory):
+        path = os.path.join(directory, name)
+        if (name.isdigit() and os.path.isdir(path)
+                and os.path.isfile(os.path.join(path, "_CHECKPOINT_METADATA"))):
+            out.append(int(name))
+    return sorted(out)
 
 
-def _save(mgr, ts, config: TrainConfig) -> int:
+def _save(mgr, ts, record: dict) -> int:
     step = int(np.max(jax.device_get(ts.iteration)))
-    mgr.save(
-        step,
-        args=ocp.args.Composite(
-            state=ocp.args.StandardSave(_to_saveable(ts)),
-            config=ocp.args.JsonSave(config.to_dict()),
-        ),
-    )
+    mgr.save(step, args=ocp.args.Composite(
+        state=ocp.args.StandardSave(_to_saveable(ts)),
+        record=ocp.args.JsonSave(record),
+    ))
     return step
 
 
-def save_checkpoint(directory: str, ts, config: TrainConfig, *, max_to_keep: int = 2):
-    """Save ``ts`` (a `TrainState`, possibly batched over seeds) at its iteration;
-    returns when the checkpoint is complete on disk."""
-    with _manager(directory, max_to_keep) as mgr:
-        step = _save(mgr, ts, config)
+def save_checkpoint(directory: str, ts, record: dict) -> int:
+    """Save ``ts`` (possibly batched over seeds) at its iteration with ``record``;
+    returns the step once it is complete on disk."""
+    with _manager(directory) as mgr:
+        step = _save(mgr, ts, record)
         mgr.wait_until_finished()
     return step
 
 
 class Checkpointer:
-    """Checkpoints written in the background while training goes on.
-
-    ``save(ts, config)`` copies the state off the device and returns; orbax writes it
-    in a thread, into a temporary directory renamed when complete (the same atomic
-    commit as `save_checkpoint`, so a kill mid-write still leaves the last complete
-    checkpoint in place). A save waits for the one before it; leaving the ``with``
-    block waits for the last. The training state is immutable, so the next chunk may
-    run on it while it is written::
+    """Checkpoints written in the background while training goes on::
 
         with Checkpointer(directory) as ckpt:
             for _ in range(chunks):
                 ts, m = chunk(ts)
-                ckpt.save(ts, config)
+                ckpt.save(ts, record)   # returns at once; the next save waits
+
+    Leaving the block waits for the last save.
     """
 
-    def __init__(self, directory: str, *, max_to_keep: int = 2):
-        self._mgr = _manager(directory, max_to_keep, asynchronous=True)
+    def __init__(self, directory: str):
+        self._mgr = _manager(directory, asynchronous=True)
 
-    def save(self, ts, config: TrainConfig) -> int:
-        """Start writing ``ts`` at its iteration; returns that iteration."""
+    def save(self, ts, record: dict) -> int:
         self._mgr.wait_until_finished()
-        return _save(self._mgr, ts, config)
-
-    def wait(self) -> None:
-        """Block until every started save is complete on disk."""
-        self._mgr.wait_until_finished()
+        return _save(self._mgr, ts, record)
 
     def __enter__(self):
         return self
@@ -120,100 +109,63 @@ class Checkpointer:
         return False
 
 
-def latest_step(directory: str) -> int | None:
-    if not os.path.isdir(directory):
-        return None
-    with _manager(directory, create=False) as mgr:
-        return mgr.latest_step()
+def restore(directory: str, step: int, like):
+    """``(state, record)`` of checkpoint ``step``, the state shaped like ``like``
+    (a `TrainState` or its ``eval_shape``). Raises ``ValueError`` if it does not
+    read back as such a state."""
+    abstract = jax.eval_shape(_to_saveable, like)
+    try:
+        with _manager(directory, create=False) as mgr:
+            out = mgr.restore(step, args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract),
+                record=ocp.args.JsonRestore(),
+            ))
+    except Exception as err:  # orbax raises many kinds; report them uniformly
+        raise ValueError(
+            f"checkpoint {os.path.join(directory, str(step))!r} is corrupt or does "
+            f"not match this training state ({type(err).__name__}: "
+            f"{str(err).splitlines()[0][:200] if str(err) else ''})") from err
+    return _from_saveable(out["state"]), out["record"]
 
 
-def restore_checkpoint(
-    directory: str, like, config: TrainConfig | None = None, step: int | None = None
-):
-    """Restore a `TrainState` shaped like ``like`` (a state or its ``eval_shape``).
-
-    Raises ``FileNotFoundError`` (no complete checkpoint in ``directory``) or
-    ``ValueError`` (corrupt, or saved with a different configuration).
-    """
-    if not os.path.isdir(directory):
-        raise FileNotFoundError(f"no checkpoint directory at {directory!r}")
-    with _manager(directory, create=False) as mgr:
-        step = mgr.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no complete checkpoint in {directory!r}")
-        abstract = jax.eval_shape(_to_saveable, like)
+def restore_latest(directory: str, like, log=None):
+    """``(state, record, step)`` of the newest checkpoint that reads back intact;
+    older ones are tried when newer ones fail, and ``log(message)`` hears of each
+    skipped step. Raises ``FileNotFoundError`` when there is none at all and
+    ``ValueError`` when none is intact."""
+    found = steps(directory)
+    if not found:
+        raise FileNotFoundError(
+            f"nothing to resume: {directory!r} holds no complete checkpoint; run "
+            "without --resume to start a new run")
+    errors = []
+    for step in reversed(found):
         try:
-            out = mgr.restore(
-                step,
-                args=ocp.args.Composite(
-                    state=ocp.args.StandardRestore(abstract),
-                    config=ocp.args.JsonRestore(),
-                ),
-            )
-        except Exception as err:  # orbax raises many kinds; report them uniformly
-            try:  # written before an optional (None here) field existed?
-                out = _restore_without_new_fields(mgr, step, abstract)
-            except Exception:
-                raise ValueError(
-                    f"checkpoint {directory!r} step {step} is corrupt or does not "
-                    f"match this training state: {type(err).__name__}: {err}"
-                ) from err
-    if config is not None:
-        saved, now = out["config"], json.loads(config.to_json())
-        # a field added since the checkpoint was written reads as its default there
-        defaults = json.loads(type(config)().to_json())
-        saved = {k: saved.get(k, defaults.get(k)) for k in set(saved) | set(now)}
-        diff = sorted(
-            k for k in set(saved) | set(now)
-            if k not in EXTENDABLE and saved.get(k) != now.get(k)
-        )
-        if diff:
-            raise ValueError(
-                f"checkpoint {directory!r} step {step} was written with a different "
-                f"configuration (fields {diff} differ); resume with the same config "
-                f"(only {list(EXTENDABLE)} may change, to extend a run)"
-            )
-    return _from_saveable(out["state"])
-
-
-def _restore_without_new_fields(mgr, step, abstract):
-    """Restore a checkpoint written before some optional fields of the state existed
-    (e.g. ``EnvState.filter``): the saved tree read as nested dicts, mapped onto
-    ``abstract`` by field name. A field that is None in ``abstract`` may be absent
-    on disk; every array must be there with its shape and dtype, else ``KeyError``
-    or ``ValueError``."""
-    out = mgr.restore(
-        step,
-        args=ocp.args.Composite(
-            state=ocp.args.StandardRestore(), config=ocp.args.JsonRestore()
-        ),
-    )
-    raw = out["state"]
-    paths, treedef = jax.tree_util.tree_flatten_with_path(
-        abstract, is_leaf=lambda x: x is None
-    )
-    leaves = []
-    for path, want in paths:
-        if want is None:
-            leaves.append(None)
+            state, record = restore(directory, step, like)
+        except ValueError as err:
+            errors.append(str(err))
+            if log is not None:
+                log(f"skipping checkpoint step {step}: {err}")
             continue
-        node = raw
-        for k in path:
-            name = getattr(k, "name", getattr(k, "key", getattr(k, "idx", None)))
-            node = node[name] if isinstance(node, dict) else node[int(name)]
-        if node.shape != want.shape or node.dtype != want.dtype:
-            raise ValueError(
-                f"{jax.tree_util.keystr(path)}: saved {node.shape} {node.dtype}, "
-                f"expected {want.shape} {want.dtype}"
-            )
-        leaves.append(jnp.asarray(node))
-    return {"state": jax.tree_util.tree_unflatten(treedef, leaves),
-            "config": out["config"]}
+        return state, record, step
+    raise ValueError(
+        f"no intact checkpoint in {directory!r} (tried steps {found[::-1]}); "
+        f"start afresh with --overwrite. Last error: {errors[-1]}")
+
+
+def discard_after(directory: str, step: int) -> list[int]:
+    """Delete the step directories newer than ``step`` (damaged ones a resume fell
+    back from: the run writes those steps again). Returns the deleted steps."""
+    gone = [s for s in steps(directory) if s > step]
+    for s in gone:
+        shutil.rmtree(os.path.join(directory, str(s)))
+    return gone
 
 
 def export_policy(path_prefix: str, actor_params, meta: dict) -> None:
     """Write ``<path_prefix>.npz`` (actor weights) and ``<path_prefix>.json`` (meta:
-    hidden, layer_norm, obs_scale, task, force_limit, ...)."""
+    hidden, layer_norm, obs_scale, obs_history, task, force_limit, ...), each
+    atomically (written beside, then renamed)."""
     flat = traverse_util.flatten_dict(jax.device_get(actor_params), sep="/")
     d = os.path.dirname(path_prefix)
     if d:
@@ -227,7 +179,9 @@ def export_policy(path_prefix: str, actor_params, meta: dict) -> None:
 
 
 def load_actor(path_prefix: str):
-    """``(actor_params, meta)`` from `export_policy` files; clear errors if absent."""
+    """``(actor_params, meta)`` from `export_policy` files; clear errors if absent
+    or unreadable (`jaxpole.rl.policy.load_actor_checked` also checks the meta
+    against the weights)."""
     for ext in (".npz", ".json"):
         if not os.path.isfile(path_prefix + ext):
             raise FileNotFoundError(f"policy file {path_prefix + ext!r} not found")
@@ -238,4 +192,6 @@ def load_actor(path_prefix: str):
             meta = json.load(f)
     except Exception as err:
         raise ValueError(f"policy {path_prefix!r} is corrupt: {err}") from err
+    if not isinstance(meta, dict):
+        raise ValueError(f"policy {path_prefix + '.json'!r} must hold a JSON object")
     return traverse_util.unflatten_dict(flat, sep="/"), meta

@@ -19,22 +19,12 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 DEFAULT_OBS_SCALE = (5.0, 1.0, 1.0, 1.0, 0.1)
-FRICTION_SMOOTHING = 0.05  # [normalised action] width of the feed-forward's sign
 
 
-def actor_force(action, force_limit, friction=0.0):
+def actor_force(action, force_limit):
     """Force [N] commanded for a normalised action ``a`` in [-1, 1]:
-    ``clip(force_limit a + friction tanh(a / 0.05), -force_limit, force_limit)``.
-
-    ``friction`` [N] (0 in the paper) is a Coulomb feed-forward in the spirit of the
-    model-based controller's (Fig. 2): with it, a small action already overcomes the
-    cart's static friction, so the critic's gradient in the action is not flat in the
-    dead zone ``|F| < F_c`` where a resting cart does not move.
-    """
-    force = force_limit * action
-    if friction:
-        force = force + friction * jnp.tanh(action / FRICTION_SMOOTHING)
-    return jnp.clip(force, -force_limit, force_limit)
+    ``clip(force_limit a, -force_limit, force_limit)``."""
+    return jnp.clip(force_limit * action, -force_limit, force_limit)
 
 
 class Actor(nn.Module):

@@ -1,33 +1,37 @@
 """Exploration noise of Eq. (39), decaying as in Table 2.
 
-Scale: ``epsilon(k) = max(eps_end, eps_start (1 - decay)^k)`` with Table 2's
-``eps_start = 1``, ``eps_end = 0.01``, ``decay = 0.005``, where ``k`` counts decay
-ticks;
-one tick is ``decay_every`` environment steps summed over all parallel environments
-(default 500 = one 10 s episode, i.e. the paper's per-episode decay).
+Scale: ``epsilon(k) = max(0.01, (1 - 0.005)^k)`` (Table 2: 1 -> 0.01, decay 0.005),
+where ``k`` counts decay ticks; one tick is `DECAY_EVERY` = 500 environment steps
+summed over all parallel environments (one 10 s episode: the paper's per-episode
+decay).
 
-Process (the paper names Ornstein-Uhlenbeck as an example and is silent on its
-constants): per environment,
+Processes (`Exploration`, one per kind, for N environments; the paper names
+Ornstein-Uhlenbeck as an example and is silent on its constants):
 
-* ``"ou"``: ``n_{t+1} = n_t - theta n_t + sigma N(0, 1)`` with ``theta = 0.15``, and
-  the action noise is ``epsilon * scale_i * n_t`` (stationary std of ``n`` is
-  ``sigma / sqrt(2 theta - theta^2)``); it is reset to 0 with the episode.
-* ``"gaussian"``: ``epsilon * scale_i * sigma * N(0, 1)``, independent per step.
+* `ou_noise`: ``n_{t+1} = n_t - 0.15 n_t + sigma N(0, 1)``, reset to 0 with the
+  episode (stationary std ``sigma / sqrt(2 0.15 - 0.15^2)``);
+* `gaussian_noise`: ``sigma N(0, 1)``, independent per step.
 
-``scale_i`` is 1 for every environment, or with ``per_env=True`` a fixed log-spaced
-ladder from 1 down to ``0.1`` over the N environments (Ape-X style: some environments
-always explore little, so good behaviour keeps being seen). The action is
-``clip(mu(s) + noise, -1, 1)`` in normalised units (times 6 N).
+The action is ``clip(mu(s) + epsilon scale_i n, -1, 1)`` in normalised units (x 6 N),
+``scale_i`` 1 for every environment or, with ``per_env``, a fixed log-spaced ladder
+from 1 down to 0.1 over the N environments (`env_scales`, Ape-X style).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+EPS_START, EPS_END, EPS_DECAY = 1.0, 0.01, 0.005  # Table 2
+DECAY_EVERY = 500  # environment steps (all envs) per decay tick
+OU_THETA = 0.15
 
-def epsilon(tick, eps_start, eps_end, decay):
+
+def epsilon(tick, eps_start=EPS_START, eps_end=EPS_END, decay=EPS_DECAY):
     """Table 2's decaying scale at decay tick ``tick`` (traced)."""
     return jnp.maximum(eps_end, eps_start * (1.0 - decay) ** tick)
 
@@ -39,13 +43,36 @@ def env_scales(num_envs: int, per_env: bool, low: float = 0.1) -> jax.Array:
     return jnp.asarray(np.geomspace(1.0, low, num_envs), jnp.float32)
 
 
-def next_noise(kind: str, key, state, sigma, ou_theta):
-    """One step of the noise process; ``state`` (N,) is the OU state (unused for
-    Gaussian). Returns ``(unit_noise (N,), new_state (N,))``."""
-    z = jax.random.normal(key, state.shape, state.dtype)
-    if kind == "ou":
-        new = state - ou_theta * state + sigma * z
+class Exploration(NamedTuple):
+    """``init() -> state``; ``sample(key, state, sigma) -> (noise (N,), state)``;
+    ``reset(state, done (N,)) -> state`` at episode ends."""
+
+    init: Callable
+    sample: Callable
+    reset: Callable
+
+
+def ou_noise(num_envs: int, theta: float = OU_THETA) -> Exploration:
+    def sample(key, state, sigma):
+        new = state - theta * state + sigma * jax.random.normal(key, state.shape)
         return new, new
-    if kind == "gaussian":
-        return sigma * z, state
-    raise ValueError(f"noise kind must be 'ou' or 'gaussian', got {kind!r}")
+
+    return Exploration(
+        init=lambda: jnp.zeros((num_envs,), jnp.float32),
+        sample=sample,
+        reset=lambda state, done: jnp.where(done, 0.0, state),
+    )
+
+
+def gaussian_noise(num_envs: int) -> Exploration:
+    def sample(key, state, sigma):
+        return sigma * jax.random.normal(key, state.shape), state
+
+    return Exploration(
+        init=lambda: jnp.zeros((num_envs,), jnp.float32),
+        sample=sample,
+        reset=lambda state, done: state,
+    )
+
+
+NOISES = {"ou": ou_noise, "gaussian": gaussian_noise}

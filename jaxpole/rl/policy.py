@@ -2,13 +2,19 @@
 
 `make_policy_controller` wraps one actor: its ``act`` takes the measured state
 ``[x, x_dot, theta, theta_dot]`` (noisy, as `jaxpole.plant.measure` gives it), forms the
-paper's observation ``[x, x_dot, sin th, cos th, th_dot]``, runs the actor and returns
-``tanh(.) * force_limit`` [N]; ``period = 0.02`` s (the policy's training step), so the
-rollout holds the force between samples.
+paper's observation ``[x, x_dot, sin th, cos th, th_dot]`` (and with ``history = k``
+the last k of them, newest first, `jaxpole.rl.history`), runs the actor and returns
+``tanh(.) * force_limit`` [N]; ``period = 0.02`` s (the policy's training step), so
+the rollout holds the force between samples.
+
+`load_actor_checked` reads an exported actor and checks its metadata (finite
+positive ``force_limit`` and ``period``, ``hidden``, ``layer_norm``, ``obs_history``,
+``obs_scale``) against its weights before anything runs: a wrong ``hidden`` or a
+``force_limit: -6`` is a ``ValueError`` naming the file and the field at load time.
 
 `load_policy(path=None)` returns the composite controller of Sec. 4.2.2: the swing-up
 policy, switching to the balancing policy at ``abs(theta) < 0.17`` rad
-(`jaxpole.controllers.switching.make_switching`). ``path`` is a directory holding
+(`jaxpole.controllers.switching`). ``path`` is a directory holding
 ``swingup.npz/.json`` and ``balance.npz/.json`` (written by `export_policy`); without
 it the pair shipped in ``jaxpole/policies/`` is loaded.
 """
@@ -16,7 +22,7 @@ it the pair shipped in ``jaxpole/policies/`` is loaded.
 from __future__ import annotations
 
 import dataclasses
-import functools
+import math
 import os
 from typing import Any
 
@@ -27,9 +33,9 @@ from flax import struct
 from jaxpole.controllers.base import Controller
 from jaxpole.controllers.switching import balance_acts, make_switching
 from jaxpole.dynamics import wrap_angle
-from jaxpole.env import features
+from jaxpole.env import OBS_SIZE, features
 from jaxpole.rl.checkpoint import load_actor
-from jaxpole.rl.history import frame_width, history_scale, make_frame, push, view
+from jaxpole.rl.history import push, view
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, actor_force
 
 SHIPPED = os.path.join(os.path.dirname(os.path.dirname(__file__)), "policies")
@@ -50,29 +56,22 @@ class _PolicyAct:
     layer_norm: bool
     obs_scale: tuple
     history: int = 1
-    friction: float = 0.0  # [N] feed-forward of `actor_force`
-    actions: bool = False  # frames hold the applied action (`jaxpole.rl.history`)
 
     def net(self):
-        return Actor(
-            hidden=self.hidden,
-            layer_norm=self.layer_norm,
-            obs_scale=history_scale(self.obs_scale, self.history, self.actions),
-        )
+        return Actor(hidden=self.hidden, layer_norm=self.layer_norm,
+                     obs_scale=self.obs_scale * self.history)
 
     def force(self, data: PolicyData, frames):
-        """Force [N] for a history ``(..., w history)`` of frames, newest first."""
-        a = self.net().apply(data.actor, frames)
-        return actor_force(a, data.force_limit, self.friction)
+        """Force [N] for a history ``(..., 5 history)`` of frames, newest first."""
+        return actor_force(self.net().apply(data.actor, frames), data.force_limit)
 
     def __call__(self, data: PolicyData, state, obs, key):
-        """``state = (history, fresh, last normalised force)``."""
+        """``state = (history, fresh)``."""
         del key
-        hist, fresh, last = state
-        frame = make_frame(features(jnp.asarray(obs, jnp.float32)), last, self.actions)
-        hist = push(hist, frame, fresh, self.history)
-        force = self.force(data, hist)
-        return force, (hist, jnp.zeros((), bool), force / data.force_limit)
+        hist, fresh = state
+        hist = push(hist, features(jnp.asarray(obs, jnp.float32)), fresh,
+                    self.history)
+        return self.force(data, hist), (hist, jnp.zeros((), bool))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,88 +80,114 @@ class _PolicyInit:
 
     def __call__(self, data, key):
         del data, key
-        z = jnp.zeros((), jnp.float32)
-        return jnp.zeros((self.size,), jnp.float32), jnp.ones((), bool), z
+        return jnp.zeros((self.size,), jnp.float32), jnp.ones((), bool)
 
 
-def make_policy_controller(
-    actor_params,
-    *,
-    hidden=(128, 200),
-    layer_norm=False,
-    obs_scale=DEFAULT_OBS_SCALE,
-    force_limit=6.0,
-    period=POLICY_PERIOD,
-    history=1,
-    friction=0.0,
-    actions=False,
-    name="ddpg",
-) -> Controller:
-    """A `Controller` running one actor on ``[x, x_dot, theta, theta_dot]``.
+def make_policy_controller(actor_params, *, hidden=(128, 200), layer_norm=False,
+                           obs_scale=DEFAULT_OBS_SCALE, force_limit=6.0,
+                           period=POLICY_PERIOD, history=1,
+                           name="ddpg") -> Controller:
+    """A `Controller` running one actor on ``[x, x_dot, theta, theta_dot]``; with
+    ``history = k > 1`` the actor sees the last k observations (newest first; the
+    controller state holds them, filled with the first observation at start)."""
+    act = _PolicyAct(hidden=tuple(hidden), layer_norm=bool(layer_norm),
+                     obs_scale=tuple(float(s) for s in obs_scale),
+                     history=int(history))
+    data = PolicyData(actor=actor_params,
+                      force_limit=jnp.asarray(force_limit, jnp.float32))
+    return Controller(data=data, init_fn=_PolicyInit(OBS_SIZE * int(history)),
+                      act_fn=act, period=period, name=name)
 
-    With ``history = k > 1`` the actor sees the last k observations (newest first;
-    the controller state holds them, filled with the first observation at start);
-    with ``actions`` each frame also holds the normalised force the controller
-    commanded in the period before it (0 before the first; `jaxpole.rl.history`).
-    """
-    act = _PolicyAct(
-        hidden=tuple(hidden),
-        layer_norm=bool(layer_norm),
-        obs_scale=tuple(float(s) for s in obs_scale),
-        history=int(history),
-        friction=float(friction),
-        actions=bool(actions),
+
+def _check_meta(path_prefix: str, meta: dict) -> dict:
+    where = f"policy {path_prefix + '.json'!r}"
+
+    def bad(field, allowed):
+        raise ValueError(f"{where}: {field} = {meta.get(field)!r} is invalid: "
+                         f"{allowed}")
+
+    def real(v):
+        return (isinstance(v, int | float) and not isinstance(v, bool)
+                and math.isfinite(v))
+
+    out = dict(
+        hidden=meta.get("hidden", [128, 200]),
+        layer_norm=meta.get("layer_norm", False),
+        obs_scale=meta.get("obs_scale", list(DEFAULT_OBS_SCALE)),
+        obs_history=meta.get("obs_history", 1),
+        force_limit=meta.get("force_limit", 6.0),
+        period=meta.get("period", POLICY_PERIOD),
     )
-    data = PolicyData(
-        actor=actor_params, force_limit=jnp.asarray(force_limit, jnp.float32)
-    )
-    return Controller(
-        data=data,
-        init_fn=_PolicyInit(frame_width(actions) * int(history)),
-        act_fn=act,
-        period=period,
-        name=name,
-    )
+    meta = dict(meta, **out)
+    if not (isinstance(out["hidden"], list) and out["hidden"] and all(
+            isinstance(h, int) and not isinstance(h, bool) and h > 0
+            for h in out["hidden"])):
+        bad("hidden", "must be a non-empty list of positive ints")
+    if not isinstance(out["layer_norm"], bool):
+        bad("layer_norm", "must be true or false")
+    if not (isinstance(out["obs_scale"], list) and len(out["obs_scale"]) == OBS_SIZE
+            and all(real(s) for s in out["obs_scale"])):
+        bad("obs_scale", f"must be {OBS_SIZE} finite numbers")
+    h = out["obs_history"]
+    if not (isinstance(h, int) and not isinstance(h, bool) and h >= 1):
+        bad("obs_history", "must be an int >= 1")
+    for field in ("force_limit", "period"):
+        if not (real(out[field]) and out[field] > 0):
+            bad(field, "must be a finite number > 0")
+    for field, neutral in (("action_history", False), ("action_friction", 0.0)):
+        if meta.get(field, neutral) != neutral:
+            bad(field, f"is not supported any more (must be {neutral!r} or absent)")
+    return out
+
+
+def load_actor_checked(path_prefix: str):
+    """``(params, meta, net)``: an exported actor, its checked metadata (the six
+    architecture fields filled with their defaults where absent) and the flax
+    `Actor` it runs in. Raises ``FileNotFoundError`` for missing files and
+    ``ValueError`` for metadata that is invalid or does not fit the weights."""
+    params, raw = load_actor(path_prefix)
+    meta = _check_meta(path_prefix, raw)
+    net = Actor(hidden=tuple(meta["hidden"]), layer_norm=meta["layer_norm"],
+                obs_scale=tuple(float(s) for s in meta["obs_scale"])
+                * meta["obs_history"])
+    want = jax.eval_shape(net.init, jax.random.key(0),
+                          jnp.zeros((OBS_SIZE * meta["obs_history"],), jnp.float32))
+    shapes = lambda t: jax.tree_util.tree_map(lambda x: tuple(x.shape), t)  # noqa
+    try:
+        same = shapes(want) == shapes(params)
+    except Exception:  # noqa: BLE001 - a different tree is a mismatch too
+        same = False
+    if not same:
+        raise ValueError(
+            f"policy {path_prefix!r}: the weights in its .npz do not fit the "
+            f"architecture its .json names (hidden = {meta['hidden']}, layer_norm = "
+            f"{meta['layer_norm']}, obs_history = {meta['obs_history']}): expected "
+            f"{shapes(want)}, found {shapes(params)}")
+    return params, dict(raw, **meta), net
 
 
 def controller_from_files(path_prefix: str, name: str | None = None) -> Controller:
-    params, meta = load_actor(path_prefix)
+    """The exported actor at ``path_prefix`` as a `Controller` (checked at load,
+    `load_actor_checked`)."""
+    params, meta, _ = load_actor_checked(path_prefix)
     return make_policy_controller(
-        params,
-        hidden=tuple(meta.get("hidden", (128, 200))),
-        layer_norm=bool(meta.get("layer_norm", False)),
-        obs_scale=tuple(meta.get("obs_scale", DEFAULT_OBS_SCALE)),
-        force_limit=float(meta.get("force_limit", 6.0)),
-        period=float(meta.get("period", POLICY_PERIOD)),
-        history=int(meta.get("obs_history", 1)),
-        friction=float(meta.get("action_friction", 0.0)),
-        actions=bool(meta.get("action_history", False)),
+        params, hidden=tuple(meta["hidden"]), layer_norm=meta["layer_norm"],
+        obs_scale=tuple(meta["obs_scale"]), force_limit=float(meta["force_limit"]),
+        period=float(meta["period"]), history=int(meta["obs_history"]),
         name=name or f"ddpg_{meta.get('task', 'policy')}",
     )
 
 
-def load_force_fn(path_prefix: str):
-    """``(force, history, actions)``: ``force(frames)`` maps a history of ``k =
-    history`` frames (newest first, with the applied action when ``actions``;
-    `jaxpole.rl.history`) to the exported actor's force [N]; for running a frozen
-    policy inside training (`TrainConfig.handover`)."""
-    ctrl = controller_from_files(path_prefix)
-    act = ctrl.act_fn
-    return functools.partial(act.force, ctrl.data), act.history, act.actions
-
-
 @struct.dataclass
 class SharedHistoryState:
-    """State of the shared-history composite: the history frames ``(w k,)``,
-    newest first (`jaxpole.rl.history`); ``fresh`` (True until the first sample: the
-    history is then filled with it); ``balancing`` (the balancing policy produced the
-    last command), as in `jaxpole.controllers.switching.SwitchingState`; ``last``,
-    the last command over the force limit (the action entry of the next frame)."""
+    """State of the shared-history composite: the history ``(5 k,)``, newest first;
+    ``fresh`` (True until the first sample: the history is then filled with it);
+    ``balancing`` (the balancing policy produced the last command), as in
+    `jaxpole.controllers.switching.SwitchingState`."""
 
     history: jax.Array
     fresh: jax.Array
     balancing: jax.Array
-    last: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -171,12 +196,9 @@ class _SharedHistoryInit:
 
     def __call__(self, data, key):
         del data, key
-        return SharedHistoryState(
-            history=jnp.zeros((self.size,), jnp.float32),
-            fresh=jnp.ones((), bool),
-            balancing=jnp.zeros((), bool),
-            last=jnp.zeros((), jnp.float32),
-        )
+        return SharedHistoryState(history=jnp.zeros((self.size,), jnp.float32),
+                                  fresh=jnp.ones((), bool),
+                                  balancing=jnp.zeros((), bool))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -191,35 +213,23 @@ class _SharedHistoryAct:
     def __call__(self, data, state: SharedHistoryState, obs, key):
         del key
         k = max(self.swing.history, self.balance.history)
-        actions = self.swing.actions or self.balance.actions
-        feats = features(jnp.asarray(obs, jnp.float32))
-        hist = push(state.history, make_frame(feats, state.last, actions),
+        hist = push(state.history, features(jnp.asarray(obs, jnp.float32)),
                     state.fresh, k)
         use_balance = balance_acts(
             jnp.abs(wrap_angle(obs[2])), state.balancing, data["threshold"],
             data["release"], self.latch,
         )
-        seen = lambda p: view(hist, k, actions, p.history, p.actions)  # noqa: E731
         force = jnp.where(
             use_balance,
-            self.balance.force(data["balance"], seen(self.balance)),
-            self.swing.force(data["swing"], seen(self.swing)),
+            self.balance.force(data["balance"], view(hist, k, self.balance.history)),
+            self.swing.force(data["swing"], view(hist, k, self.swing.history)),
         )
-        return force, SharedHistoryState(
-            history=hist,
-            fresh=jnp.zeros((), bool),
-            balancing=use_balance,
-            last=force / data["swing"].force_limit,
-        )
+        return force, SharedHistoryState(history=hist, fresh=jnp.zeros((), bool),
+                                         balancing=use_balance)
 
 
-def make_composite(
-    swing_up: Controller,
-    balance: Controller,
-    threshold: float = 0.17,
-    latch: bool = False,
-    release: float | None = None,
-) -> Controller:
+def make_composite(swing_up: Controller, balance: Controller, threshold: float = 0.17,
+                   latch: bool = False, release: float | None = None) -> Controller:
     """Swing-up policy, balancing policy at ``abs(theta) < threshold`` (Sec. 4.2.2).
 
     Memoryless policies go through `jaxpole.controllers.switching.make_switching`
@@ -229,12 +239,11 @@ def make_composite(
     `SharedHistoryState`), with the same switch rule and options.
     """
     hs, hb = swing_up.act_fn.history, balance.act_fn.history
-    actions = swing_up.act_fn.actions or balance.act_fn.actions
     switch = make_switching(  # validates the switch options
         swing_up, balance, threshold, latch=latch, release=release,
         name="ddpg_composite",
     )
-    if hs == 1 and hb == 1 and not actions:
+    if hs == 1 and hb == 1:
         return switch
     data = dict(
         swing=swing_up.data,
@@ -244,23 +253,19 @@ def make_composite(
     )
     return Controller(
         data=data,
-        init_fn=_SharedHistoryInit(frame_width(actions) * max(hs, hb)),
+        init_fn=_SharedHistoryInit(OBS_SIZE * max(hs, hb)),
         act_fn=_SharedHistoryAct(swing_up.act_fn, balance.act_fn, latch=latch),
         period=swing_up.period,
         name="ddpg_composite",
     )
 
 
-def load_policy(
-    path: str | None = None,
-    *,
-    threshold: float = 0.17,
-    latch: bool = False,
-    release: float | None = None,
-    sensors=None,
-) -> Controller:
+def load_policy(path: str | None = None, *, threshold: float = 0.17,
+                latch: bool = False, release: float | None = None,
+                sensors=None) -> Controller:
     """The composite DDPG controller from ``path`` (default: the shipped pair);
-    ``threshold``, ``latch``, ``release`` as in `make_composite`.
+    ``threshold``, ``latch``, ``release`` as in `make_composite`. Both actors'
+    metadata is checked against their weights at load (`load_actor_checked`).
 
     ``sensors``: a `jaxpole.plant.Realism` describing noisy sensors (e.g.
     ``paper_sensor_noise()``); the composite then acts on the estimate of the

@@ -18,15 +18,14 @@ from flax import struct
 class Transition(NamedTuple):
     """One transition (add a leading axis for a batch).
 
-    obs (5,), action () normalised in [-1, 1], reward (), next_obs (5,),
+    obs (F,), action () normalised in [-1, 1], reward (), next_obs (F,),
     terminated () float (1 = no bootstrapping from next_obs), steps () float or None:
     for an n-step transition (``TrainConfig.n_step > 1``) ``reward`` is the discounted
     sum of ``steps`` rewards and ``next_obs`` the observation ``steps`` steps later,
     so the target bootstraps with ``gamma ** steps``; ``None`` means one step.
-    privileged (F,) or None: the plant's `jaxpole.env.plant_features`, seen by an
-    asymmetric critic only (``TrainConfig.privileged_critic``), then the true state's
-    features with ``TrainConfig.privileged_state``; next_privileged: the same for
-    ``next_obs``, or None where it equals ``privileged`` (the plant alone).
+    privileged (P,) or None: the plant's features (``info["plant_features"]`` of the
+    environment), seen by an asymmetric critic only (``privileged_critic``); an
+    episode keeps its plant, so they hold for ``next_obs`` too.
     """
 
     obs: jax.Array
@@ -36,7 +35,6 @@ class Transition(NamedTuple):
     terminated: jax.Array
     steps: Any = None
     privileged: Any = None
-    next_privileged: Any = None
 
 
 @struct.dataclass

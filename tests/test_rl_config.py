@@ -1,0 +1,83 @@
+"""`TrainConfig` / `EnvConfig` (`jaxpole.rl.config`): validation messages naming the
+field, refused unknown fields, a JSON file that does not parse named, the static key
+that decides which runs share a compiled program."""
+
+import json
+
+import pytest
+
+from jaxpole.rl.config import EnvConfig, TrainConfig, paper_config
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("num_envs", 0, "TrainConfig.num_envs = 0 is invalid: must be a positive int"),
+    ("num_envs", "8", "TrainConfig.num_envs = '8'"),
+    ("gamma", 1.5, "TrainConfig.gamma = 1.5 is invalid: must lie in"),
+    ("tau", float("nan"), "TrainConfig.tau"),
+    ("actor_lr", -1.0, "TrainConfig.actor_lr"),
+    ("hidden", (), "TrainConfig.hidden"),
+    ("hidden", 5, "TrainConfig.hidden"),
+    ("noise", "pink", "TrainConfig.noise"),
+    ("task", "walk", "TrainConfig.task"),
+    ("twin_critic", 1, "TrainConfig.twin_critic"),
+    ("policy_delay", 3, "must divide updates_per_step"),
+    ("batch_size", 2_000_000, "must be <= buffer_size"),
+    ("iterations", 150, "multiple of chunk_iterations"),
+    ("env", 5, "TrainConfig.env"),
+])
+def test_config_validation_messages(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        TrainConfig(**{field: value})
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("obs_history", 0, "EnvConfig.obs_history"),
+    ("noise_variance", -0.1, "EnvConfig.noise_variance"),
+    ("handover", "/nonexistent/balance", "no exported actor there"),
+    ("start", {"phi": [0, 1]}, "names must be among"),
+    ("start", {"theta": [1, 0]}, "lo <= hi"),
+    ("start", {"theta": [0, float("inf")]}, "finite"),
+    ("start", "up", "EnvConfig.start"),
+])
+def test_env_config_validation_messages(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        EnvConfig(**{field: value})
+
+
+def test_unknown_fields_are_refused_with_the_known_ones_listed(tmp_path):
+    with pytest.raises(ValueError, match=r"unknown TrainConfig field\(s\) \['bogus'\]"):
+        TrainConfig.from_dict({"bogus": 1})
+    with pytest.raises(ValueError, match=r"\['env.bogus'\]"):
+        TrainConfig.from_dict({"env": {"bogus": 1}})
+    bad = tmp_path / "bad.json"
+    bad.write_text("{num_envs: 8")
+    with pytest.raises(ValueError, match="bad.json.*not valid JSON"):
+        TrainConfig.load(str(bad))
+
+
+def test_round_trip_and_paper_config():
+    cfg = TrainConfig(num_envs=8, env=EnvConfig(obs_history=3,
+                                                start={"theta": [-1.0, 1.0]}))
+    back = TrainConfig.from_dict(json.loads(cfg.to_json()))
+    assert back == cfg
+    assert cfg.env.start_ranges == {"theta": (-1.0, 1.0)}
+    p = paper_config("balance")
+    assert (p.task, p.gamma, p.tau, p.batch_size, p.buffer_size) == (
+        "balance", 0.95, 1e-3, 128, 1_000_000)
+    assert p.env.noise_variance == 0.01 and not p.twin_critic
+    assert cfg.replace(env={"obs_history": 2}).env.obs_history == 2
+
+
+def test_static_key_ignores_rates_and_length_but_not_shapes():
+    a = TrainConfig()
+    assert a.static_key() == a.replace(gamma=0.9, actor_lr=1e-3, iterations=400,
+                                       target_noise=0.1).static_key()
+    assert a.static_key() != a.replace(num_envs=64).static_key()
+    assert a.static_key() != a.replace(env={"obs_history": 2}).static_key()
+
+
+def test_the_config_is_small():
+    import dataclasses
+
+    assert len(dataclasses.fields(TrainConfig)) <= 25
+    assert len(dataclasses.fields(EnvConfig)) <= 6

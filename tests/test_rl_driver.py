@@ -1,0 +1,193 @@
+"""The host driver (`jaxpole.rl.driver.run_training`) and its promises (issue 19):
+never overwrite a run, never mislabel one, resume exactly from the newest intact
+checkpoint, refuse bad output paths before compiling; and the files it writes."""
+
+import csv
+import json
+import os
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+from jaxpole.rl import driver
+from jaxpole.rl.config import TrainConfig
+from jaxpole.rl.driver import enable_compilation_cache, run_training
+
+enable_compilation_cache()  # programs of equal shapes load from disk on reruns
+
+T = TrainConfig(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
+                buffer_size=4096, batch_size=32, updates_per_step=4, hidden=(16, 16))
+QUIET = dict(progress=False)
+
+
+def _weights(out, seed=0, task="swingup"):
+    with np.load(os.path.join(out, f"policy_seed{seed}", f"{task}.npz")) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _same(a, b):
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A finished 100-iteration run (checkpoints at 50 and 100) and a 50-iteration
+    one of the same seed."""
+    base = tmp_path_factory.mktemp("runs")
+    full, half = str(base / "full"), str(base / "half")
+    run_training(T, [0], full, **QUIET)
+    run_training(T.replace(iterations=50), [0], half, **QUIET)
+    return full, half
+
+
+def _copy(src, tmp_path, name="run"):
+    dst = str(tmp_path / name)
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _no_compile(monkeypatch):
+    """Make compiling fail loudly: what is refused must be refused before it."""
+    import jaxpole.rl.train as train
+
+    def boom(*a, **k):
+        raise AssertionError("compiled although the input was refused")
+
+    monkeypatch.setattr(train, "make_train", boom)
+
+
+def test_a_run_writes_its_record_curves_figure_checkpoints_and_last_policy(finished):
+    full, _ = finished
+    with open(os.path.join(full, "config.json")) as f:
+        log = json.load(f)
+    assert log["seeds"] == [0] and log["config"]["iterations"] == 100
+    with open(os.path.join(full, "curves.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [50, 100]
+    assert os.path.isfile(os.path.join(full, "curves.png"))
+    with open(os.path.join(full, "policy_seed0", "swingup.json")) as f:
+        meta = json.load(f)
+    assert meta["iteration"] == 100 and meta["seed"] == 0 and meta["hidden"] == [16, 16]
+    from jaxpole.rl.checkpoint import steps
+
+    assert steps(os.path.join(full, "checkpoints")) == [50, 100]
+
+
+def test_reusing_an_out_that_holds_a_run_is_refused(finished, tmp_path, monkeypatch):
+    out = _copy(finished[0], tmp_path)
+    _no_compile(monkeypatch)
+    for gone in ("checkpoints", None):  # with checkpoints, and without (issue 19.1)
+        if gone:
+            shutil.rmtree(os.path.join(out, gone))
+        with pytest.raises(ValueError, match="already holds a run.*--resume.*"
+                           "--overwrite"):
+            run_training(T.replace(iterations=50), [0], out, **QUIET)
+    assert _same(_weights(out), _weights(finished[0]))  # nothing was touched
+
+
+def test_overwrite_replaces_the_run_and_every_file_describes_the_new_one(
+        finished, tmp_path):
+    out = _copy(finished[0], tmp_path)
+    run_training(T.replace(iterations=50), [0], out, overwrite=True, **QUIET)
+    assert _same(_weights(out), _weights(finished[1]))
+    with open(os.path.join(out, "config.json")) as f:
+        assert json.load(f)["config"]["iterations"] == 50
+    with open(os.path.join(out, "curves.csv")) as f:
+        assert [int(r["iteration"]) for r in csv.DictReader(f)] == [50]
+
+
+def test_resume_continues_exactly_and_refuses_another_seed_or_config(
+        finished, tmp_path, monkeypatch):
+    full, half = finished
+    out = _copy(half, tmp_path)
+    with pytest.raises(ValueError, match="seeds \\[0\\], not \\[1\\]"):
+        run_training(T, [1], out, resume=True, **QUIET)
+    with pytest.raises(ValueError, match="fields \\['gamma'\\] differ"):
+        run_training(T.replace(gamma=0.9), [0], out, resume=True, **QUIET)
+    run_training(T, [0], out, resume=True, **QUIET)  # 50 -> 100
+    assert _same(_weights(out), _weights(full))  # = the uninterrupted run
+    with open(os.path.join(out, "config.json")) as f:
+        log = json.load(f)
+    assert log["resumed_from"] == 50 and log["config"]["iterations"] == 100
+    with open(os.path.join(out, "curves.csv")) as f:
+        assert [int(r["iteration"]) for r in csv.DictReader(f)] == [50, 100]
+    # a finished 100-iteration run cannot be "resumed" to 50 (issue 19.2)
+    _no_compile(monkeypatch)
+    with pytest.raises(ValueError, match="iterations=N with N >= 100"):
+        run_training(T.replace(iterations=50), [0], out, resume=True, **QUIET)
+
+
+def test_resume_falls_back_to_the_newest_intact_checkpoint(finished, tmp_path):
+    full, _ = finished
+    out = _copy(full, tmp_path)
+    os.makedirs(os.path.join(out, "checkpoints", "999"))  # stray: not a checkpoint
+    newest = os.path.join(out, "checkpoints", "100", "state")
+    for root, _, files in os.walk(newest):  # truncate every data file of step 100
+        for name in files:
+            if name not in ("commit_success.txt",):
+                open(os.path.join(root, name), "w").close()
+    said = []
+    run_training(T, [0], out, resume=True, progress=False, log=said.append)
+    text = "\n".join(said)
+    assert "skipping checkpoint step 100" in text and "step 50" in text
+    assert "999" not in text
+    assert _same(_weights(out), _weights(full))  # 50 -> 100 again, same bits
+
+
+def test_resuming_nothing_is_an_error(tmp_path, monkeypatch):
+    _no_compile(monkeypatch)
+    with pytest.raises(ValueError, match="nothing to resume"):
+        run_training(T, [0], str(tmp_path / "new"), resume=True, **QUIET)
+    os.makedirs(tmp_path / "stray" / "checkpoints" / "999")
+    with pytest.raises(ValueError, match="nothing to resume"):
+        run_training(T, [0], str(tmp_path / "stray"), resume=True, **QUIET)
+
+
+def test_bad_output_paths_and_seeds_are_refused_before_compiling(tmp_path,
+                                                                 monkeypatch):
+    _no_compile(monkeypatch)
+    (tmp_path / "ckfile").mkdir()
+    (tmp_path / "ckfile" / "checkpoints").write_text("")
+    with pytest.raises(ValueError, match="checkpoints' is a file"):
+        run_training(T, [0], str(tmp_path / "ckfile"), **QUIET)
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(ValueError, match="is a file, not a directory"):
+        run_training(T, [0], str(tmp_path / "afile"), **QUIET)
+    with pytest.raises(ValueError, match="not a writable directory"):
+        run_training(T, [0], str(tmp_path / "afile" / "sub"), **QUIET)
+    for seed in (2**70, -1, 1.5, True):
+        with pytest.raises(ValueError, match="seed .* is invalid"):
+            run_training(T, [seed], str(tmp_path / "s"), **QUIET)
+    with pytest.raises(ValueError, match="exclude each other"):
+        run_training(T, [0], str(tmp_path / "s"), resume=True, overwrite=True,
+                     **QUIET)
+    with pytest.raises(ValueError, match="--checkpoint-every"):
+        run_training(T, [0], str(tmp_path / "s"), checkpoint_every=-1, **QUIET)
+
+
+def test_progress_line_hand_values():
+    summary = dict(episodes=3, mean_return=-12.5, success_rate=0.5, crash_rate=0.25,
+                   epsilon=0.5, validation_success=0.75)
+    line = driver._progress_line(T, 50, summary, 1234.0, 10.0, 10.0)
+    assert line == ("[swingup] iter 50/100 episodes 3 return -12.5 success 0.50 "
+                    "crash 0.25 greedy 0.75 eps 0.500 steps/s 1,234 (10 s, ~10 s "
+                    "left)")
+
+
+def test_validation_curve_and_the_optional_keep_best_export(tmp_path):
+    out = str(tmp_path / "v")
+    said = []
+    run_training(T, [0], out, validation=driver.Validation(plants=4, keep_best=True),
+                 log=said.append)
+    assert any(s.endswith("compiling ... (one program per shape; cached in "
+                          f"{jax.config.jax_compilation_cache_dir})") for s in said)
+    with open(os.path.join(out, "curves.csv")) as f:
+        rows = list(csv.DictReader(f))
+    scores = [float(r["validation_success"]) for r in rows]
+    with open(os.path.join(out, "policy_seed0", "swingup_best.json")) as f:
+        best = json.load(f)
+    assert best["selected"]["validation_success"] == max(scores)
+    assert best["iteration"] == max(int(r["iteration"]) for r in rows
+                                    if float(r["validation_success"]) == max(scores))

@@ -1,0 +1,50 @@
+"""The replay ring buffer (`jaxpole.rl.replay`): wrap-around, uniform sampling of the
+filled part, aligned fields, jit without retracing."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxpole.rl.replay import Transition, make_replay
+
+
+def _tr(values):
+    v = jnp.asarray(values, jnp.float32)
+    n = v.shape[0]
+    return Transition(obs=jnp.tile(v[:, None], (1, 5)), action=v, reward=v,
+                      next_obs=jnp.zeros((n, 5)), terminated=jnp.zeros(n))
+
+
+def _one():
+    return jax.tree_util.tree_map(lambda x: x[0], _tr([0.0]))
+
+
+def test_replay_wraps_around_and_keeps_newest():
+    init, add, sample = make_replay(5)
+    buf = add(init(_one()), _tr([1, 2, 3]))
+    assert int(buf.size) == 3 and int(buf.ptr) == 3
+    buf = add(buf, _tr([4, 5, 6, 7]))  # writes 4, 5 at 3, 4; 6, 7 wrap to 0, 1
+    assert int(buf.size) == 5 and int(buf.ptr) == 2
+    np.testing.assert_array_equal(buf.data.reward, [6, 7, 3, 4, 5])
+    np.testing.assert_array_equal(buf.data.obs[:, 0], [6, 7, 3, 4, 5])
+    s = sample(buf, jax.random.key(0), 1000)
+    assert set(np.unique(s.reward).tolist()) == {3.0, 4.0, 5.0, 6.0, 7.0}
+    np.testing.assert_array_equal(s.obs[:, 0], s.reward)  # fields stay aligned
+    buf2 = add(init(_one()), _tr([9, 8]))  # only the filled part is sampled
+    assert set(np.unique(sample(buf2, jax.random.key(1), 200).reward).tolist()) == {
+        8, 9}
+    with pytest.raises(ValueError, match="capacity"):
+        make_replay(0)
+    with pytest.raises(ValueError, match="cannot add 6"):
+        add(init(_one()), _tr([1, 2, 3, 4, 5, 6]))
+
+
+def test_replay_add_is_jittable_without_retrace():
+    init, add, _ = make_replay(4)
+    buf = init(_one())
+    add_j = jax.jit(add)
+    for i in range(6):
+        buf = add_j(buf, _tr([i, i]))
+    assert add_j._cache_size() == 1
+    np.testing.assert_array_equal(buf.data.reward, [4, 4, 5, 5])
