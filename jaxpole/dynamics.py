@@ -39,6 +39,81 @@ FRICTION_MODES = ("none", "smooth", "exact")
 DEFAULT_SMOOTHING = 0.01  # [m/s], velocity scale of the smooth Coulomb term
 
 
+# Range reduction by pi/2 (Cody-Waite: pi/2 split into parts whose products with the
+# quadrant number k are exact, for |k| < 2^12 in float32 (12-bit parts), 2^20 in
+# float64) and minimax polynomials on [-pi/4, pi/4]: float32 those of Cephes'
+# sinf/cosf, float64 those of fdlibm's __kernel_sin/__kernel_cos.
+_PIO2_F32 = (1.57080078125, -4.453584551811218e-06, -8.706138032721356e-10,
+             6.223371969669989e-14)
+_SIN_F32 = (-1.6666654611e-1, 8.3321608736e-3, -1.9515295891e-4)
+_COS_F32 = (4.166664568298827e-2, -1.388731625493765e-3, 2.443315711809948e-5)
+_PIO2_F64 = (1.57079632673412561417e00, 6.07710050630396597660e-11,
+             2.02226624879595063154e-21)
+_SIN_F64 = (-1.66666666666666324348e-01, 8.33333333332248946124e-03,
+            -1.98412698298579493134e-04, 2.75573137070700676789e-06,
+            -2.50507602534068634195e-08, 1.58969099521155010221e-10)
+_COS_F64 = (4.16666666666666019037e-02, -1.38888888888741095749e-03,
+            2.48015872894767294178e-05, -2.75573143513906633035e-07,
+            2.08757232129817482790e-09, -1.13596475577881948265e-11)
+
+
+def _horner(z, coefs):
+    acc = coefs[-1]
+    for c in coefs[-2::-1]:
+        acc = c + z * acc
+    return acc
+
+
+def _sincos_impl(x):
+    wide = x.dtype == jnp.float64
+    x = x if wide else x.astype(jnp.float32)
+    pio2 = _PIO2_F64 if wide else _PIO2_F32
+    k = jnp.round(x * (2.0 / jnp.pi))
+    r = x
+    for part in pio2:
+        r = r - k * part
+    z = r * r
+    sin_r = r + r * z * _horner(z, _SIN_F64 if wide else _SIN_F32)
+    # cos r = 1 - z/2 + z^2 P(z), summed as fdlibm does to keep the last bit
+    half = 0.5 * z
+    w = 1.0 - half
+    tail = z * z * _horner(z, _COS_F64 if wide else _COS_F32)
+    cos_r = w + (((1.0 - w) - half) + tail)
+    q = k - 4.0 * jnp.floor(0.25 * k)  # quadrant 0..3, in floats (no int overflow)
+    swap = (q == 1.0) | (q == 3.0)
+    s = jnp.where(swap, cos_r, sin_r)
+    c = jnp.where(swap, sin_r, cos_r)
+    s = jnp.where(q >= 2.0, -s, s)
+    c = jnp.where((q == 1.0) | (q == 2.0), -c, c)
+    return s, c
+
+
+@jax.custom_jvp
+def sincos(theta):
+    """``(sin theta, cos theta)`` of a float array, as used by the equations of motion.
+
+    XLA's CPU backend evaluates ``jnp.sin`` / ``jnp.cos`` one element at a time
+    (about 5 ns per element each); this vectorises (range reduction by pi/2 and
+    minimax polynomials, pure arithmetic XLA fuses into the surrounding step) and is
+    within 3 ulp (and 1 eps absolute) of the correctly rounded values for
+    ``|theta| <= 1e5`` rad (float32) or ``1.6e6`` rad (float64); beyond that the
+    error grows with ``|theta|`` as the representation error of ``theta`` itself
+    does. Non-finite in, NaN out. Its derivative is the exact one, ``(cos, -sin)``.
+    """
+    theta = jnp.asarray(theta)
+    if not jnp.issubdtype(theta.dtype, jnp.floating):
+        theta = theta.astype(jnp.result_type(float))
+    s, c = _sincos_impl(theta)
+    return s.astype(theta.dtype), c.astype(theta.dtype)
+
+
+@sincos.defjvp
+def _sincos_jvp(primals, tangents):
+    (theta,), (dtheta,) = primals, tangents
+    s, c = sincos(theta)
+    return (s, c), (c * dtheta, -s * dtheta)
+
+
 def check_friction_mode(friction: str) -> str:
     if friction not in FRICTION_MODES:
         raise ValueError(f"friction must be one of {FRICTION_MODES}, got {friction!r}")
@@ -120,7 +195,7 @@ def coulomb_direction(params: CartPoleParams, state, force) -> jax.Array:
     (``|F_hold| <= F_c``) and ``sign(F_hold)`` as it breaks away.
     """
     th, th_dot = state[2], state[3]
-    sin_t, cos_t = jnp.sin(th), jnp.cos(th)
+    sin_t, cos_t = sincos(th)
     ml = params.pole_mass * params.pole_com
     drive = force + ml * th_dot**2 * sin_t
     f_hold, _ = _holding_force(params, sin_t, cos_t, drive, ml * params.gravity * sin_t)
@@ -151,7 +226,7 @@ def accelerations(
     check_friction_mode(friction)
     th, th_dot = state[2], state[3]
     m, l, g = params.pole_mass, params.pole_com, params.gravity
-    sin_t, cos_t = jnp.sin(th), jnp.cos(th)
+    sin_t, cos_t = sincos(th)
     ml = m * l
     drive = force + ml * th_dot**2 * sin_t  # cart row of Eq. (4), friction aside
     gravity_torque = ml * g * sin_t

@@ -43,11 +43,10 @@ def check_substeps(substeps) -> int:
     return substeps
 
 
-def _one_substep(params, state, force, h, method, friction, smoothing):
-    # The state is handled as a tuple of four scalars and stacked once at the end:
-    # under vmap a stack per stage becomes a concatenate that XLA's CPU fusion
-    # evaluates per output column, recomputing the shared trigonometry.
-    q = tuple(state[i] for i in range(4))
+def _one_substep(params, q, force, h, method, friction, smoothing):
+    # The state is a tuple of four scalars (stacked only by `step`): under vmap a
+    # stack becomes a concatenate that XLA's CPU fusion evaluates per output column,
+    # recomputing the whole step for each of them.
     direction = coulomb_direction(params, q, force) if friction == "exact" else None
 
     def f(s):
@@ -81,7 +80,7 @@ def _one_substep(params, state, force, h, method, friction, smoothing):
         )
     if friction == "exact":
         new = _stop_on_reversal(q, new, h, direction)
-    return jnp.stack(new)
+    return new
 
 
 def _stop_on_reversal(old, new, h, direction):
@@ -128,11 +127,23 @@ def step(
     check_substeps(substeps)
     check_friction_mode(friction)
     state = check_state(state)
-    h = jnp.asarray(dt, dtype=state.dtype) / substeps
+    q = tuple(state[..., i] for i in range(4))
+    return jnp.stack(
+        advance(params, q, force, dt, method=method, substeps=substeps,
+                friction=friction, smoothing=smoothing),
+        axis=-1,
+    )
+
+
+def advance(params, q, force, dt, *, method, substeps, friction, smoothing):
+    """`step` on a state given as a tuple ``(x, x_dot, theta, theta_dot)`` of arrays
+    of one float dtype; returns the new tuple. For loops that keep the state as
+    separate components (`jaxpole.simulate`): no stack per step."""
+    h = jnp.asarray(dt, dtype=q[0].dtype) / substeps
     if substeps == 1:
-        return _one_substep(params, state, force, h, method, friction, smoothing)
+        return _one_substep(params, q, force, h, method, friction, smoothing)
 
     def body(_, s):
         return _one_substep(params, s, force, h, method, friction, smoothing)
 
-    return jax.lax.fori_loop(0, substeps, body, state)
+    return jax.lax.fori_loop(0, substeps, body, tuple(q))

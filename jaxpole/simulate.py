@@ -14,7 +14,7 @@ from flax import struct
 
 from jaxpole.controllers.base import Controller
 from jaxpole.dynamics import DEFAULT_SMOOTHING, check_friction_mode, check_state
-from jaxpole.integrate import check_method, check_substeps, step
+from jaxpole.integrate import advance, check_method, check_substeps
 from jaxpole.params import CartPoleParams
 from jaxpole.plant import Realism, measure
 
@@ -127,9 +127,10 @@ def simulate(
     limit = params.force_limit
     half_rail = params.rail_half_length
 
-    def body(carry, inputs):
-        state, cstate, held, queue, dead = carry
-        i = inputs
+    def body(carry, i):
+        # the state is carried as four components (see jaxpole.integrate.advance)
+        q, cstate, held, queue, dead = carry
+        state = jnp.stack(q)
         # per-step keys derived in the loop, so XLA drops them when nothing uses them
         k_obs, k_act = jax.random.split(jax.random.fold_in(k_run, i))
         obs = measure(realism, state, k_obs)
@@ -142,15 +143,15 @@ def simulate(
                 lambda cs: (held, cs),
                 cstate,
             )
-        cmd = jnp.asarray(cmd, dtype=state.dtype).reshape(())
+        cmd = jnp.asarray(cmd, dtype=dtype).reshape(())
         bounded = jnp.clip(cmd, -limit, limit)
         if delay:
             applied, queue = queue[0], jnp.concatenate([queue[1:], bounded[None]])
         else:
             applied = bounded
-        new = step(
+        new = advance(
             params,
-            state,
+            q,
             applied,
             dt,
             method=method,
@@ -158,8 +159,10 @@ def simulate(
             friction=friction,
             smoothing=smoothing,
         )
-        dead = dead | ~jnp.all(jnp.isfinite(new)) | ~jnp.isfinite(cmd)
-        new = jnp.where(dead, state, new)
+        finite = jnp.isfinite(new[0]) & jnp.isfinite(new[1])
+        finite = finite & jnp.isfinite(new[2]) & jnp.isfinite(new[3])
+        dead = dead | ~finite | ~jnp.isfinite(cmd)
+        new = tuple(jnp.where(dead, a, b) for a, b in zip(q, new, strict=True))
         out = (
             new,
             obs if record_observations else None,
@@ -172,11 +175,12 @@ def simulate(
     dtype = state0.dtype
     queue = jnp.zeros((delay,), dtype)
     dead0 = ~jnp.all(jnp.isfinite(state0))
-    carry0 = (state0, ctrl_state, jnp.zeros((), dtype), queue, dead0)
-    _, (states, obs, cmds, forces, dead) = jax.lax.scan(
+    q0 = tuple(state0[i] for i in range(4))
+    carry0 = (q0, ctrl_state, jnp.zeros((), dtype), queue, dead0)
+    _, (traj, obs, cmds, forces, dead) = jax.lax.scan(
         body, carry0, jnp.arange(n_steps)
     )
-    states = jnp.concatenate([state0[None], states])
+    states = jnp.concatenate([state0[None], jnp.stack(traj, axis=-1)])
     nonfinite = jnp.concatenate([dead0[None], dead])
     rail_hit = jnp.abs(states[:, 0]) > half_rail
     return Rollout(

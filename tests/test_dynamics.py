@@ -197,3 +197,40 @@ def test_bad_inputs():
         derivative(p, jnp.zeros(3), 0.0)
     with pytest.raises(ValueError, match="jax.vmap"):
         derivative(p, jnp.zeros((2, 4)), 0.0)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_sincos_within_a_few_ulp_of_numpy(dtype):
+    """The vectorised sin/cos of the equations of motion against NumPy's (glibc's,
+    < 1 ulp) in float64, on random angles, multiples of pi/2 and their neighbours."""
+    with jax.enable_x64(dtype == "float64"):
+        rng = np.random.default_rng(0)
+        quarter = np.arange(-4000, 4001) * (np.pi / 2)
+        x = np.concatenate([
+            rng.uniform(-7.0, 7.0, 50_000),
+            rng.uniform(-1e5, 1e5, 50_000),
+            quarter,
+            np.nextafter(quarter, np.inf),
+            [0.0, -0.0, 1e-30, -1e-8, 1.0e5],
+        ]).astype(dtype)
+        s, c = jax.jit(dynamics.sincos)(x)
+        assert s.dtype == c.dtype == jnp.dtype(dtype)
+        x64 = x.astype(np.float64)
+        for got, want in ((s, np.sin(x64)), (c, np.cos(x64))):
+            got = np.asarray(got, np.float64)
+            ulp = np.spacing(np.abs(want).astype(dtype)).astype(np.float64)
+            assert np.max(np.abs(got - want) / ulp) <= 3.0
+            assert np.max(np.abs(got - want)) <= np.finfo(dtype).eps
+        bad = jnp.array([np.inf, -np.inf, np.nan], dtype)
+        assert np.all(np.isnan(np.asarray(dynamics.sincos(bad))))
+
+
+def test_sincos_vmap_and_exact_derivative(x64):
+    x = jnp.linspace(-20.0, 20.0, 101)
+    s, c = jax.vmap(dynamics.sincos)(x)
+    np.testing.assert_allclose(s, np.sin(np.asarray(x)), atol=1e-15)
+    ds = jax.vmap(jax.grad(lambda t: dynamics.sincos(t)[0]))(x)
+    dc = jax.vmap(jax.grad(lambda t: dynamics.sincos(t)[1]))(x)
+    np.testing.assert_array_equal(ds, c)
+    np.testing.assert_array_equal(dc, -s)
+    check_grads(lambda t: jnp.sum(jnp.stack(dynamics.sincos(t))), (x,), order=2)

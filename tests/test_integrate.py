@@ -175,3 +175,17 @@ def test_bad_static_arguments():
         step(p, s, 0.0, 0.01, substeps=0)
     with pytest.raises(ValueError, match="friction"):
         step(p, s, 0.0, 0.01, friction="dry")
+
+
+@pytest.mark.parametrize("friction", ["smooth", "exact"])
+def test_advance_on_components_equals_step(friction):
+    """`advance` (the state as four components, as `simulate` carries it) gives the
+    bits of `step`, with sub-steps too."""
+    from jaxpole.integrate import advance
+
+    plant = CartPoleParams()
+    state = jnp.array([0.1, 0.0, 2.5, -1.0])
+    kw = dict(method="rk4", substeps=3, friction=friction, smoothing=0.01)
+    want = step(plant, state, 1.5, 0.01, **kw)
+    got = jax.jit(lambda s: advance(plant, tuple(s), 1.5, 0.01, **kw))(state)
+    np.testing.assert_array_equal(jnp.stack(got), want)
