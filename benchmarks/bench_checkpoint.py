@@ -1,12 +1,13 @@
 """Checkpointing beside training: the recipe's swing-up chunks with a checkpoint after
-each, written in the background (`jaxpole.rl.Checkpointer`, what `run_training` does)
+each, written in the background (`jaxpole.rl.checkpoint.Checkpointer`, what
+`run_training` does)
 against the same loop with the synchronous `save_checkpoint`, in the same process.
 
     .venv/bin/python benchmarks/bench_checkpoint.py [--chunks 2] [--rounds 3] \
         [--json out]
 
 The state is the shipped swing-up recipe's (32 envs, 8 updates per step, the balancer
-in the loop, no validation) after two chunks; its replay buffer is then filled to its
+in the loop) after two chunks; its replay buffer is then filled to its
 1e6 capacity with those collected transitions repeated, as late in a run (the write
 cost grows with the filled part). Compile time is excluded (one warm-up chunk).
 """
@@ -43,9 +44,8 @@ def main():
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     cfg = pair_configs("full")["swingup"].replace(
-        handover=os.path.join(SHIPPED, "balance"), validation_plants=0,
-        validation_every=0, validation_from=0, validation_sensing="none",
-    )
+        env={"handover": os.path.join(SHIPPED, "balance")})
+    record = {"config": cfg.to_dict(), "seeds": [0]}
     trainer = make_train(cfg)
     chunk = jax.jit(trainer.chunk)
     ts = jax.jit(trainer.init)(jax.random.key(0))
@@ -66,18 +66,17 @@ def main():
     with tempfile.TemporaryDirectory() as d:
         fresh = iter(range(10**6))  # a new directory per save: orbax skips a step
         alone = median_time(  # that a directory already holds
-            lambda: save_checkpoint(os.path.join(d, f"alone{next(fresh)}"), ts, cfg),
+            lambda: save_checkpoint(os.path.join(d, f"alone{next(fresh)}"), ts, record),
             3,
         )
         for r in range(a.rounds):  # interleaved, so that drifts hit every mode alike
             times["none"].append(chunks_then(lambda s: None))
             times["sync"].append(chunks_then(
-                lambda s, r=r: save_checkpoint(os.path.join(d, f"sync{r}"), s, cfg)))
+                lambda s, r=r: save_checkpoint(os.path.join(d, f"sync{r}"), s, record)))
+            start = time.perf_counter()
             with Checkpointer(os.path.join(d, f"background{r}")) as ckpt:
-                t = chunks_then(lambda s: ckpt.save(s, cfg))
-                start = time.perf_counter()
-                ckpt.wait()
-                times["background"].append(t + time.perf_counter() - start)
+                chunks_then(lambda s: ckpt.save(s, record))
+            times["background"].append(time.perf_counter() - start)
     bare, sync, background = (statistics.median(times[k]) / a.chunks
                               for k in ("none", "sync", "background"))
     print(f"one save of the state, alone: {alone:.2f} s")

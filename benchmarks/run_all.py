@@ -1,6 +1,7 @@
 """Run every benchmark script (bench_*.py) in its own process; merge their JSON.
 
-python benchmarks/run_all.py [--json benchmarks/results.json] [--only NAME ...]
+python -m benchmarks [--json benchmarks/results.json] [--only NAME ...]
+(= python benchmarks/run_all.py ...)
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import sys
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks",
+                                 description=__doc__.splitlines()[0])
     ap.add_argument(
         "--json", default=os.path.join(os.path.dirname(__file__), "results.json")
     )

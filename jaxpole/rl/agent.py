@@ -41,6 +41,7 @@ class Hyper:
     critic_lr: jax.Array
     target_noise: jax.Array
     noise_sigma: jax.Array
+    decay_every: jax.Array  # env steps per epsilon decay tick (`jaxpole.rl.noise`)
 
 
 def hyper_of(config) -> Hyper:
@@ -49,7 +50,8 @@ def hyper_of(config) -> Hyper:
     return Hyper(gamma=f(config.gamma), tau=f(config.tau),
                  actor_lr=f(config.actor_lr), critic_lr=f(config.critic_lr),
                  target_noise=f(config.target_noise),
-                 noise_sigma=f(config.noise_sigma))
+                 noise_sigma=f(config.noise_sigma),
+                 decay_every=f(config.decay_every))
 
 
 @struct.dataclass

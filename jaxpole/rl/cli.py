@@ -127,7 +127,7 @@ def register(subparsers) -> None:
     p.add_argument("--validate", type=int, default=0, metavar="PLANTS",
                    help="score the greedy actor on PLANTS validation plants after "
                    "every chunk (curves)")
-    p.add_argument("--validation-sensing", choices=("none", "paper_ekf"),
+    p.add_argument("--validation-sensing", choices=("none", "lab", "paper_ekf"),
                    default="none")
     p.add_argument("--keep-best", action="store_true",
                    help="also export the best-validated actor as <task>_best")

@@ -12,14 +12,15 @@ gamma 0.95, tau 1e-3, rates 1e-4 / 1e-3, OU noise decaying per episode. The ship
 recipe is `jaxpole.rl.pair.RECIPE`.
 
 What is fixed, not configurable (no shipped recipe changes it): the epsilon schedule
-of Table 2 (`jaxpole.rl.noise`), the OU constant 0.15, the gradient clip (norm 10),
+of Table 2 (1 -> 0.01, decay 0.005 per tick of ``decay_every`` environment steps;
+`jaxpole.rl.noise`), the OU constant 0.15, the gradient clip (norm 10),
 the reward scale 0.01 seen by the critic, the target-smoothing clip 0.5, the
 crash penalties of Eq. (40)/(41), the control step 0.02 s and the 10 s episodes.
 
 Static (shape the compiled program): sizes, loop lengths, network widths, the
 noise kind, the booleans and the environment. Traced (leaves of the training
 state, `jaxpole.rl.agent.Hyper`): ``gamma``, ``tau``, ``actor_lr``, ``critic_lr``,
-``target_noise``, ``noise_sigma``; runs that differ only in those, in
+``target_noise``, ``noise_sigma``, ``decay_every``; runs that differ only in those, in
 ``iterations`` or in the seed share one compiled program. `TrainConfig.static_key`
 is the part that shapes the program.
 
@@ -160,6 +161,7 @@ class TrainConfig:
     noise: str = "ou"
     noise_sigma: float = 0.3  # in normalised action units (x 6 N)
     per_env_noise: bool = False  # a fixed ladder of noise scales 1 ... 0.1 over envs
+    decay_every: int = 500  # env steps (all envs) per epsilon decay tick (Table 2)
     env: EnvConfig = EnvConfig()
 
     def __post_init__(self):
@@ -178,7 +180,8 @@ class TrainConfig:
         if self.noise not in NOISES:
             bad("noise", f"must be one of {NOISES}")
         for name in ("num_envs", "iterations", "chunk_iterations", "updates_per_step",
-                     "buffer_size", "batch_size", "n_step", "policy_delay"):
+                     "buffer_size", "batch_size", "n_step", "policy_delay",
+                     "decay_every"):
             v = getattr(self, name)
             if not _is_int(v) or v <= 0:
                 bad(name, "must be a positive int")
@@ -233,7 +236,7 @@ class TrainConfig:
         """The fields that shape the compiled chunk (everything but the traced
         rates and the run length): equal keys, one program."""
         traced = ("gamma", "tau", "actor_lr", "critic_lr", "target_noise",
-                  "noise_sigma", "iterations")
+                  "noise_sigma", "decay_every", "iterations")
         d = self.to_dict()
         return tuple(sorted((k, json.dumps(v, sort_keys=True))
                             for k, v in d.items() if k not in traced))

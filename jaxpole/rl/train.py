@@ -40,7 +40,7 @@ from flax import struct
 from jaxpole.rl.agent import AgentState, Hyper, hyper_of, make_agent
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.envs import make_env
-from jaxpole.rl.noise import DECAY_EVERY, NOISES, env_scales, epsilon
+from jaxpole.rl.noise import NOISES, env_scales, epsilon
 from jaxpole.rl.nstep import make_nstep
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
 
@@ -123,8 +123,8 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
 
     def iteration(ts: TrainState, _):
         key, k_noise, k_env, k_upd = jax.random.split(ts.key, 4)
-        # 1. act: Eq. (39), Table 2's decay per 500 env steps summed over envs
-        eps = epsilon(ts.iteration.astype(jnp.float32) * n / DECAY_EVERY)
+        # 1. act: Eq. (39), Table 2's decay per decay_every env steps (all envs)
+        eps = epsilon(ts.iteration.astype(jnp.float32) * n / ts.hyper.decay_every)
         unit, noise = explore.sample(k_noise, ts.noise, ts.hyper.noise_sigma)
         action = jnp.clip(agent.act(ts.agent.actor, ts.obs) + eps * scales * unit,
                           -1.0, 1.0)

@@ -11,10 +11,11 @@ The validation set is V plants drawn from Table 3 with the key `VALIDATION_SEED`
 `jaxpole.rl.evaluation`, 123). Each episode runs the actor (behind the run's frozen
 balancer where it trains with one) through `jaxpole.simulate.simulate_batch` and is
 scored by `jaxpole.evaluate.episode_metrics` (upright within 0.1 rad for the last
-5 s, never at the rail), without sensor noise (``sensing="none"``), or with the
-paper's noise seen through the extended Kalman filter on the nominal plant
-(``"paper_ekf"``, `jaxpole.controllers.make_filtered`; the noise draws are fixed by
-the validation key):
+5 s, never at the rail), without sensor noise (``sensing="none"``), with the rig's
+encoders (``"lab"``, `jaxpole.rl.evaluation.lab_realism`), or with the paper's noise
+seen through the extended Kalman filter on the nominal plant (``"paper_ekf"``,
+`jaxpole.controllers.make_filtered`); the noise draws are fixed by the validation
+key:
 
 * swing-up: 20 s from the hanging pole at rest;
 * balance: 10 s from states drawn uniformly in x (-0.03, 0.03) m,
@@ -35,6 +36,7 @@ from jaxpole.evaluate import episode_metrics, hanging_states
 from jaxpole.params import nominal, sample_params
 from jaxpole.plant import paper_sensor_noise
 from jaxpole.rl.envs import HANDOVER_THRESHOLD
+from jaxpole.rl.evaluation import lab_realism
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE
 from jaxpole.rl.policy import (
     controller_from_files,
@@ -49,7 +51,7 @@ SECONDS = {"swingup": 20.0, "balance": 10.0}
 BALANCE_STARTS = (0.03, 0.2, 0.17, 1.0)
 
 
-VALIDATION_SENSING = ("none", "paper_ekf")
+VALIDATION_SENSING = ("none", "lab", "paper_ekf")
 VALIDATION_SEED = 2024
 
 
@@ -78,7 +80,8 @@ def make_validation(config, plants: int = 512, sensing: str = "none",
         raise ValueError(f"validation plants must be an int >= 1, got {plants!r}")
     table3, states0, keys = validation_set(config.task, plants, seed)
     n_steps = int(round(SECONDS[config.task] / DT))
-    realism = paper_sensor_noise() if sensing == "paper_ekf" else None
+    realism = {"none": None, "lab": lab_realism(),
+               "paper_ekf": paper_sensor_noise()}[sensing]
     balancer = (None if config.env.handover is None
                 else controller_from_files(config.env.handover))
 
@@ -90,7 +93,7 @@ def make_validation(config, plants: int = 512, sensing: str = "none",
         )
         if balancer is not None:
             ctrl = make_composite(ctrl, balancer, HANDOVER_THRESHOLD)
-        if realism is not None:
+        if sensing == "paper_ekf":
             ctrl = make_filtered(ctrl, nominal(), realism)
         rollouts = simulate_batch(
             table3, ctrl, states0, keys, n_steps=n_steps, dt=DT,
