@@ -6,9 +6,9 @@ number of environments.
         [--configs recipe paper] [--envs 32 256 1024 4096] [--plants 256] \
         [--cap-minutes 10] [--json out]
 
-* **compile**: the recipe's balance chunk compiled with an empty persistent cache
-  (cold) and again by a fresh trainer of the same shapes (warm: loaded from the
-  cache, `jaxpole.rl.driver.enable_compilation_cache`).
+* **compile**: the recipe's balance chunk built and compiled in a fresh process with
+  an empty persistent cache (cold), then in a second fresh process (warm: loaded
+  from the cache, `jaxpole.rl.driver.enable_compilation_cache`); tracing included.
 * **time to 95 %** (per config and seed): the balancer trains for its budget, then
   the swing-up agent with it in the loop, chunk by chunk; after each swing-up chunk
   the composite of the two *last* actors is scored under lab sensing on ``--plants``
@@ -44,19 +44,26 @@ from jaxpole.rl.train import check_finite, make_train
 from jaxpole.rl.validation import make_validation
 
 
-def bench_compile() -> dict:
+def _compile_once() -> float:
+    """Seconds to build and compile the recipe's balance chunk in this process."""
+    driver.enable_compilation_cache()
     cfg = pair_configs("short")["balance"]
+    t = time.perf_counter()
+    tr = make_train(cfg)
+    ts = jax.jit(tr.init)(jax.random.key(0))
+    jax.jit(tr.chunk).lower(ts).compile()
+    return time.perf_counter() - t
+
+
+def bench_compile() -> dict:
+    """Two fresh processes sharing an empty persistent cache: cold, then warm."""
+    import subprocess
+
     with tempfile.TemporaryDirectory() as cache:
-        jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-        times = []
-        for _ in range(2):
-            t = time.perf_counter()
-            tr = make_train(cfg)
-            ts = jax.jit(tr.init)(jax.random.key(0))
-            jax.jit(tr.chunk).lower(ts).compile()
-            times.append(time.perf_counter() - t)
-    jax.config.update("jax_compilation_cache_dir", driver.cache_dir())
+        env = dict(os.environ, JAXPOLE_CACHE_DIR=cache)
+        times = [float(subprocess.run(
+            [sys.executable, __file__, "--compile-only"], env=env, check=True,
+            capture_output=True, text=True).stdout.split()[-1]) for _ in range(2)]
     return {"cold_s": times[0], "warm_s": times[1]}
 
 
@@ -132,7 +139,11 @@ def main(argv=None) -> int:
     ap.add_argument("--cap-minutes", type=float, default=10.0)
     ap.add_argument("--no-compile", action="store_true")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--compile-only", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.compile_only:
+        print(f"{_compile_once():.3f}")
+        return 0
     print(device_report(), "| load average", os.getloadavg(), flush=True)
     entries = []
     if not a.no_compile:
