@@ -4,8 +4,9 @@
 # (no noise, lab sensing, paper noise) into OUT/policy/evaluation.json.
 #   train/train_pair.sh [SEED] [OUT] [BUDGET]
 #   train/train_pair.sh 0 runs/pair_seed0 full
-# The same two configurations, for `jaxpole train`, are train/configs/pair_*.json.
-# The paper's configuration (Table 2, no stabilisers): train/configs/paper_*.json.
+# The recipe is defined once, jaxpole.rl.pair.RECIPE (`jaxpole train --recipe TASK`
+# starts from it); the paper's configuration (Table 2) is `jaxpole train --preset
+# paper`.
 set -euo pipefail
 SEED=${1:-0}
 OUT=${2:-runs/pair_seed$SEED}
