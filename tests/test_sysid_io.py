@@ -165,7 +165,7 @@ def test_cli_pushes_and_inertial_csv(tmp_path, capsys):
     sio.write_trajectory(swing, t, *s.T, f)
     assert _cli([str(swing), "--coulomb", "2.04", "--viscous", "4.26"]) == 0
     text = capsys.readouterr().out
-    assert "xi = [M+m, ml, J+ml^2] = [1.18" in text and ": ok" in text
+    assert "estimate: xi = [M+m, ml, J+ml^2] = [1.18" in text and "; ok)" in text
 
 
 def test_cli_errors(tmp_path, capsys):

@@ -9,13 +9,16 @@ Every function is written for one plant and one key; vmap over plants and keys.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from jaxpole.controllers.base import Controller
 from jaxpole.params import CartPoleParams
-from jaxpole.plant import quantise
+from jaxpole.plant import Realism, quantise
 from jaxpole.simulate import simulate
 
 PAPER_PUSH_FORCES = (3.0, 3.6, 4.2, 4.8, 5.4, 6.0)  # [N], six pushes of 3-6 N
@@ -233,3 +236,114 @@ def swing_experiment(params: CartPoleParams, key, *, n_samples: int = 200,
     u = jnp.asarray(amplitude, dtype) * jnp.cos(omega * t)
     return SwingData(t=t, measured=meas, force=force, excitation=u, states=roll.states,
                      coulomb=jnp.asarray(fc, dtype), viscous=jnp.asarray(kv, dtype))
+
+
+# --------------------------------------------------------------------------------------
+# A closed-loop rig log (swing-up + balancing), as the lab rig records it
+# --------------------------------------------------------------------------------------
+
+RIG_QUANTUM = (5.7373046875e-05, 0.0015339807878856412)  # [m, rad], complexpendulum
+RIG_GAIN, RIG_OFFSET = 11.1666666666, -0.22222222  # M1 [N], M0 [N] of params.xml
+
+
+@struct.dataclass
+class RigLog:
+    """A simulated closed-loop log in the rig's format (N samples, 1/dt Hz).
+
+    Attributes:
+      t: ``(N,)`` [s]; pwm: ``(N,)`` drive command [duty], held over each step;
+      x: ``(N,)`` cart position, quantised [m]; theta: ``(N,)`` pole angle,
+      quantised and wrapped to (-pi, pi] [rad]; force: ``(N,)`` the force the drive
+      applied [N] (the last one repeats); states: ``(N, 4)`` true states.
+    """
+
+    t: jax.Array
+    pwm: jax.Array
+    x: jax.Array
+    theta: jax.Array
+    force: jax.Array
+    states: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class _RigInit:
+    inner: object
+
+    def __call__(self, data, key):
+        return self.inner(data[0], key)
+
+
+@dataclasses.dataclass(frozen=True)
+class _RigAct:
+    """The rig's drive around an inner controller: desired force u -> PWM -> force.
+
+    ``PWM = clip((u - M0)/M1, -0.5, 0.5)`` (the rig inverts its map), and the cart
+    receives ``M1 PWM + M0`` while ``|PWM| > 0.001``, 0 otherwise. Equal (no retrace)
+    whenever it wraps the same inner ``act_fn``.
+    """
+
+    inner: object
+
+    def __call__(self, data, cs, obs, key):
+        inner_data, gain, offset = data
+        u, cs = self.inner(inner_data, cs, obs, key)
+        pwm = jnp.clip((u - offset) / gain, -0.5, 0.5)
+        return jnp.where(jnp.abs(pwm) > 1e-3, gain * pwm + offset, 0.0), cs
+
+
+def rig_drive(inner: Controller, gain=None, offset=None) -> Controller:
+    """``inner`` behind the rig's affine drive (`_RigAct`); gain M1 [N], offset M0 [N]
+    (default the complexpendulum rig's)."""
+    gain = RIG_GAIN if gain is None else gain
+    offset = RIG_OFFSET if offset is None else offset
+    dtype = jnp.result_type(float)
+    return Controller(data=(inner.data, jnp.asarray(gain, dtype),
+                            jnp.asarray(offset, dtype)),
+                      init_fn=_RigInit(inner.init_fn), act_fn=_RigAct(inner.act_fn),
+                      period=inner.period, name="rig_drive")
+
+
+@functools.partial(jax.jit, static_argnames=("n_steps",))
+def _rollout(params, ctrl, state0, key, realism, *, n_steps):
+    return simulate(params, ctrl, state0, key, n_steps=n_steps, realism=realism)
+
+
+def closed_loop_log(params: CartPoleParams, key, *, n_samples: int = 1000,
+                    theta0=jnp.pi, gain=RIG_GAIN, offset=RIG_OFFSET,
+                    quantum=RIG_QUANTUM, controller: Controller | None = None,
+                    realism: Realism | None = None) -> RigLog:
+    """A swing-up + balancing log of ``params`` under the model-based controller.
+
+    The pole starts hanging (``theta0``, slightly perturbed by ``key``); the paper's
+    controller (`jaxpole.controllers.model_based_from_params`, exact knowledge)
+    swings it up in a few seconds and balances it for the rest of the
+    ``(n_samples-1) * 0.01`` s (100 Hz). The drive is the rig's affine actuator
+    (`rig_drive`: PWM logged, force ``M1 PWM + M0`` while on); the controller sees
+    the state as the rig's sensors give it (``realism``, default: the encoder
+    quantisation and velocity noise of about one count per sample, so balancing
+    chatters at the quantisation level as on the rig). The log holds the quantised
+    (``quantum`` [m, rad]) positions with the angle wrapped to (-pi, pi], as the
+    complexpendulum rig writes them. The LQR design runs on concrete values; the
+    rollout is jitted (cached across plants and keys).
+    """
+    from jaxpole.controllers.model_based import model_based_from_params
+    from jaxpole.dynamics import wrap_angle
+
+    dtype = jnp.result_type(float)
+    q = jnp.asarray(quantum, dtype)
+    if realism is None:
+        realism = Realism(quantisation=jnp.stack([q[0], 0.0, q[1], 0.0]),
+                          noise_std=jnp.stack([0.0, 0.5 * q[0], 0.0, 0.5 * q[1]])
+                          / 0.01)
+    inner = model_based_from_params(params) if controller is None else controller
+    ctrl = rig_drive(inner, gain, offset)
+    k_state, k_sim = jax.random.split(key)
+    d0 = 0.05 * jax.random.normal(k_state, (2,), dtype)
+    state0 = jnp.stack([d0[0] * 0.5, 0.0, jnp.asarray(theta0, dtype) + d0[1], 0.0])
+    roll = _rollout(params, ctrl, state0, k_sim, realism, n_steps=n_samples - 1)
+    force = jnp.concatenate([roll.forces, roll.forces[-1:]])
+    pwm = jnp.where(force != 0, (force - offset) / gain, 0.0)
+    x = quantise(roll.states[:, 0], q[0])
+    theta = wrap_angle(quantise(roll.states[:, 2], q[1]))
+    t = 0.01 * jnp.arange(n_samples, dtype=dtype)
+    return RigLog(t=t, pwm=pwm, x=x, theta=theta, force=force, states=roll.states)

@@ -87,14 +87,22 @@ class FrictionRoute:
     status: jax.Array
 
 
+ROUTE_NAMES = ("curve_fit_com", "transfer_function_com", "curve_fit",
+               "transfer_function")
+
+
 @struct.dataclass
 class FrictionResult:
     """Friction identification of one experiment (a batch adds leading axes).
 
     Attributes:
       total_mass, coulomb, viscous: the primary estimate ``M+m`` [kg], ``F_c`` [N],
-        ``k`` [N s/m]: the curve-fit route, pole-corrected when theta was given.
+        ``k`` [N s/m]: the curve-fit route, pole-corrected when theta was given; when
+        that route fails, the first route with status ok in the order
+        `ROUTE_NAMES` (the transfer-function route beside it, then the paper's
+        uncorrected ones). `headline` names it.
       status: int32 status of the primary estimate.
+      route: int32 index into `ROUTE_NAMES` of the route the primary estimate is.
       transfer_function, curve_fit: the paper's two routes (Eq. 8-9, 10-11).
       transfer_function_com, curve_fit_com: the same routes with the centre-of-mass
         pole correction (status `NOT_AVAILABLE` when no theta was given).
@@ -109,6 +117,7 @@ class FrictionResult:
     coulomb: jax.Array
     viscous: jax.Array
     status: jax.Array
+    route: jax.Array
     transfer_function: FrictionRoute
     curve_fit: FrictionRoute
     transfer_function_com: FrictionRoute
@@ -124,6 +133,11 @@ class FrictionResult:
     def kp(self):
         """``[M+m, F_c, k]`` of the primary estimate, shape ``(..., 3)``."""
         return jnp.stack([self.total_mass, self.coulomb, self.viscous], axis=-1)
+
+    @property
+    def headline(self) -> str:
+        """Name of the route giving the primary estimate (concrete results)."""
+        return ROUTE_NAMES[int(self.route)]
 
     def routes(self) -> dict[str, FrictionRoute]:
         """The computed routes by name (corrected ones only when computed)."""
@@ -227,11 +241,17 @@ def _model_x(p, tau, s, with_pole=True):
     return out
 
 
-def _levenberg_marquardt(residual, p0, free, n_iter):
+def _levenberg_marquardt(residual, p0, free, n_iter, data_scale=1.0):
     """Damped Gauss-Newton with Marquardt scaling; ``free`` masks fixed parameters.
 
-    Returns ``(p, converged)``; converged when the residual is orthogonal to the
-    Jacobian's columns to 1e-4 (cosine), the first-order optimality test.
+    Returns ``(p, converged)``. Converged when the residual is orthogonal to the
+    Jacobian's columns to 1e-4 (cosine, the first-order optimality test), or when the
+    residual is at the rounding level of the arithmetic: RMS residual below
+    ``16 eps data_scale`` (``eps`` of the dtype, ``data_scale`` the largest |data|);
+    the cosine tolerance is ``max(1e-4, 16 eps data_scale / rms)``: rounding noise of
+    ``eps data_scale`` per sample has a random direction, so near an exact fit in
+    float32 the computed cosine cannot reach 1e-4 (the old test called every exact
+    float32 fit unconverged).
     """
     fixed = 1.0 - free
 
@@ -263,7 +283,15 @@ def _levenberg_marquardt(residual, p0, free, n_iter):
     cos = jnp.abs(jac.T @ r) / (
         jnp.linalg.norm(jac, axis=0) * jnp.linalg.norm(r) + 1e-300
     )
-    converged = jnp.all(cos < 1e-4) | (jnp.linalg.norm(r) < 1e-12)
+    # rounding of the model and the data (~eps data_scale per sample) limits how
+    # orthogonal a computed residual can be: relax the cosine test to that level
+    eps = jnp.finfo(p.dtype).eps
+    n = jnp.maximum(jnp.sum(r != 0), 1.0)
+    rms = jnp.linalg.norm(r) / jnp.sqrt(n)
+    noise = eps * jnp.maximum(data_scale, 1e-30)
+    tol = jnp.maximum(1e-4, 16 * noise / jnp.maximum(rms, 1e-300))
+    cos = jnp.where(free > 0, cos, 0.0)  # a fixed parameter's column is zero
+    converged = jnp.all(cos < tol) | (rms < 16 * noise) | (jnp.linalg.norm(r) < 1e-12)
     return p, converged
 
 
@@ -315,7 +343,8 @@ def fit_push(t, x, force, mask, theta=None, *, ratio_mode="none", pole_ratio=0.0
     def residual(p):
         return mask * (_model_x(p, tau, s, ratio_mode != "none") - x)
 
-    p, converged = _levenberg_marquardt(residual, p0, free, n_iter)
+    scale = jnp.max(jnp.abs(mask * x))
+    p, converged = _levenberg_marquardt(residual, p0, free, n_iter, scale)
     denom = jnp.sqrt(jnp.maximum(n_valid, 1.0))
     rms2 = jnp.linalg.norm(residual(p)) / denom
     p_r1 = jnp.stack([x0, a / jnp.where(ok1, p2, 1.0), rate0, r1])
@@ -469,16 +498,23 @@ def identify_friction_arrays(t, x, force, mask, theta=None, *, pole_ratio=None,
                       "transfer_function", max_condition)
         cf_c = _route(com, "p34", "offset2", "ratio2", "rms2", "status2", fmean,
                       "curve_fit", max_condition)
-        primary = cf_c
+        order = (cf_c, tf_c, cf, tf)
         push_status = jax.vmap(st.worst)(paper["status1"], paper["status2"],
                                          com["status1"], com["status2"])
     else:
         tf_c, cf_c = _unavailable(tf), _unavailable(cf)
-        primary = cf
+        order = (cf, tf)
         push_status = jax.vmap(st.worst)(paper["status1"], paper["status2"])
+    # headline: the first route in `order` with status ok, else the first route
+    offset = 0 if corrected else 2
+    ok = jnp.stack([r.status == st.OK for r in order])
+    pick = jnp.where(jnp.any(ok), jnp.argmax(ok), 0)
+    kps = jnp.stack([r.kp for r in order])
+    statuses = jnp.stack([r.status for r in order])
     return FrictionResult(
-        total_mass=primary.kp[0], coulomb=primary.kp[1], viscous=primary.kp[2],
-        status=primary.status, transfer_function=tf, curve_fit=cf,
+        total_mass=kps[pick, 0], coulomb=kps[pick, 1], viscous=kps[pick, 2],
+        status=statuses[pick], route=(pick + offset).astype(jnp.int32),
+        transfer_function=tf, curve_fit=cf,
         transfer_function_com=tf_c, curve_fit_com=cf_c, force=fmean,
         force_spread=spread, travel=paper["travel"], n_samples=paper["n_valid"],
         push_status=push_status, corrected=corrected,

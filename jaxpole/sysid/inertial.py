@@ -65,7 +65,11 @@ class InertialResult:
       raw_condition: condition number of H_k itself (units included).
       n_rows: number of regression rows used (2 per sample after the transient).
       status: int32 status (0 ok; ILL_CONDITIONED / RANK_DEFICIENT for poor
-        excitation, NONPHYSICAL for a mass matrix that is not positive definite).
+        excitation, NONPHYSICAL for a mass matrix that is not positive definite,
+        POOR_FIT when an equation's relative residual exceeds the threshold).
+      equation_residual: ``(2,)`` relative residual of the cart and the pole
+        equation: ``||H_j xi - F_j|| / ||[H_j1 xi_1, H_j2 xi_2, H_j3 xi_3, F_j]||``
+        over the rows used (0 exact; 1 when the misfit is as large as the terms).
     """
 
     xi: jax.Array
@@ -75,6 +79,7 @@ class InertialResult:
     raw_condition: jax.Array
     n_rows: jax.Array
     status: jax.Array
+    equation_residual: jax.Array
 
     @property
     def total_mass(self):
@@ -194,19 +199,60 @@ def regression(t, states, force, *, lam=10.0, gravity=9.81, coulomb=0.0, viscous
     return H, F, age
 
 
+def unwrap(theta):
+    """Traceable angle unwrapping [rad] (``jnp.unwrap``; the first sample is kept)."""
+    return jnp.unwrap(theta)
+
+
+def informative(t, theta, *, min_excitation=20.0, window=0.5, quantum=None):
+    """Samples where the pole moves above the sensor resolution (excitation weight).
+
+    A sample is informative when the unwrapped angle spans at least
+    ``min_excitation`` angle quanta within ``+-window/2`` s of it. The quantum is the
+    smallest non-zero step of the angle log (the encoder resolution, 0.0015 rad on the
+    complexpendulum rig) unless given. Long quasi-static stretches (balancing at the
+    quantisation level, a pendulum at rest) carry mostly quantisation noise after
+    differentiation and bias an equation-error fit; they are left out. Shapes
+    ``(N,) -> (N,)`` bool. Traceable (``min_excitation``, ``quantum`` traced; the
+    window length in samples is derived from concrete ``t`` and ``window``).
+    """
+    theta = unwrap(theta)
+    h = float(t[1] - t[0]) if not isinstance(t, jax.core.Tracer) else None
+    half = max(1, int(round(0.5 * window / h))) if h else 25
+    if quantum is None:
+        d = jnp.abs(jnp.diff(theta))
+        quantum = jnp.min(jnp.where(d > 1e-12, d, jnp.inf))
+        quantum = jnp.where(jnp.isfinite(quantum), quantum, 0.0)
+    n = theta.shape[0]
+    pad_hi = jnp.concatenate([jnp.full((half,), -jnp.inf, theta.dtype), theta,
+                              jnp.full((half,), -jnp.inf, theta.dtype)])
+    pad_lo = jnp.concatenate([jnp.full((half,), jnp.inf, theta.dtype), theta,
+                              jnp.full((half,), jnp.inf, theta.dtype)])
+    idx = jnp.arange(n)[:, None] + jnp.arange(2 * half + 1)[None, :]
+    span = jnp.max(pad_hi[idx], axis=1) - jnp.min(pad_lo[idx], axis=1)
+    return span >= min_excitation * quantum
+
+
 def identify_inertial_arrays(t, states, force, *, lam=10.0, gravity=9.81, coulomb=0.0,
                              viscous=0.0, transient=None, method="exact",
                              differentiate=False, max_condition=1e4,
-                             reset_on_reversal=True) -> InertialResult:
+                             reset_on_reversal=True, weight=None,
+                             max_relative_residual=0.1) -> InertialResult:
     """Jittable core of `identify_inertial` (one experiment; vmap for a batch).
 
-    ``states`` ``(N, 4)``; ``differentiate`` (static) recomputes both velocities from
-    the positions by second-order differences. ``transient`` [s] (traced; default
-    ``1/lam``) drops the rows within that time of the filter's (re)start;
+    ``states`` ``(N, 4)``; the angle is unwrapped first (a log wrapped to (-pi, pi]
+    gives the same answer). ``differentiate`` (static) recomputes both velocities
+    from the positions by second-order differences. ``transient`` [s] (traced;
+    default ``1/lam``) drops the rows within that time of the filter's (re)start;
     ``reset_on_reversal`` (static) restarts it at velocity reversals when
-    ``coulomb > 0`` (see `regression`). Other arguments as in `regression`.
+    ``coulomb > 0`` (see `regression`). ``weight`` ``(N,)`` (traced, default all 1):
+    rows with weight 0 are left out, and the filter restarts where a stretch of
+    non-zero weight begins (`informative` gives such a weight). A fit whose relative
+    residual of either equation exceeds ``max_relative_residual`` (traced) is
+    POOR_FIT. Other arguments as in `regression`.
     """
     dtype = states.dtype
+    states = states.at[:, 2].set(unwrap(states[:, 2]))
     if differentiate:
         states = jnp.stack([states[:, 0], central_difference(t, states[:, 0]),
                             states[:, 2], central_difference(t, states[:, 2])], axis=1)
@@ -215,12 +261,17 @@ def identify_inertial_arrays(t, states, force, *, lam=10.0, gravity=9.81, coulom
     force = jnp.where(jnp.isfinite(force), force, 0.0)
     lam = jnp.asarray(lam, dtype)
     transient = 1.0 / lam if transient is None else jnp.asarray(transient, dtype)
+    weight = (jnp.ones(t.shape, dtype) if weight is None
+              else jnp.asarray(weight, dtype))
+    on = weight > 0
+    starts = on & ~jnp.concatenate([jnp.zeros((1,), bool), on[:-1]])
+    reset = (_resets(states[:, 1], coulomb) if reset_on_reversal
+             else jnp.zeros(t.shape, bool)) | starts
     H, F, age = regression(t, states, force, lam=lam, gravity=gravity,
                            coulomb=coulomb, viscous=viscous, method=method,
-                           reset=(None if reset_on_reversal
-                                  else jnp.zeros(t.shape, bool)))
-    use = (age >= transient) & (jnp.arange(t.shape[0]) > 0)
-    w = jnp.repeat(use.astype(dtype), 2)
+                           reset=reset)
+    use = (age >= transient) & (jnp.arange(t.shape[0]) > 0) & on
+    w = jnp.repeat(use.astype(dtype) * weight, 2)
     Hm = H.reshape(-1, 3)
     Fm = F.reshape(-1)
     Hw = Hm * w[:, None]
@@ -232,6 +283,12 @@ def identify_inertial_arrays(t, states, force, *, lam=10.0, gravity=9.81, coulom
     n_rows = jnp.sum(w)
     rms = jnp.linalg.norm(res) / jnp.sqrt(jnp.maximum(n_rows, 1.0))
     rel = jnp.linalg.norm(res) / jnp.maximum(jnp.linalg.norm(Fm * w), 1e-300)
+    # per equation (cart, pole): ||residual|| / ||the equation's terms||, where the
+    # terms are H_c xi_c (c = 1..3) and F of every row used
+    terms = jnp.concatenate([H * xi, F[..., None]], axis=-1) * use[:, None, None]
+    res2 = ((H @ xi - F) * use[:, None]).reshape(-1, 2)
+    rel_eq = jnp.linalg.norm(res2, axis=0) / jnp.maximum(
+        jnp.sqrt(jnp.sum(terms**2, axis=(0, 2))), 1e-300)
     cond = st.scaled_condition(Hm, w)
     sv = jnp.linalg.svd(Hw, compute_uv=False)
     raw = jnp.where(sv[-1] > 0, sv[0] / sv[-1], jnp.inf)
@@ -242,9 +299,11 @@ def identify_inertial_arrays(t, states, force, *, lam=10.0, gravity=9.81, coulom
                   st.RANK_DEFICIENT, st.OK),
         jnp.where(physical, st.OK, st.NONPHYSICAL),
         jnp.where(cond > max_condition, st.ILL_CONDITIONED, st.OK),
+        jnp.where(jnp.all(rel_eq <= max_relative_residual), st.OK, st.POOR_FIT),
     )
     return InertialResult(xi=xi, residual=rms, relative_residual=rel, condition=cond,
-                          raw_condition=raw, n_rows=n_rows, status=status)
+                          raw_condition=raw, n_rows=n_rows, status=status,
+                          equation_residual=rel_eq)
 
 
 _jitted = jax.jit(identify_inertial_arrays,
@@ -254,7 +313,8 @@ _jitted = jax.jit(identify_inertial_arrays,
 def identify_inertial(t, x, x_dot, theta, theta_dot, force, gravity=9.81, *,
                       lam=10.0, coulomb=0.0, viscous=0.0, transient=None,
                       method="exact", differentiate=False, max_condition=1e4,
-                      reset_on_reversal=True, min_samples=20,
+                      reset_on_reversal=True, min_excitation=20.0,
+                      max_relative_residual=0.1, min_samples=20,
                       time_rtol=1e-3) -> InertialResult:
     """Estimate ``xi = [M+m, ml, J+ml^2]`` by partial state-variable filtering.
 
@@ -280,6 +340,13 @@ def identify_inertial(t, x, x_dot, theta, theta_dot, force, gravity=9.81, *,
         ILL_CONDITIONED.
       reset_on_reversal: restart the filter where the cart reverses (when
         ``coulomb > 0``), see `regression`.
+      min_excitation: leave out the rows where the pole moves by fewer than this
+        many angle quanta within 0.5 s (`informative`; closed-loop logs: the
+        balancing part); None or 0 keeps every row.
+      max_relative_residual: an equation (cart or pole) whose relative residual
+        (``InertialResult.equation_residual``) exceeds this gives POOR_FIT. Default
+        0.1: measured 0.002-0.02 on simulated swings and closed-loop logs with the
+        rig's quantisation, 0.04-0.06 on the rig's free swings (tests).
       min_samples, time_rtol: Python-side checks.
     Returns:
       `InertialResult` (concrete). ``status`` 0 = ok; see `jaxpole.sysid.status`.
@@ -304,9 +371,22 @@ def identify_inertial(t, x, x_dot, theta, theta_dot, force, gravity=9.81, *,
             f"transient = {tr:g} s must be >= 0 and leave samples to fit "
             f"(record is {(n - 1) * h:g} s long)"
         )
+    rel_max = float(max_relative_residual)
+    if not rel_max > 0:  # NaN fails too
+        raise ValueError(f"max_relative_residual = {max_relative_residual!r} must be "
+                         "a number > 0")
     states = np.stack([sig["x"], sig["x_dot"], sig["theta"], sig["theta_dot"]], axis=1)
-    return _jitted(jnp.asarray(np.asarray(t, float)), jnp.asarray(states),
-                   jnp.asarray(f), lam=lam_f, gravity=gravity, coulomb=coulomb,
-                   viscous=viscous, transient=tr, method=method,
-                   differentiate=differentiate, max_condition=max_condition,
-                   reset_on_reversal=reset_on_reversal)
+    t_j = jnp.asarray(np.asarray(t, float))
+    weight = None
+    if min_excitation:
+        exc = float(min_excitation)
+        if not (np.isfinite(exc) and exc > 0):
+            raise ValueError(f"min_excitation = {min_excitation!r} must be a finite "
+                             "number of angle quanta > 0 (or None)")
+        weight = informative(np.asarray(t, float), jnp.asarray(states[:, 2]),
+                             min_excitation=exc).astype(t_j.dtype)
+    return _jitted(t_j, jnp.asarray(states), jnp.asarray(f), lam=lam_f,
+                   gravity=gravity, coulomb=coulomb, viscous=viscous,
+                   transient=tr, method=method, differentiate=differentiate,
+                   max_condition=max_condition, reset_on_reversal=reset_on_reversal,
+                   weight=weight, max_relative_residual=rel_max)

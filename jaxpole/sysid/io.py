@@ -8,9 +8,13 @@ Formats (comma separated, one header line, SI units):
   integer column ``push`` numbering the pushes; each push starts at rest when its force
   starts. A trajectory CSV without ``push`` is one push.
 * **complexpendulum** CSV (real rig, ``../shared/data/complexpendulum``): columns
-  ``Time, PWM, X, Xdot, Theta, Thetadot``; the force is the affine map
-  ``F = M1 PWM + M0`` with ``M1``, ``M0`` from the rig's ``params.xml``. Theta is
-  already pi when hanging.
+  ``Time, PWM, X, Xdot, Theta, Thetadot``; the force is the rig's affine map
+  ``F = M1 PWM + M0`` with ``M1``, ``M0`` from its ``params.xml`` while the drive is
+  on, and ``F = 0`` while it is off (``|PWM| <= 0.001``, the rig simulator's dead
+  zone: the offset M0 = -0.22 N is a property of the running drive, a free swing with
+  PWM 0 has no force on the cart). Theta is pi when hanging (jaxpole's convention)
+  and is logged wrapped to (-pi, pi]: the reader unwraps it (`unwrap_angle`), so
+  differences and filters never see the 2 pi jumps.
 
 Missing or misnamed columns raise ``ValueError`` naming them and the columns found.
 """
@@ -40,6 +44,26 @@ class Trajectory:
     theta: np.ndarray | None = None
     theta_dot: np.ndarray | None = None
     source: str = ""
+    pwm: np.ndarray | None = None  # the rig's drive command, when logged
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if self.t.size else 0.0
+
+    def window(self, start: float | None = None, end: float | None = None):
+        """The samples with ``start <= t <= end`` [s] (None: the log's own ends)."""
+        lo = -np.inf if start is None else start
+        hi = np.inf if end is None else end
+        keep = (self.t >= lo - 1e-9) & (self.t <= hi + 1e-9)
+        if keep.sum() < 2:
+            raise ValueError(
+                f"{self.source}: the window [{start}, {end}] s holds {int(keep.sum())} "
+                f"sample(s); the log spans [{self.t[0]:g}, {self.t[-1]:g}] s"
+            )
+        cut = {n: (None if getattr(self, n) is None else getattr(self, n)[keep])
+               for n in ("t", "x", "force", "x_dot", "theta", "theta_dot")}
+        return Trajectory(source=self.source, pwm=None if self.pwm is None
+                          else self.pwm[keep], **cut)
 
     def push(self, with_theta: bool = True):
         """``(t, x, force[, theta])`` for `jaxpole.sysid.identify_friction`."""
@@ -55,19 +79,32 @@ def _read_table(path: str) -> tuple[list[str], np.ndarray]:
             header = [h.strip() for h in next(reader)]
         except StopIteration:
             raise ValueError(f"{path}: empty file (no header line)") from None
-        rows = [r for r in reader if r and any(c.strip() for c in r)]
+        rows = [(reader.line_num, r) for r in reader
+                if r and any(c.strip() for c in r)]
     if not rows:
         raise ValueError(f"{path}: no data rows after the header")
+    values = []
+    for line, r in rows:
+        if len(r) != len(header):
+            raise ValueError(
+                f"{path}: line {line} is ragged: {len(r)} field(s), expected "
+                f"{len(header)} like the header {header}"
+            )
+        try:
+            values.append([float(c) for c in r])
+        except ValueError:
+            bad = next(c for c in r if not _is_float(c))
+            raise ValueError(
+                f"{path}: line {line}: non-numeric entry {bad!r}") from None
+    return header, np.array(values, dtype=float)
+
+
+def _is_float(text) -> bool:
     try:
-        data = np.array([[float(c) for c in r] for r in rows], dtype=float)
-    except ValueError as err:
-        raise ValueError(f"{path}: non-numeric entry ({err})") from None
-    if data.ndim != 2 or data.shape[1] != len(header):
-        raise ValueError(
-            f"{path}: rows have a different number of fields than the header "
-            f"({len(header)} columns: {header})"
-        )
-    return header, data
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _columns(path, header, required, optional=()):
@@ -101,6 +138,7 @@ def read_trajectory(path: str) -> Trajectory:
     header, data = _read_table(path)
     idx = _columns(path, header, TRAJECTORY_COLUMNS)
     cols = {c: data[:, i] for c, i in idx.items()}
+    cols["theta"] = unwrap_angle(cols["theta"])
     return Trajectory(source=path, **cols)
 
 
@@ -119,6 +157,8 @@ def read_pushes(path: str) -> list[Trajectory]:
     for pid in order:
         sel = data[ids == pid]
         kw = {c: sel[:, i] for c, i in idx.items() if c != "push"}
+        if "theta" in kw:
+            kw["theta"] = unwrap_angle(kw["theta"])
         out.append(Trajectory(source=f"{path}#push={int(pid)}", **kw))
     return out
 
@@ -154,9 +194,31 @@ def read_complexpendulum(path: str, *, params_xml: str | None = None,
         gain = rig["M1"] if gain is None else gain
         offset = rig["M0"] if offset is None else offset
     col = {c: data[:, i] for c, i in idx.items()}
-    force = gain * col["PWM"] + offset
+    force = pwm_to_force(col["PWM"], gain, offset)
     return Trajectory(t=col["Time"], x=col["X"], force=force, x_dot=col["Xdot"],
-                      theta=col["Theta"], theta_dot=col["Thetadot"], source=path)
+                      theta=unwrap_angle(col["Theta"]), theta_dot=col["Thetadot"],
+                      source=path, pwm=col["PWM"])
+
+
+DRIVE_DEADZONE = 1e-3  # |PWM| at or below which the rig's drive is off
+
+
+def pwm_to_force(pwm, gain, offset, deadzone=DRIVE_DEADZONE):
+    """The rig's actuator map [N]: ``gain PWM + offset`` while ``|PWM| > deadzone``,
+    0 while the drive is off (as the complexpendulum simulator models its rig)."""
+    pwm = np.asarray(pwm, float)
+    return np.where(np.abs(pwm) > deadzone, gain * pwm + offset, 0.0)
+
+
+def unwrap_angle(theta):
+    """An angle log [rad] with its 2 pi jumps removed (NumPy; steps > pi are wraps).
+
+    Identification differentiates and filters the angle, so it must see the
+    continuous angle. The first sample is kept; re-wrapping the result gives the
+    input back. Sampling must be fast enough that the true angle moves less than pi
+    per sample (at 100 Hz: below 314 rad/s).
+    """
+    return np.unwrap(np.asarray(theta, float))
 
 
 def read_any(path: str) -> list[Trajectory]:
@@ -185,3 +247,23 @@ def write_trajectory(path: str, t, x, x_dot, theta, theta_dot, force,
         for row in np.stack(cols, axis=1):
             w.writerow([repr(float(v)) if i < 6 else str(int(v))
                         for i, v in enumerate(row)])
+
+
+def write_complexpendulum(path: str, t, pwm, x, theta) -> None:
+    """Write a log in the complexpendulum format (``Time, PWM, X, Xdot, Theta,
+    Thetadot``): the velocities are backward differences as the rig logs them (the
+    angle's wrapped to (-pi, pi]), the first one 0."""
+    t, pwm, x, theta = (np.asarray(v, float) for v in (t, pwm, x, theta))
+    n = t.shape[0]
+    for name, c in (("pwm", pwm), ("x", x), ("theta", theta)):
+        if c.shape != (n,):
+            raise ValueError(f"{name} must have shape ({n},), got {c.shape}")
+    h = np.diff(t)
+    xd = np.concatenate([[0.0], np.diff(x) / h])
+    dth = np.remainder(np.diff(theta) + np.pi, 2 * np.pi) - np.pi
+    thd = np.concatenate([[0.0], dth / h])
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COMPLEXPENDULUM_COLUMNS)
+        for row in zip(t, pwm, x, xd, theta, thd, strict=True):
+            w.writerow([repr(float(v)) for v in row])
