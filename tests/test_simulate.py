@@ -247,7 +247,8 @@ def test_bad_arguments():
         make_linear_feedback(jnp.zeros(3))
 
 
-def test_batched_rollout_matches_independent_vectorised_numpy(x64):
+@pytest.mark.parametrize("friction", ["exact", "smooth"])
+def test_batched_rollout_matches_independent_vectorised_numpy(x64, friction):
     # benchmarks/numpy_sim.py is the benchmark's baseline, written apart from jaxpole
     import os
     import sys
@@ -265,7 +266,9 @@ def test_batched_rollout_matches_independent_vectorised_numpy(x64):
         jax.random.split(jax.random.key(1), 32),
         n_steps=300,
         dt=0.01,
+        friction=friction,
     )
     p = {k: np.asarray(v) for k, v in plants.asdict().items()}
-    want = simulate_linear_feedback(p, s0, np.asarray(K_NOMINAL), 300, 0.01)
+    want = simulate_linear_feedback(p, s0, np.asarray(K_NOMINAL), 300, 0.01,
+                                    friction=friction)
     np.testing.assert_allclose(r.states, want, rtol=1e-9, atol=1e-10)
