@@ -4,7 +4,13 @@
   of the paper's routes, plus a pole-corrected variant when theta is recorded.
 * `identify_inertial` (Eq. 15-25): partial state-variable filtering -> ``xi``.
 * `make_gradient_fit`: all parameters through the differentiable simulator (optax).
-* `push_experiment`, `swing_experiment`: the identification experiments, simulated.
+* `identify_free_swing`: a free swing (no drive): ``(J+ml^2)/ml``, ``d/ml``,
+  ``ml/(M+m)`` from the pendulum equation alone (`jaxpole.sysid.free`).
+* `validate`, `plant_for`, `derivative_ls`: multi-step prediction error of an
+  identified model by jaxpole's simulator; the derivative + least-squares baseline
+  (`jaxpole.sysid.validate`).
+* `push_experiment`, `swing_experiment`, `closed_loop_log`: the identification
+  experiments, simulated (the last a swing-up + balancing log as the rig writes it).
 * `jaxpole.sysid.io`: CSV readers (jaxpole and complexpendulum formats).
 
 Traced problems are int32 status codes (`jaxpole.sysid.status`, `status_message`).
@@ -14,14 +20,18 @@ from jaxpole.sysid import io, status
 from jaxpole.sysid.experiments import (
     PAPER_PUSH_FORCES,
     PushData,
+    RigLog,
     Sensing,
     SwingData,
     clean_sensing,
+    closed_loop_log,
     push_experiment,
     realistic_sensing,
+    rig_drive,
     sense,
     swing_experiment,
 )
+from jaxpole.sysid.free import FreeSwingResult, identify_free_swing
 from jaxpole.sysid.friction import (
     FrictionResult,
     FrictionRoute,
@@ -45,20 +55,27 @@ from jaxpole.sysid.inertial import (
     identify_inertial_arrays,
 )
 from jaxpole.sysid.status import status_message
+from jaxpole.sysid.validate import Validation, derivative_ls, plant_for, validate
 
 __all__ = [
     "PAPER_PUSH_FORCES",
     "FrictionResult",
+    "FreeSwingResult",
     "FrictionRoute",
     "GradientFit",
     "InertialResult",
     "PushData",
+    "RigLog",
     "Sensing",
     "SwingData",
+    "Validation",
     "clean_sensing",
+    "closed_loop_log",
     "combine_pushes",
+    "derivative_ls",
     "fit_push",
     "fit_result_params",
+    "identify_free_swing",
     "identify_friction",
     "identify_friction_arrays",
     "identify_inertial",
@@ -67,12 +84,15 @@ __all__ = [
     "io",
     "make_gradient_fit",
     "pad_pushes",
+    "plant_for",
     "prediction_loss",
     "push_experiment",
     "realistic_sensing",
+    "rig_drive",
     "sense",
     "status",
     "status_message",
     "step_response_shape",
     "swing_experiment",
+    "validate",
 ]
