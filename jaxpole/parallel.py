@@ -6,6 +6,9 @@ axis across them lets one jitted call use them all (GSPMD partitions the computa
 
 The device count is fixed when JAX initialises its backend, so `use_all_cpu_cores` must
 run before the first JAX computation (the CLI and the benchmarks call it first thing).
+
+This module is one process; `jaxpole.distributed` spreads a batch over several
+processes or hosts (`jax.distributed`).
 """
 
 from __future__ import annotations
