@@ -140,7 +140,9 @@ def identify_free_swing_arrays(t, x, theta, *, gravity=9.81, lam=10.0,
     w = use.astype(dtype)
     a_pole = jnp.stack([H[:, 1, 2], i_thd], axis=1)
     (length, damping), rel_p, cond_p = _lstsq(a_pole, -H[:, 1, 1], w)
-    phys = (length > 0) & (damping >= 0)
+    # a damping ratio c / (2 sqrt(g L)) below -1e-3 is an energy gain: non-physical
+    # (an undamped pivot gives |ratio| ~ 1e-4 of noise either side of 0)
+    phys = (length > 0) & (damping >= -2e-3 * jnp.sqrt(gravity * jnp.abs(length)))
     pole_status = st.worst(
         jnp.where(finite & jnp.isfinite(length) & jnp.isfinite(damping), st.OK,
                   st.NONFINITE),
