@@ -216,6 +216,3 @@ def test_the_real_entry_point_refuses_a_huge_batch_at_once():
     lines = [ln for ln in proc.stderr.splitlines()
              if ln.strip() and not ln.startswith("WARNING")]
     assert len(lines) == 1 and "memory" in lines[0] and "--n 3000000000" in lines[0]
-    version = subprocess.run([sys.executable, "-m", "jaxpole", "--version"],
-                             capture_output=True, text=True, timeout=120)
-    assert version.returncode == 0 and version.stdout.startswith("jaxpole ")

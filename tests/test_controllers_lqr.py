@@ -217,7 +217,7 @@ def test_jax_gain_under_jit_is_nan_for_invalid_problems(dtype):
         assert np.isnan(Kb[1]).all() and np.isfinite(Kb[[0, 2]]).all()
 
 
-def test_invalid_plant_under_vmap_gives_a_nan_gain_and_valid_grad_stays(x64):
+def test_invalid_plant_under_vmap_gives_a_nan_gain(x64):
     from jaxpole.params import sample_params
 
     plants = sample_params(jax.random.PRNGKey(0), n=3)
@@ -226,6 +226,4 @@ def test_invalid_plant_under_vmap_gives_a_nan_gain_and_valid_grad_stays(x64):
         None, [m if n == "pole_mass" else getattr(plants, n) for n in plants.asdict()])
     K = np.asarray(jax.vmap(lambda p: lqr_gain_jax(xi(p), gravity=p.gravity))(bad))
     assert np.isnan(K[1]).all() and np.isfinite(K[[0, 2]]).all()
-    # the mask does not disturb the gradient of a valid problem
-    g = jax.grad(lambda v: lqr_gain_jax(v)[2])(jnp.asarray(XI_NOMINAL))
-    assert np.all(np.isfinite(g))
+    # (the gradient through the mask: test_grad_matches_finite_differences)

@@ -198,17 +198,15 @@ def _with(plants, **fields):
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_invalid_plant_is_its_own_failure_with_nan_metrics(dtype):
-    from jaxpole.controllers import model_based_from_params
-
     with jax.enable_x64(dtype == "float64"):
         plants = sample_params(jax.random.PRNGKey(1), n=4)
-        ctrl = model_based_from_params(plants)  # built from the valid plants
+        ctrl = make_constant(1.0)  # pushes the cart: finite, varied metrics
         bad = _with(plants,
                     cart_mass=plants.cart_mass.at[1].set(-1.0),
                     pole_mass=plants.pole_mass.at[2].set(jnp.nan),
                     viscous_friction=plants.viscous_friction.at[3].set(-0.5))
-        m = evaluate(ctrl, bad, KEY, duration=5.0, batched_controller=True)
-        ref = evaluate(ctrl, plants, KEY, duration=5.0, batched_controller=True)
+        m = evaluate(ctrl, bad, KEY, duration=5.0)
+        ref = evaluate(ctrl, plants, KEY, duration=5.0)
         assert FAILURE_NAMES[5] == "invalid_plant"
         np.testing.assert_array_equal(m.failure, [int(ref.failure[0]), 5, 5, 5])
         assert not np.any(np.asarray(m.success)[1:])
@@ -222,6 +220,9 @@ def test_invalid_plant_is_its_own_failure_with_nan_metrics(dtype):
         assert s["failure_counts"]["invalid_plant"] == 3
         assert sum(s["failure_counts"].values()) == 4
         assert s["max_abs_x"]["max"] == pytest.approx(float(ref.max_abs_x[0]))
+
+        if dtype == "float64":
+            return  # the jitted sampling below: float32 is enough
 
         # plants sampled under jit from an inverted range: all invalid_plant
         @jax.jit

@@ -37,22 +37,17 @@ def test_cli_runs_prints_a_table_and_writes_strict_json(tmp_path, capsys):
                 "time to upright", "max |x|"):
         assert row in captured.out
     assert "compiling 2 episodes" in captured.err and " s; running" in captured.err
-
-
-def test_json_to_stdout_matches_the_library(capsys):
+    # the numbers are the library's for the same plants (--seed 42) and key (--key 0)
     from jaxpole.controllers import model_based_from_params
     from jaxpole.evaluate import evaluate, summarize
-    from jaxpole.params import sample_params
+    from jaxpole.params import CartPoleParams, sample_params
 
-    assert main(["evaluate", "--n", "4", "--duration", "5", "--seed", "7",
-                 "--key", "1", "--json", "-"]) == 0
-    got = _strict(capsys.readouterr().out)
-    plants = sample_params(jax.random.PRNGKey(7), n=4)
-    want = summarize(evaluate(model_based_from_params(plants), plants,
-                              jax.random.PRNGKey(1), duration=5.0,
-                              batched_controller=True, shard=True))
-    assert got["failure_counts"] == want["failure_counts"]
-    assert got["max_abs_x"]["max"] == pytest.approx(want["max_abs_x"]["max"])
+    plants = sample_params(jax.random.PRNGKey(42), n=2)
+    want = summarize(evaluate(model_based_from_params(CartPoleParams()), plants,
+                              jax.random.PRNGKey(0), duration=5.0, shard=True))
+    assert summary["failure_counts"] == want["failure_counts"]
+    assert summary["max_abs_x"]["max"] == pytest.approx(want["max_abs_x"]["max"])
+    assert summary["effort"]["mean"] == pytest.approx(want["effort"]["mean"])
 
 
 def test_run_model_based_bad_build():
@@ -114,6 +109,22 @@ def test_cli_filter_keeps_the_exact_model_based_controller_up_under_paper_noise(
     assert results[True]["success_rate"] >= 0.6
 
 
+def test_policy_behind_the_filter_is_the_filtered_composite():
+    from jaxpole.plant import paper_sensor_noise
+    from jaxpole.rl import load_policy
+
+    ctrl, realism = evaluate_cli.policy_controller("shipped", noise=True,
+                                                   filtered=True)
+    want = load_policy(sensors=paper_sensor_noise())
+    assert jax.tree_util.tree_structure(ctrl) == jax.tree_util.tree_structure(want)
+    assert realism is not None and float(realism.noise_std[0]) == pytest.approx(0.1)
+    raw, _ = evaluate_cli.policy_controller("shipped", noise=True)
+    assert ctrl.name.endswith("+ EKF") and not raw.name.endswith("+ EKF")
+    with pytest.raises(ValueError, match="nothing to filter"):
+        evaluate_cli.policy_controller("shipped", filtered=True)
+
+
+@pytest.mark.slow
 def test_policy_behind_the_filter_runs(capsys):
     assert main(["evaluate", "--policy", "shipped", "--noise", "--filter", "--n", "2",
                  "--duration", "5", "--json", "-"]) == 0
