@@ -552,6 +552,11 @@ def _free(args, opts, trajs, out) -> int:
     for tr0 in trajs:
         if tr0.theta is None:
             raise ValueError(f"{tr0.source}: a free swing needs the theta column")
+        driven = int(np.sum(np.asarray(tr0.force) != 0))
+        if driven:
+            raise ValueError(f"{tr0.source}: not a free swing: the force is non-zero "
+                             f"at {driven} of {tr0.t.size} samples (the drive is on);"
+                             " use --mode inertial or friction")
         tr = _window(tr0, opts)
         t = np.asarray(tr.t, float)
         exc = opts["min_excitation"]

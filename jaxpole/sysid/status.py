@@ -35,7 +35,7 @@ MESSAGES = {
     NOT_AVAILABLE: "not computed (input missing)",
     FORCE_NOT_CONSTANT: "the push force is not constant (Eq. 6 needs a constant force)",
     POOR_FIT: "poor fit: the model does not fit the data (residual above the "
-    "threshold; for a push: RMS / travel too large, it does not follow Eq. 10)",
+    "threshold)",
 }
 
 
