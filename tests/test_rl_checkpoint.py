@@ -16,8 +16,9 @@ from jaxpole.rl.train import make_train
 
 enable_compilation_cache()  # programs of equal shapes load from disk on reruns
 
-TINY = TrainConfig(num_envs=4, iterations=20, chunk_iterations=10, buffer_size=256,
-                   warmup_steps=16, batch_size=8, hidden=(8, 8))
+TINY = TrainConfig(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
+                   buffer_size=4096, batch_size=32, updates_per_step=4,
+                   hidden=(16, 16))
 
 
 @pytest.fixture(scope="module")
@@ -35,12 +36,12 @@ def _equal(a, b):
 def test_round_trip_and_only_orbax_steps_count(state, tmp_path):
     d = str(tmp_path / "ck")
     record = {"config": TINY.to_dict(), "seeds": [0]}
-    assert ck.save_checkpoint(d, state, record) == 10
+    assert ck.save_checkpoint(d, state, record) == 50
     os.makedirs(os.path.join(d, "999"))  # a stray directory
     os.makedirs(os.path.join(d, "notes"))
     assert ck.steps(d) == [10]
     back, rec, step = ck.restore_latest(d, state)
-    assert step == 10 and rec == record and _equal(back, state)
+    assert step == 50 and rec == record and _equal(back, state)
     assert ck.steps(str(tmp_path / "none")) == []
     with pytest.raises(FileNotFoundError, match="nothing to resume"):
         ck.restore_latest(str(tmp_path / "none"), state)
@@ -53,7 +54,7 @@ def test_a_damaged_or_foreign_checkpoint_is_reported(state, tmp_path):
     like = jax.eval_shape(other.init, jax.random.key(0))
     with pytest.raises(ValueError, match="no intact checkpoint.*--overwrite"):
         ck.restore_latest(d, like)
-    assert ck.discard_after(d, 5) == [10] and ck.steps(d) == []
+    assert ck.discard_after(d, 5) == [50] and ck.steps(d) == []
 
 
 def test_export_and_load_actor(tmp_path):

@@ -16,8 +16,10 @@ from jaxpole.rl.train import check_finite, make_train
 
 enable_compilation_cache()  # programs of equal shapes load from disk on reruns
 
-TINY = dict(num_envs=4, iterations=20, chunk_iterations=10, buffer_size=512,
-            warmup_steps=16, batch_size=8, hidden=(16, 16), updates_per_step=2)
+# the tiny run of issue 19 (also in test_rl_driver/test_rl_checkpoint: one program,
+# compiled once, loaded from the persistent cache by the others)
+TINY = dict(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
+            buffer_size=4096, batch_size=32, updates_per_step=4, hidden=(16, 16))
 
 
 def _leaves_equal(a, b):
@@ -43,12 +45,15 @@ def test_same_key_same_bits_and_train_equals_init_plus_chunks(tiny):
     whole, m = jax.jit(tr.train)(jax.random.key(0))
     assert _leaves_equal(ts.agent, whole.agent) and _leaves_equal(ts.buffer,
                                                                   whole.buffer)
-    assert m["episodes"].shape == (20,)
+    assert m["episodes"].shape == (100,)
+    # Table 2's epsilon: 0.995 per decay_every = 500 env steps (8 envs per iteration)
+    np.testing.assert_allclose(m["epsilon"][[0, 10, 99]],
+                               0.995 ** (np.array([0, 10, 99]) * 8 / 500), rtol=1e-5)
     again = chunk(chunk(init(jax.random.key(0)))[0])[0]
     assert _leaves_equal(ts, again)
     other = chunk(chunk(init(jax.random.key(1)))[0])[0]
     assert not _leaves_equal(ts.agent.actor, other.agent.actor)
-    assert int(ts.iteration) == 20 and int(ts.buffer.size) == 80
+    assert int(ts.iteration) == 100 and int(ts.buffer.size) == 800
 
 
 def test_vmapped_seeds_equal_separate_runs(tiny):
@@ -77,9 +82,9 @@ def test_a_non_finite_loss_stops_updates_and_is_named(tiny):
     bad = hyper_of(tr.config).replace(critic_lr=jnp.float32(jnp.nan))
     ts0 = jax.jit(tr.init)(jax.random.key(0), bad)
     ts, _ = chunk(ts0)
-    assert int(ts.nonfinite_iteration) == 3  # the first learning iteration (16 / 4 - 1)
+    assert int(ts.nonfinite_iteration) == 7  # the first learning one (64 / 8 - 1)
     assert _leaves_equal(ts.agent.actor, ts0.agent.actor)
-    with pytest.raises(FloatingPointError, match="iteration 3"):
+    with pytest.raises(FloatingPointError, match="iteration 7"):
         check_finite(ts)
 
 
@@ -88,22 +93,22 @@ def test_history_rows_shift_and_the_privileged_critic_sees_each_envs_plant():
                       env=EnvConfig(obs_history=3, noise_variance=0.0))
     tr = make_train(cfg)
     ts0 = jax.jit(tr.init)(jax.random.key(0))
-    assert ts0.obs.shape == (4, 15)
+    assert ts0.obs.shape == (8, 15)
     np.testing.assert_array_equal(ts0.obs[:, :5], ts0.obs[:, 5:10])  # fresh: filled
     ts, _ = jax.jit(tr.chunk)(ts0)
     d = ts.buffer.data
-    rows = slice(0, 4)  # the first iteration's rows, no episode ended
+    rows = slice(0, 8)  # the first iteration's rows, no episode ended
     np.testing.assert_array_equal(d.next_obs[rows, 5:], d.obs[rows, :10])
     plants = ts0.env_state.env_state.plant  # ObservationHistory(CartPole)
     want = E.plant_features(plants, tr.env_params.ranges)
     np.testing.assert_allclose(d.privileged[rows], want, atol=1e-6)
-    assert len(set(np.round(np.asarray(want[:, 0]), 5))) == 4  # plants differ
+    assert len(set(np.round(np.asarray(want[:, 0]), 5))) == 8  # plants differ
 
 
 def test_the_handover_balancer_drives_the_env_near_the_top(tmp_path):
     from jaxpole.rl.checkpoint import export_policy
     from jaxpole.rl.envs import make_env
-    from jaxpole.rl.networks import Actor
+    from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor
 
     p = Actor(hidden=(8, 8)).init(jax.random.key(0), jnp.zeros(5))
     prefix = str(tmp_path / "balance")
@@ -117,10 +122,10 @@ def test_the_handover_balancer_drives_the_env_near_the_top(tmp_path):
     want = 6.0 * float(Actor(hidden=(8, 8)).apply(p, near.obs[:5]))
     assert bool(info["handed_over"]) and float(info["force"]) == pytest.approx(
         want, rel=1e-5)
-    with pytest.raises(ValueError, match="obs_history"):
-        export_policy(prefix, Actor(hidden=(8, 8)).init(jax.random.key(0),
-                                                        jnp.zeros(15)),
-                      dict(task="balance", hidden=[8, 8], obs_history=3))
+    three = Actor(hidden=(8, 8), obs_scale=DEFAULT_OBS_SCALE * 3)
+    export_policy(prefix, three.init(jax.random.key(0), jnp.zeros(15)),
+                  dict(task="balance", hidden=[8, 8], obs_history=3))
+    with pytest.raises(ValueError, match="reads 3 observations"):
         make_env("swingup", EnvConfig(obs_history=2, handover=prefix))
 
 

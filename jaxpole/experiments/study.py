@@ -263,7 +263,9 @@ def identify_real_pushes(data_dir: str | None) -> dict | None:
     if not os.path.isdir(folder):
         return None
     xml = os.path.join(folder, "params.xml")
-    names = sorted(n for n in os.listdir(folder) if n.endswith(".csv"))
+    # the pushes (Beschl*.csv, "acceleration"); FreeFall*.csv are free swings
+    names = sorted(n for n in os.listdir(folder)
+                   if n.startswith("Beschl") and n.endswith(".csv"))
     pushes = [
         read_complexpendulum(os.path.join(folder, n), params_xml=xml).push()
         for n in names
