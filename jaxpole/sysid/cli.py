@@ -536,7 +536,7 @@ def _free(args, opts, trajs, out) -> int:
     import jax.numpy as jnp
 
     from jaxpole.sysid import status as st
-    from jaxpole.sysid.free import identify_free_swing
+    from jaxpole.sysid.free import free_swing_derivative_ls, identify_free_swing
     from jaxpole.sysid.inertial import informative
     from jaxpole.sysid.status import status_message
     from jaxpole.sysid.validate import plant_for, plot_validation, validate
@@ -619,20 +619,37 @@ def _free(args, opts, trajs, out) -> int:
                 fcm, fvm = 1e3, 0.0
                 model, label = (1.0, r, L * r), "cart held (stuck by friction)"
                 states = states.at[:, 1].set(0.0)
-            plant = plant_for(jnp.asarray(model, states.dtype), fcm, fvm, gravity=g)
-            v = validate(plant, t, states, np.zeros_like(t),
-                         horizons=opts["horizons"], mask=used)
+            # the baseline route (Savitzky-Golay + least squares), same cart model
+            L_ls, c_ls, rel_ls = (float(v) for v in free_swing_derivative_ls(
+                jnp.asarray(t), jnp.asarray(tr.x), jnp.asarray(tr.theta),
+                gravity=g, weight=jnp.asarray(used)))
+            print(f"  route derivative_ls (Savitzky-Golay + least squares): L = "
+                  f"{L_ls:.4f} m, c = {c_ls:.5f} m/s, pole residual {rel_ls:.4f}")
+            record["derivative_ls"] = dict(length=L_ls, damping=c_ls,
+                                           pole_residual=rel_ls)
+            plants = {}
+            for name, length in (("psvf", L), ("derivative_ls", L_ls)):
+                if length > 0:
+                    xi_m = (model[0], model[1], length * model[1])
+                    plants[name] = plant_for(jnp.asarray(xi_m, states.dtype), fcm,
+                                             fvm, gravity=g)
+            vals = {n: validate(p, t, states, np.zeros_like(t),
+                                horizons=opts["horizons"], mask=used)
+                    for n, p in plants.items()}
+            v = vals["psvf"]
             print(f"  validation ({label}; the simulator has no pivot damping, so c "
                   "is left out): open-loop prediction from the logged state, RMS "
                   f"error at the horizon over {int(v.n_starts)} starts")
-            _print_validation({"free swing": v}, opts["horizons"])
+            _print_validation(vals, opts["horizons"])
             path = _plot_path(args, tr)
-            plot_validation(path, t, states, np.zeros_like(t), {"free swing": plant},
+            plot_validation(path, t, states, np.zeros_like(t), plants,
                             title=f"{os.path.basename(tr.source)}: free swing, "
                                   "predicted (open loop, restarted every 1 s) vs "
                                   "measured")
             print(f"  plot: {path}")
-            record.update(validation=v.as_dict(), plot=path)
+            record.update(validation=v.as_dict(),
+                          validation_routes={n: x.as_dict() for n, x in vals.items()},
+                          plot=path)
         out["free"].append(record)
         rc = max(rc, 0 if pole_code == st.OK else 1)
     return rc
