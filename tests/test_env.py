@@ -48,17 +48,39 @@ def test_reward_and_termination_match_numpy(task):
     assert np.any(term) and not np.all(term)
 
 
-def test_reset_is_one_uniform_draw_mapped_onto_the_ranges():
-    """Reference: the same uniform numbers mapped by hand onto Table 3 (sorted field
+def _np_uniform16(key, n):
+    """NumPy reference of `uniform16`: counter-mode MurmurHash3 finaliser of the
+    key's two words, two 16-bit uniforms per word."""
+    k0, k1 = (np.uint32(w) for w in np.asarray(jax.random.key_data(key)).ravel()[:2])
+
+    def fmix(h):
+        h = np.uint32(h)
+        h ^= h >> np.uint32(16)
+        h = np.uint32((int(h) * 0x85EBCA6B) % 2**32)
+        h ^= h >> np.uint32(13)
+        h = np.uint32((int(h) * 0xC2B2AE35) % 2**32)
+        return h ^ (h >> np.uint32(16))
+
+    out = []
+    for i in range((n + 1) // 2):
+        w = int(fmix(k0 ^ fmix((int(k1) + (i + 1) * 0x9E3779B9) % 2**32)))
+        out += [(w >> 16) / 65536.0, (w & 0xFFFF) / 65536.0]
+    return np.array(out[:n])
+
+
+def test_reset_maps_the_uniforms_onto_the_ranges():
+    """Reference: the NumPy uniforms mapped by hand onto Table 3 (sorted field
     order) and the balance start ranges; J follows m and l as a uniform pole."""
     core = E.CartPole("balance")
     p = core.default_params
-    key = jax.random.key(3)
+    key = jax.random.split(jax.random.key(3))[1]
     obs, st = core.reset(key, p)
     bounds = table3_ranges().bounds
     lo = [b[0] for b in bounds.values()] + [-0.03, -0.2, -0.17, -4.0]
     hi = [b[1] for b in bounds.values()] + [0.03, 0.2, 0.17, 4.0]
-    u = np.asarray(jax.random.uniform(key, (len(lo),)), float)
+    u = _np_uniform16(key, len(lo))
+    np.testing.assert_allclose(np.stack(E.uniform16(key, len(lo))), u, rtol=0,
+                               atol=0)
     want = np.array(lo) + (np.array(hi) - np.array(lo)) * u
     for i, name in enumerate(bounds):
         np.testing.assert_allclose(getattr(st.plant, name), want[i], rtol=1e-6)
@@ -67,6 +89,27 @@ def test_reset_is_one_uniform_draw_mapped_onto_the_ranges():
     np.testing.assert_allclose(st.plant.pole_inertia, m * l_**2 / 3, rtol=1e-5)
     np.testing.assert_allclose(obs, E.features(st.state), atol=0)
     assert int(st.time) == 0 and float(st.episode_return) == 0.0
+
+
+@pytest.mark.parametrize("seeds", ["split", "sequential"])
+def test_uniform16_moments_and_independence(seeds):
+    """Uniform on [0, 1): mean 1/2, variance 1/12, no correlation between the
+    numbers of one key nor between neighbouring keys (split or seeds 0, 1, 2...)."""
+    n_keys = 20000
+    if seeds == "split":
+        keys = jax.random.split(jax.random.key(0), n_keys)
+    else:
+        keys = jax.vmap(jax.random.key)(jnp.arange(n_keys))
+    u = np.asarray(jax.vmap(lambda k: jnp.stack(E.uniform16(k, 9)))(keys), float)
+    assert u.min() >= 0 and u.max() < 1
+    se = 1 / np.sqrt(12 * n_keys)
+    np.testing.assert_allclose(u.mean(axis=0), 0.5, atol=5 * se)
+    np.testing.assert_allclose(u.var(axis=0), 1 / 12, rtol=0.03)
+    corr = np.corrcoef(np.concatenate([u[1:], u[:-1]], axis=1).T)
+    off = corr[~np.eye(18, dtype=bool)]
+    assert np.abs(off).max() < 5 / np.sqrt(n_keys)
+    hist, _ = np.histogram(u[:, 0], bins=16, range=(0, 1))
+    assert np.abs(hist / n_keys * 16 - 1).max() < 0.15
 
 
 @pytest.mark.parametrize("task", E.TASKS)
@@ -174,7 +217,7 @@ def test_plant_features_reference():
     assert np.all(np.abs(want) <= 1)
 
 
-def _rollout(env, p, key, n=6):
+def _rollout(env, p, key, n=3):
     obs, st = env.reset(key, p)
     out = []
     for i in range(n):

@@ -42,6 +42,7 @@ from jaxpole.env.core import (
     check_action,
     features,
     plant_features,
+    uniform16,
 )
 from jaxpole.env.wrappers import (
     FilteredObservation,
@@ -75,6 +76,7 @@ __all__ = [
     "check_action",
     "features",
     "plant_features",
+    "uniform16",
     # transition (jaxpole.env._legacy)
     "CRASH_PENALTIES",
     "FILTER_STARTS",

@@ -22,8 +22,8 @@ wrappers over this core (`jaxpole.env.wrappers`), each with its own state.
   (truncation: bootstrap from ``info["final_obs"]``). `Environment.step` resets on
   either; `Environment.step_env` / ``reset_env`` are the non-resetting versions.
 * Each reset draws a plant uniformly from ``params.ranges`` (Table 3) and an initial
-  state uniformly from ``x0, v0, theta0, theta_dot0`` (Sec. 5.3.1), all from ONE
-  uniform draw of ``len(ranges) + 4`` numbers (no key splits).
+  state uniformly from ``x0, v0, theta0, theta_dot0`` (Sec. 5.3.1), all from the
+  one reset key by `uniform16` (16-bit uniforms, no key splits, no threefry).
 * ``info`` of `step`: ``final_obs`` (the observation of the last state of the
   episode, before the reset), ``episode_return`` (return so far, this step included),
   ``episode_length`` (steps so far), ``success`` (truncated and, for swing-up,
@@ -156,6 +156,43 @@ def check_action(action) -> jax.Array:
     return jnp.reshape(jnp.asarray(action), ())
 
 
+_GOLDEN = 0x9E3779B9  # Weyl increment of the counter (2^32 / golden ratio)
+
+
+def _fmix32(h):
+    """MurmurHash3's 32-bit finaliser: a bijective avalanche mix of a uint32."""
+    h = h ^ (h >> 16)
+    h = h * jnp.uint32(0x85EBCA6B)
+    h = h ^ (h >> 13)
+    h = h * jnp.uint32(0xC2B2AE35)
+    return h ^ (h >> 16)
+
+
+def uniform16(key: jax.Array, n: int, dtype=float) -> tuple[jax.Array, ...]:
+    """``n`` uniform scalars on ``[0, 1)`` (``dtype``), 16 bits each, from ``key``.
+
+    The reset's randomness, drawn at every step of a batch (auto-reset under vmap
+    computes the reset whether or not the episode ended), so it is made cheap: the
+    key's own 64 bits (`jax.random.key_data`, words 0 and 1) are expanded in counter
+    mode by MurmurHash3's finaliser, ``w_i = fmix(k0 ^ fmix(k1 + (i + 1) G))``, and
+    each 32-bit word gives two 16-bit uniforms. All elementwise integer work that XLA
+    fuses with the rest of the step, where threefry (`jax.random.uniform`) runs as
+    its own kernels: measured 5.8 -> 7.8 M env steps/s for the core at B = 4096
+    (`benchmarks/bench_env.py`). A resolution of 2^-16 of a range is far finer than
+    any randomised quantity needs. Same key, same numbers; keys from
+    `jax.random.split` (or sequential seeds) give independent-looking draws
+    (`tests/test_env.py` checks moments and correlations).
+    """
+    data = jax.random.key_data(key).reshape(-1)
+    k0, k1 = data[0].astype(jnp.uint32), data[1].astype(jnp.uint32)
+    scale = jnp.asarray(2.0**-16, dtype)
+    out = []
+    for i in range(-(-n // 2)):
+        w = _fmix32(k0 ^ _fmix32(k1 + jnp.uint32(((i + 1) * _GOLDEN) % 2**32)))
+        out += [(w >> 16).astype(dtype) * scale, (w & 0xFFFF).astype(dtype) * scale]
+    return tuple(out[:n])
+
+
 class Environment:
     """Base of the core and its wrappers: `step` resets automatically on
     ``terminated | truncated`` from the non-resetting `step_env` / `reset_env` that a
@@ -166,6 +203,9 @@ class Environment:
     """
 
     observation_size: int
+    # whether `step_env` draws random numbers from its key (False: `step` passes
+    # the key to the reset alone and step_env gets None)
+    step_uses_key: bool = True
 
     def reset(self, key: jax.Array, params: EnvParams):
         """New episode: ``(obs, state)``."""
@@ -176,7 +216,10 @@ class Environment:
         truncated, info)``; after an episode ends ``obs`` and ``state`` are those of
         the new episode and ``info["final_obs"]`` the observation of the last state
         (as this environment, wrappers included, observes it)."""
-        k_step, k_reset = jax.random.split(key)
+        if self.step_uses_key:
+            k_step, k_reset = jax.random.split(key)
+        else:  # a deterministic step: the key is the reset's alone
+            k_step, k_reset = None, key
         obs_st, st, reward, terminated, truncated, info = self.step_env(
             k_step, state, action, params)
         obs_re, st_re = self.reset_env(k_reset, params)
@@ -228,6 +271,7 @@ class CartPole(Environment):
         self.substeps = check_substeps(substeps)
         self.max_steps_in_episode = max_steps
         self.observation_size = OBS_SIZE
+        self.step_uses_key = False
 
     def __repr__(self):
         return (f"CartPole(task={self.task!r}, dt={self.dt}, substeps={self.substeps}"
@@ -260,17 +304,15 @@ class CartPole(Environment):
         """New episode (Sec. 5.3.1): ``(obs (5,), EnvState)``."""
         dtype = jnp.result_type(params.x0)
         names = tuple(params.ranges.bounds)
-        lo = [params.ranges.bounds[n][0] for n in names]
-        hi = [params.ranges.bounds[n][1] for n in names]
-        for r in _STATE_RANGES:
-            lo.append(getattr(params, r)[0])
-            hi.append(getattr(params, r)[1])
-        lo = jnp.stack([jnp.asarray(v, dtype) for v in lo])
-        hi = jnp.stack([jnp.asarray(v, dtype) for v in hi])
-        u = jax.random.uniform(key, lo.shape, dtype)
-        draw = lo + (hi - lo) * u
-        sampled = {n: draw[i] for i, n in enumerate(names)}
-        s0 = draw[len(names):]
+        bounds = [params.ranges.bounds[n] for n in names]
+        bounds += [getattr(params, r) for r in _STATE_RANGES]
+        u = uniform16(key, len(bounds), dtype)
+        draw = []
+        for (lo, hi), ui in zip(bounds, u, strict=True):
+            lo, hi = jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)
+            draw.append(lo + (hi - lo) * ui)
+        sampled = dict(zip(names, draw, strict=False))
+        s0 = jnp.stack(draw[len(names):])
         base = {n: jnp.asarray(getattr(params.base, n), dtype) for n in FIELD_NAMES}
         if "pole_inertia" not in sampled and params.ranges.uniform_inertia and (
                 "pole_mass" in sampled or "pole_com" in sampled):
@@ -297,8 +339,8 @@ class CartPole(Environment):
         return shaped - jnp.where(terminated, penalty, 0.0), terminated
 
     def step_env(self, key: jax.Array, state: EnvState, action, params: EnvParams):
-        """One control step without reset (``key`` unused: the core is
-        deterministic). Returns ``(obs, state, reward, terminated, truncated,
+        """One control step without reset (``key`` unused, may be None: the core
+        is deterministic). Returns ``(obs, state, reward, terminated, truncated,
         info)``; see the module docstring for ``info``."""
         del key
         action = check_action(action)
@@ -313,7 +355,8 @@ class CartPole(Environment):
             new = integrate_step(plant, new, force, h, method="rk4", substeps=1,
                                  friction="exact")
             subs.append(new)
-        nonfinite = ~jnp.all(jnp.isfinite(new))
+        finite = jnp.isfinite(new)  # elementwise, not a reduction (no extra kernel)
+        nonfinite = ~(finite[0] & finite[1] & finite[2] & finite[3])
         new = jnp.where(nonfinite, s, new)
         reward, terminated = self.reward(new, plant, params)
         terminated = terminated | nonfinite

@@ -59,6 +59,10 @@ class Wrapper(Environment):
         return getattr(self._env, name)
 
     @property
+    def step_uses_key(self) -> bool:
+        return self._env.step_uses_key
+
+    @property
     def unwrapped(self) -> Environment:
         env = self._env
         return env.unwrapped if isinstance(env, Wrapper) else env
@@ -113,6 +117,8 @@ class ObservationNoise(Wrapper):
       space: ``"observation"`` (noise on the features, sin/cos included) or
         ``"state"`` (`jaxpole.plant.measure` of the true state, then the features).
     """
+
+    step_uses_key = True
 
     def __init__(self, env: Environment, variance=0.01, space: str = "observation"):
         super().__init__(env)
@@ -179,6 +185,8 @@ class FilteredObservation(Wrapper):
       model: the filter's plant (nominal). sigma_cart, sigma_pole, friction,
         smoothing: as `make_filtered` (default `NOMINAL_MODEL`).
     """
+
+    step_uses_key = True
 
     def __init__(self, env: Environment, variance=0.01, *,
                  sensor_period: float = 0.01, model: CartPoleParams | None = None,

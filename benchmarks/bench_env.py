@@ -1,0 +1,138 @@
+"""Environment steps per second of `jaxpole.env` (the core and each wrapper) beside
+gymnax's CartPole-v1 and Pendulum-v1 in the same process (when gymnax is installed):
+``--envs`` environments (default 4096) under vmap, ``--steps`` steps (500) of random
+actions in one jitted ``lax.scan``, auto-reset included.
+
+    .venv/bin/python benchmarks/bench_env.py [--envs 4096] [--steps 500] \\
+        [--repeats 3] [--only core,filter] [--json out]
+
+Compile time is reported apart (the first call); steady state is the median of
+``--repeats`` calls. Every figure's baseline is gymnax CartPole-v1 (ratio > 1: faster
+than gymnax), or the core where gymnax is missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+from common import device_report, entry, median_time, write_json
+
+from jaxpole import env as E
+
+
+def _balancer(obs):
+    return -2.0 * obs[0] - 1.0 * obs[1] - 20.0 * obs[2] - 2.0 * obs[4]
+
+
+def jaxpole_envs():
+    core = E.CartPole("swingup")
+    return {
+        "core": core,
+        "noise": E.ObservationNoise(core),
+        "state_noise": E.ObservationNoise(core, space="state"),
+        "history3": E.ObservationHistory(core, 3),
+        "handover": E.Handover(core, _balancer),
+        "filter": E.FilteredObservation(core),
+    }
+
+
+def make_run(reset, step, sample_action, n_envs, n_steps):
+    """``run(key) -> total reward`` (blocks nothing; jitted by the caller)."""
+    def run(key):
+        k0, k1 = jax.random.split(key)
+        obs, state = jax.vmap(reset)(jax.random.split(k0, n_envs))
+
+        def body(state, k):
+            ka, ks = jax.random.split(k)
+            action = sample_action(ka, n_envs)
+            out = jax.vmap(step)(jax.random.split(ks, n_envs), state, action)
+            return out[1], jnp.sum(out[2])
+
+        state, rewards = jax.lax.scan(body, state, jax.random.split(k1, n_steps))
+        return jnp.sum(rewards)
+
+    return jax.jit(run)
+
+
+def _uniform_force(limit):
+    return lambda k, n: jax.random.uniform(k, (n,), minval=-limit, maxval=limit)
+
+
+def cases(n_envs, n_steps, only):
+    out = {}
+    for name, env in jaxpole_envs().items():
+        p = env.default_params
+        out[f"jaxpole_{name}"] = make_run(
+            lambda k, env=env, p=p: env.reset(k, p),
+            lambda k, s, a, env=env, p=p: env.step(k, s, a, p),
+            _uniform_force(6.0), n_envs, n_steps)
+    try:
+        from jaxpole.env import _legacy
+    except ImportError:
+        _legacy = None
+    if _legacy is not None:
+        lp = _legacy.make_env_params("swingup")
+        out["legacy_swingup"] = make_run(
+            lambda k: _legacy.reset(k, lp), lambda k, s, a: _legacy.step(k, s, a, lp),
+            _uniform_force(6.0), n_envs, n_steps)
+    try:
+        import gymnax
+    except ImportError:
+        gymnax = None
+    if gymnax is not None:
+        for gname, sample in (
+            ("CartPole-v1", lambda k, n: jax.random.randint(k, (n,), 0, 2)),
+            ("Pendulum-v1", lambda k, n: jax.random.uniform(k, (n, 1), minval=-2.0,
+                                                            maxval=2.0)),
+        ):
+            genv, gp = gymnax.make(gname)
+            out[f"gymnax_{gname}"] = make_run(
+                lambda k, genv=genv, gp=gp: genv.reset(k, gp),
+                lambda k, s, a, genv=genv, gp=gp: genv.step(k, s, a, gp),
+                sample, n_envs, n_steps)
+    if only:
+        keep = {"gymnax_CartPole-v1", "jaxpole_core"}
+        out = {k: v for k, v in out.items()
+               if k in keep or k.removeprefix("jaxpole_") in only}
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--envs", type=int, default=4096)
+    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--only", default="", help="comma-separated jaxpole envs")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    only = {s for s in args.only.split(",") if s}
+    print(device_report())
+    n = args.envs * args.steps
+    rates, compile_s = {}, {}
+    for name, run in cases(args.envs, args.steps, only).items():
+        start = time.perf_counter()
+        jax.block_until_ready(run(jax.random.key(0)))
+        compile_s[name] = time.perf_counter() - start
+        t = median_time(lambda run=run: jax.block_until_ready(run(jax.random.key(1))),
+                        args.repeats)
+        rates[name] = n / t
+        print(f"{name:28s} {rates[name] / 1e6:7.2f} M steps/s  "
+              f"(first call {compile_s[name]:.1f} s)", flush=True)
+    base = "gymnax_CartPole-v1" if "gymnax_CartPole-v1" in rates else "jaxpole_core"
+    entries = []
+    for name, rate in rates.items():
+        if name == base:
+            continue
+        e = entry(f"env_steps_{name}_B{args.envs}", rate, "steps/s", base, rates[base])
+        e["compile_s"] = compile_s[name]
+        entries.append(e)
+        print(f"{name:28s} ratio to {base}: {e['ratio']:.2f}")
+    write_json(args.json, entries)
+    return entries
+
+
+if __name__ == "__main__":
+    main()
