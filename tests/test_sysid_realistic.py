@@ -61,7 +61,7 @@ def test_log_is_swing_up_then_balancing_with_the_rig_drive(logs):
 
 @pytest.mark.parametrize("x64", [False, True], ids=["float32", "float64"])
 def test_closed_loop_logs_within_5_percent_default_options(logs, x64):
-    """Measured (float64): max |error| over xi and seeds 1.4 %; the balancing part is
+    """Measured (float64): max |error| over xi and seeds 1.1 %; the balancing part is
     left out (13 % of the 60 s log used, 50 % of these 15 s logs)."""
     truth = np.asarray(xi(PLANT))
     with jax.enable_x64(x64):
@@ -151,17 +151,22 @@ def test_cli_validate_refines_by_gradient_and_plots(logs, tmp_path, capsys,
 # ------------------------------------------------------------- free swings
 
 
-def _free_swing(held, x64):
-    """A jaxpole free swing (F = 0) from near upright, cart free or held."""
+@jax.jit
+def _free_rollout(plant, state0):
     from jaxpole.controllers.base import make_constant
     from jaxpole.simulate import simulate
 
+    return simulate(plant, make_constant(0.0), state0, jax.random.PRNGKey(0),
+                    n_steps=800).states
+
+
+def _free_swing(held, x64):
+    """A jaxpole free swing (F = 0) from near upright, cart free or held."""
     plant = PLANT.replace(coulomb_friction=1e3 if held else 0.3,
                           viscous_friction=0.0 if held else 0.5)
     with jax.enable_x64(x64):
-        roll = simulate(plant, make_constant(0.0), jnp.array([0.0, 0.0, 0.3, 0.0]),
-                        jax.random.PRNGKey(0), n_steps=800)
-        s = np.asarray(roll.states)
+        plant = jax.tree_util.tree_map(lambda v: jnp.asarray(v, float), plant)
+        s = np.asarray(_free_rollout(plant, jnp.array([0.0, 0.0, 0.3, 0.0])))
     t = 0.01 * np.arange(s.shape[0])
     return t, s[:, 0], np.asarray(wrap_angle(s[:, 2])), plant
 
