@@ -97,6 +97,10 @@ def test_study_misuse_is_one_line(capsys, tmp_path):
              "no complexpendulum/")
     (tmp_path / "complexpendulum").mkdir()
     _refused(capsys, ["study", "--data-dir", str(tmp_path)], "lacks params.xml")
+    # free swings alone are not pushes
+    (tmp_path / "complexpendulum" / "params.xml").write_text("<x/>")
+    (tmp_path / "complexpendulum" / "FreeFall1.csv").write_text("t\n0\n")
+    _refused(capsys, ["study", "--data-dir", str(tmp_path)], "Beschl*.csv")
     out = tmp_path / "report_file"
     out.write_text("x")
     _refused(capsys, ["study", "--out", str(out)], "--out", "is a file")

@@ -43,20 +43,21 @@ def _config(args):
 
 
 def check_data_dir(path: str) -> None:
-    """UsageError unless ``path/complexpendulum`` holds the lab pushes (CSV files and
-    params.xml)."""
+    """UsageError unless ``path/complexpendulum`` holds the lab pushes (Beschl*.csv,
+    as `jaxpole.experiments.study.identify_real_pushes` reads them, and params.xml)."""
     folder = os.path.join(path, "complexpendulum")
     allowed = ("allowed: a folder holding complexpendulum/ with the lab pushes "
-               "(*.csv and params.xml)")
+               "(Beschl*.csv and params.xml)")
     if not os.path.isdir(path):
         raise UsageError(f"--data-dir {path!r}: no such directory; {allowed}")
     if not os.path.isdir(folder):
         raise UsageError(f"--data-dir {path!r} has no complexpendulum/ folder; "
                          f"{allowed}")
     names = os.listdir(folder)
-    if "params.xml" not in names or not any(n.endswith(".csv") for n in names):
+    pushes = [n for n in names if n.startswith("Beschl") and n.endswith(".csv")]
+    if "params.xml" not in names or not pushes:
         raise UsageError(f"--data-dir {path!r}: complexpendulum/ lacks params.xml or "
-                         f"CSV files; {allowed}")
+                         f"the pushes (Beschl*.csv); {allowed}")
 
 
 def check_args(args, cfg) -> None:
