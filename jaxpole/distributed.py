@@ -19,7 +19,8 @@ function (tests/test_distributed.py checks this with two processes on one machin
 The batch size must be a multiple of the global device count, or ``pad=True``: the
 batch is then padded with copies of its last element, which are computed and dropped.
 (`evaluate` pads too: its per-episode keys ``jax.random.split(key, B)`` are
-prefix-stable, so padding does not change the keys of the real episodes.)
+prefix-stable under JAX's default ``jax_threefry_partitionable``, so padding does not
+change the keys of the real episodes; tested.)
 
 On CPU the processes exchange data through JAX's CPU collectives; `initialize` selects
 the gloo TCP implementation (``jax_cpu_collectives_implementation="gloo"``). Two

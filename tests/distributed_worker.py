@@ -1,6 +1,6 @@
-"""One process of the two-process test (tests/test_distributed.py), also the README's
-worked example: ``python -m tests.distributed_worker PORT PROCESS_ID NUM_PROCESSES IN
-OUT CASES`` from the repository root (CASES: a comma-separated subset of
+"""One process of the two-process test (tests/test_distributed.py):
+``python -m tests.distributed_worker PORT PROCESS_ID NUM_PROCESSES IN OUT CASES`` from
+the repository root (CASES: a comma-separated subset of
 `tests.distributed_cases.CASES`).
 
 Joins the group, runs every batched function of `jaxpole.distributed` on the inputs in
