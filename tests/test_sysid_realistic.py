@@ -234,7 +234,7 @@ def test_cli_free_swing_validates_and_plots(free_logs, tmp_path, capsys):
     """Measured: open-loop theta error at 0.2 / 0.5 / 1 s, FreeFallHold 0.008 /
     0.027 / 0.11 rad against 0.76 / 1.58 / 1.57 rad for the hold predictor."""
     path = free_logs["FreeFallHold.csv"].source
-    rc = _cli([path, "--validate", "--out", str(tmp_path)])
+    rc = _cli([path, "--validate", "--out", str(tmp_path), "--gradient-iters", "20"])
     text = capsys.readouterr().out
     assert rc == 0
     assert "L = (J+ml^2)/ml = 0.35" in text and "Not identifiable: M+m" in text
@@ -243,4 +243,6 @@ def test_cli_free_swing_validates_and_plots(free_logs, tmp_path, capsys):
     v = est["validation"]
     for h in ("0.2s", "0.5s", "1s"):
         assert v[h]["theta_rms"] < 0.2 * v[h]["hold_theta_rms"]
+    assert set(est["validation_routes"]) == {"psvf", "derivative_ls", "gradient"}
+    assert abs(est["derivative_ls"]["length"] / est["length"] - 1) < 0.01
     assert os.path.getsize(est["plot"]) > 10000

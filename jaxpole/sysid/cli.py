@@ -491,6 +491,18 @@ def _print_routes(routes):
               f"{res[1]:8.4f}  {status_message(r['status'])}")
 
 
+def _longest_stretches(used, count=4, min_len=60):
+    """``[(a, b)]`` index ranges of the ``count`` longest stretches of ``used``
+    longer than ``min_len`` samples."""
+    m = np.asarray(used, bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], m.astype(int), [0]])))
+    segs = sorted(((int(b - a), int(a), int(b)) for a, b in zip(edges[::2],
+                                                               edges[1::2],
+                                                               strict=True)),
+                  reverse=True)
+    return [(a, b) for n, a, b in segs[:count] if n > min_len]
+
+
 def _gradient(tr, states, used, start, opts):
     """Route ``gradient``: `make_gradient_fit` from the psvf estimate on the (up to
     4 longest) stretches of used samples: xi and friction refined by the multi-step
@@ -502,13 +514,7 @@ def _gradient(tr, states, used, start, opts):
     from jaxpole.sysid.gradient import make_gradient_fit
     from jaxpole.sysid.validate import plant_for
 
-    m = np.asarray(used, bool)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], m.astype(int), [0]])))
-    segs = sorted(((int(b - a), int(a), int(b)) for a, b in zip(edges[::2],
-                                                               edges[1::2],
-                                                               strict=True)),
-                  reverse=True)
-    segs = [(a, b) for n, a, b in segs[:4] if n > 60]  # the 4 longest, > 0.6 s
+    segs = _longest_stretches(used)
     dt = float(tr.t[1] - tr.t[0])
     fit = make_gradient_fit(dt=dt, horizon=20, stride=10,
                             n_iter=opts["gradient_iters"], learning_rate=0.005)
@@ -633,6 +639,31 @@ def _free(args, opts, trajs, out) -> int:
                     xi_m = (model[0], model[1], length * model[1])
                     plants[name] = plant_for(jnp.asarray(xi_m, states.dtype), fcm,
                                              fvm, gravity=g)
+            segs = _longest_stretches(used)
+            if opts["gradient_iters"] > 0 and segs:
+                # route gradient: the simulator's multi-step prediction error,
+                # started from psvf; only L = (J+ml^2)/ml matters (no scale, F = 0)
+                from jaxpole.sysid.gradient import make_gradient_fit
+
+                fit = make_gradient_fit(dt=float(t[1] - t[0]), horizon=20, stride=50,
+                                        n_iter=opts["gradient_iters"],
+                                        learning_rate=0.005)
+                dtype = states.dtype
+                p0 = jnp.asarray([model[0], model[1], L * model[1], fcm,
+                                  max(fvm, 1e-3)], dtype)
+                data = tuple((states[None, a:b], jnp.zeros((1, b - a), dtype))
+                             for a, b in segs)
+                gres = fit(p0, data, plants["psvf"])
+                est = np.asarray(gres.estimate)
+                if bool(gres.finite) and float(gres.loss) <= float(gres.history[0]):
+                    L_g = float(est[2] / est[1])
+                    print(f"  route gradient (simulator, from psvf): L = {L_g:.4f} m")
+                    record["gradient"] = dict(length=L_g, loss=float(gres.loss))
+                    plants["gradient"] = plant_for(
+                        jnp.asarray((model[0], model[1], L_g * model[1]), dtype),
+                        fcm, fvm, gravity=g)
+                else:
+                    print("  route gradient: FAILED: did not improve on its start")
             vals = {n: validate(p, t, states, np.zeros_like(t),
                                 horizons=opts["horizons"], mask=used)
                     for n, p in plants.items()}
