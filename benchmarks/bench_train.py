@@ -44,15 +44,16 @@ from jaxpole.rl.train import check_finite, make_train
 from jaxpole.rl.validation import make_validation
 
 
-def _compile_once() -> float:
-    """Seconds to build and compile the recipe's balance chunk in this process."""
+def _compile_once() -> tuple[float, float]:
+    """Wall and CPU seconds to build and compile the recipe's balance chunk in
+    this process (CPU time: less sensitive to other jobs on the machine)."""
     driver.enable_compilation_cache()
     cfg = pair_configs("short")["balance"]
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     tr = make_train(cfg)
     ts = jax.jit(tr.init)(jax.random.key(0))
     jax.jit(tr.chunk).lower(ts).compile()
-    return time.perf_counter() - t
+    return time.perf_counter() - t, time.process_time() - c
 
 
 def bench_compile() -> dict:
@@ -61,10 +62,12 @@ def bench_compile() -> dict:
 
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, JAXPOLE_CACHE_DIR=cache)
-        times = [float(subprocess.run(
+        runs = [subprocess.run(
             [sys.executable, __file__, "--compile-only"], env=env, check=True,
-            capture_output=True, text=True).stdout.split()[-1]) for _ in range(2)]
-    return {"cold_s": times[0], "warm_s": times[1]}
+            capture_output=True, text=True).stdout.split()[-2:] for _ in range(2)]
+    (cold, cold_cpu), (warm, warm_cpu) = [[float(v) for v in r] for r in runs]
+    return {"cold_s": cold, "warm_s": warm, "cold_cpu_s": cold_cpu,
+            "warm_cpu_s": warm_cpu}
 
 
 def _train(config, seed, log):
@@ -142,14 +145,16 @@ def main(argv=None) -> int:
     ap.add_argument("--compile-only", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.compile_only:
-        print(f"{_compile_once():.3f}")
+        wall, cpu = _compile_once()
+        print(f"{wall:.3f} {cpu:.3f}")
         return 0
     print(device_report(), "| load average", os.getloadavg(), flush=True)
     entries = []
     if not a.no_compile:
         c = bench_compile()
-        print(f"compile of one training chunk: cold {c['cold_s']:.1f} s, warm "
-              f"{c['warm_s']:.1f} s", flush=True)
+        print(f"compile of one training chunk: cold {c['cold_s']:.1f} s "
+              f"({c['cold_cpu_s']:.1f} s CPU), warm {c['warm_s']:.1f} s "
+              f"({c['warm_cpu_s']:.1f} s CPU)", flush=True)
         entries.append(entry("train compile, warm cache [s]", c["warm_s"], "s",
                              "cold cache", c["cold_s"]))
     driver.enable_compilation_cache()
