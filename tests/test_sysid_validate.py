@@ -45,6 +45,9 @@ def test_real_free_swing_logs_read_with_zero_force_and_continuous_angle(
     assert np.all(tr.force == 0) and np.all(tr.pwm == 0)
     assert np.max(np.abs(np.diff(tr.theta))) < 0.5  # 88 wraps in the file
     assert tr.theta[0] == pytest.approx(-0.0383495196971411)
+    # the logged 310 rad/s at the first sample is a wrap artefact: replaced
+    assert np.max(np.abs(tr.theta_dot)) < np.pi / 0.01
+    assert tr.theta_dot[0] == 0.0
 
 
 def test_informative_by_hand():

@@ -196,8 +196,26 @@ def read_complexpendulum(path: str, *, params_xml: str | None = None,
     col = {c: data[:, i] for c, i in idx.items()}
     force = pwm_to_force(col["PWM"], gain, offset)
     return Trajectory(t=col["Time"], x=col["X"], force=force, x_dot=col["Xdot"],
-                      theta=unwrap_angle(col["Theta"]), theta_dot=col["Thetadot"],
+                      theta=unwrap_angle(col["Theta"]),
+                      theta_dot=_fix_wrap_artefacts(col["Time"], col["Theta"],
+                                                    col["Thetadot"]),
                       source=path, pwm=col["PWM"])
+
+
+def _fix_wrap_artefacts(t, theta, theta_dot):
+    """The rig's logged angular velocity with its wrap artefacts replaced.
+
+    A logged |theta_dot| above pi / (2 h) (a quarter turn per sample, 157 rad/s at
+    100 Hz, far beyond any swing of the pole) is a difference taken across the +-pi
+    wrap (FreeFallHold.csv starts with 310 rad/s); such samples get the wrapped
+    backward difference of the logged angle instead (0 for the first).
+    """
+    h = np.diff(t, prepend=t[0] - (t[1] - t[0]) if t.size > 1 else 1.0)
+    bad = np.abs(theta_dot) > 0.5 * np.pi / np.maximum(h, 1e-12)
+    if not bad.any():
+        return theta_dot
+    d = np.remainder(np.diff(theta, prepend=theta[0]) + np.pi, 2 * np.pi) - np.pi
+    return np.where(bad, d / h, theta_dot)
 
 
 DRIVE_DEADZONE = 1e-3  # |PWM| at or below which the rig's drive is off
