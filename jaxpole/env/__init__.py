@@ -55,6 +55,19 @@ from jaxpole.env.wrappers import (
     Wrapper,
 )
 
+
+def make(env_id: str, **kwargs):
+    """``(env, params)`` of a registered task as a gymnax environment (needs gymnax,
+    ``pip install jaxpole[gymnax]``): ``"CartPoleSwingUp-v0"`` or
+    ``"CartPoleBalance-v0"``; see `jaxpole.env.gymnax.make`."""
+    try:
+        from jaxpole.env import gymnax as _gymnax
+    except ImportError as err:
+        raise ImportError(
+            "jaxpole.env.make needs gymnax: pip install 'jaxpole[gymnax]'") from err
+    return _gymnax.make(env_id, **kwargs)
+
+
 __all__ = [
     "CartPole",
     "EnvParams",
@@ -74,6 +87,7 @@ __all__ = [
     "TASKS",
     "Wrapper",
     "check_action",
+    "make",
     "features",
     "plant_features",
     "uniform16",

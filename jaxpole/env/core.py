@@ -229,6 +229,19 @@ class Environment:
         obs = jnp.where(done, obs_re, obs_st)
         return obs, state, reward, terminated, truncated, {**info, "final_obs": obs_st}
 
+    @property
+    def unwrapped(self) -> Environment:
+        """The core under any wrappers."""
+        return self
+
+    def core_state(self, state) -> EnvState:
+        """The core's `EnvState` inside this environment's state."""
+        raise NotImplementedError
+
+    def true_state(self, state) -> jax.Array:
+        """The plant's true ``[x, x_dot, theta, theta_dot]`` (4,) of a state."""
+        return self.core_state(state).state
+
     def reset_env(self, key, params):
         raise NotImplementedError
 
@@ -294,9 +307,8 @@ class CartPole(Environment):
             max_steps_in_episode=self.max_steps_in_episode,
         )
 
-    def true_state(self, state: EnvState) -> jax.Array:
-        """The plant's true ``[x, x_dot, theta, theta_dot]`` (4,) of an env state."""
-        return state.state
+    def core_state(self, state: EnvState) -> EnvState:
+        return state
 
     # -- reset -----------------------------------------------------------------
 

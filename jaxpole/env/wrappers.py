@@ -1,7 +1,8 @@
 """Wrappers over the environment core, each owning its state (gymnax's style).
 
 Every wrapper has the core's signatures (``reset``, ``step``, ``reset_env``,
-``step_env``, ``default_params``, ``observation_size``, ``true_state``) and transforms
+``step_env``, ``default_params``, ``observation_size``, ``core_state``,
+``true_state``) and transforms
 the observation in `step_env` / `reset_env`; `Environment.step` then resets on
 ``terminated | truncated``, so ``obs`` and ``info["final_obs"]`` are transformed the
 same way. Compose by nesting, e.g.
@@ -77,8 +78,8 @@ class Wrapper(Environment):
     def step_env(self, key, state, action, params):
         return self._env.step_env(key, state, action, params)
 
-    def true_state(self, state):
-        return self._env.true_state(state)
+    def core_state(self, state):
+        return self._env.core_state(state)
 
     def __repr__(self):
         return f"{type(self).__name__}({self._env!r})"
@@ -230,8 +231,8 @@ class FilteredObservation(Wrapper):
         return features(y0), FilteredState(env_state=state, estimate=y0,
                                            covariance=r)
 
-    def true_state(self, state: FilteredState):
-        return self._env.true_state(state.env_state)
+    def core_state(self, state: FilteredState):
+        return self._env.core_state(state.env_state)
 
     def step_env(self, key, state: FilteredState, action, params):
         k_env, k_obs = jax.random.split(key)
@@ -282,8 +283,8 @@ class ObservationHistory(Wrapper):
         frames = jnp.broadcast_to(obs, (self.k, *obs.shape))
         return frames.reshape(-1), HistoryState(env_state=state, frames=frames)
 
-    def true_state(self, state: HistoryState):
-        return self._env.true_state(state.env_state)
+    def core_state(self, state: HistoryState):
+        return self._env.core_state(state.env_state)
 
     def step_env(self, key, state: HistoryState, action, params):
         obs, env_state, reward, terminated, truncated, info = self._env.step_env(
@@ -333,8 +334,8 @@ class Handover(Wrapper):
         obs, state = self._env.reset_env(key, params)
         return obs, HandoverState(env_state=state, obs=obs)
 
-    def true_state(self, state: HandoverState):
-        return self._env.true_state(state.env_state)
+    def core_state(self, state: HandoverState):
+        return self._env.core_state(state.env_state)
 
     def step_env(self, key, state: HandoverState, action, params):
         action = check_action(action)
