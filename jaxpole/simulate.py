@@ -164,7 +164,9 @@ def simulate(
         dead = dead | ~finite | ~jnp.isfinite(cmd)
         new = tuple(jnp.where(dead, a, b) for a, b in zip(q, new, strict=True))
         out = (
-            new,
+            # rows of four: moving the batch axis in front is then a copy of rows;
+            # four (N,) component trajectories would be a strided gather, 2x slower
+            jnp.stack(new),
             obs if record_observations else None,
             cmd,
             jnp.where(dead, 0.0, applied),
@@ -177,10 +179,10 @@ def simulate(
     dead0 = ~jnp.all(jnp.isfinite(state0))
     q0 = tuple(state0[i] for i in range(4))
     carry0 = (q0, ctrl_state, jnp.zeros((), dtype), queue, dead0)
-    _, (traj, obs, cmds, forces, dead) = jax.lax.scan(
+    _, (states, obs, cmds, forces, dead) = jax.lax.scan(
         body, carry0, jnp.arange(n_steps)
     )
-    states = jnp.concatenate([state0[None], jnp.stack(traj, axis=-1)])
+    states = jnp.concatenate([state0[None], states])
     nonfinite = jnp.concatenate([dead0[None], dead])
     rail_hit = jnp.abs(states[:, 0]) > half_rail
     return Rollout(
