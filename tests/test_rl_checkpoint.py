@@ -39,7 +39,7 @@ def test_round_trip_and_only_orbax_steps_count(state, tmp_path):
     assert ck.save_checkpoint(d, state, record) == 50
     os.makedirs(os.path.join(d, "999"))  # a stray directory
     os.makedirs(os.path.join(d, "notes"))
-    assert ck.steps(d) == [10]
+    assert ck.steps(d) == [50]
     back, rec, step = ck.restore_latest(d, state)
     assert step == 50 and rec == record and _equal(back, state)
     assert ck.steps(str(tmp_path / "none")) == []
@@ -64,3 +64,18 @@ def test_export_and_load_actor(tmp_path):
     np.testing.assert_array_equal(back["params"]["Dense_0"]["kernel"], 1.0)
     assert meta == {"task": "balance"}
     assert sorted(os.listdir(tmp_path / "p")) == ["a.json", "a.npz"]  # no temp files
+
+
+def test_saves_below_a_stray_step_directory_are_kept_and_retention_is_ours(
+        state, tmp_path):
+    # orbax alone would take a stray "999" for its newest step and skip every save
+    # below it; here every save lands, the newest MAX_TO_KEEP stay, 999 is untouched
+    d = str(tmp_path / "ck")
+    os.makedirs(os.path.join(d, "999"))
+    with ck.Checkpointer(d) as saver:
+        for i in range(ck.MAX_TO_KEEP + 2):
+            saver.save(state.replace(iteration=state.iteration + i), {"i": i})
+    assert ck.steps(d) == [50 + i for i in range(2, ck.MAX_TO_KEEP + 2)]
+    assert os.path.isdir(os.path.join(d, "999"))
+    _, rec, step = ck.restore_latest(d, state)
+    assert step == 50 + ck.MAX_TO_KEEP + 1 and rec == {"i": ck.MAX_TO_KEEP + 1}

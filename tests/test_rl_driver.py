@@ -134,6 +134,9 @@ def test_resume_falls_back_to_the_newest_intact_checkpoint(finished, tmp_path):
     assert "skipping checkpoint step 100" in text and "step 50" in text
     assert "999" not in text
     assert _same(_weights(out), _weights(full))  # 50 -> 100 again, same bits
+    from jaxpole.rl.checkpoint import steps
+
+    assert steps(os.path.join(out, "checkpoints")) == [50, 100]  # 100 rewritten
 
 
 def test_resuming_nothing_is_an_error(tmp_path, monkeypatch):

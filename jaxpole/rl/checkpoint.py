@@ -42,9 +42,10 @@ def _from_saveable(ts):
 
 
 def _manager(directory, create=True, asynchronous=False):
+    # retention is ours (`_prune`): orbax's own would count a stray ``999``
+    # directory as its newest step, skip every save below it and delete real ones
     opts = ocp.CheckpointManagerOptions(
-        max_to_keep=MAX_TO_KEEP, create=create,
-        enable_async_checkpointing=asynchronous,
+        max_to_keep=None, create=create, enable_async_checkpointing=asynchronous,
     )
     return ocp.CheckpointManager(
         os.path.abspath(directory), options=opts, item_names=("state", "record")
@@ -64,12 +65,22 @@ def steps(directory: str) -> list[int]:
     return sorted(out)
 
 
+def _prune(directory: str) -> None:
+    """Keep the newest `MAX_TO_KEEP` complete steps; nothing else is touched."""
+    for s in steps(directory)[:-MAX_TO_KEEP]:
+        shutil.rmtree(os.path.join(directory, str(s)))
+
+
 def _save(mgr, ts, record: dict) -> int:
     step = int(np.max(jax.device_get(ts.iteration)))
-    mgr.save(step, args=ocp.args.Composite(
+    if os.path.isdir(os.path.join(str(mgr.directory), str(step))):
+        shutil.rmtree(os.path.join(str(mgr.directory), str(step)))  # stray or stale
+    saved = mgr.save(step, force=True, args=ocp.args.Composite(
         state=ocp.args.StandardSave(_to_saveable(ts)),
         record=ocp.args.JsonSave(record),
     ))
+    if not saved:
+        raise RuntimeError(f"orbax did not save step {step} in {mgr.directory}")
     return step
 
 
@@ -79,6 +90,7 @@ def save_checkpoint(directory: str, ts, record: dict) -> int:
     with _manager(directory) as mgr:
         step = _save(mgr, ts, record)
         mgr.wait_until_finished()
+    _prune(directory)
     return step
 
 
@@ -94,10 +106,12 @@ class Checkpointer:
     """
 
     def __init__(self, directory: str):
+        self._dir = directory
         self._mgr = _manager(directory, asynchronous=True)
 
     def save(self, ts, record: dict) -> int:
         self._mgr.wait_until_finished()
+        _prune(self._dir)
         return _save(self._mgr, ts, record)
 
     def __enter__(self):
@@ -106,6 +120,7 @@ class Checkpointer:
     def __exit__(self, *exc):
         self._mgr.wait_until_finished()
         self._mgr.close()
+        _prune(self._dir)
         return False
 
 
