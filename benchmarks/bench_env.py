@@ -7,8 +7,9 @@ actions in one jitted ``lax.scan``, auto-reset included.
         [--repeats 3] [--only core,filter] [--json out]
 
 Compile time is reported apart (the first call); steady state is the median of
-``--repeats`` calls. Every figure's baseline is gymnax CartPole-v1 (ratio > 1: faster
-than gymnax), or the core where gymnax is missing.
+``--repeats`` calls (wall), and beside it the mean process CPU time per call, the
+steadier figure on a shared machine. Every figure's baseline is gymnax CartPole-v1
+(ratio > 1: faster than gymnax), or the core where gymnax is missing.
 """
 
 from __future__ import annotations
@@ -70,15 +71,6 @@ def cases(n_envs, n_steps, only):
             lambda k, s, a, env=env, p=p: env.step(k, s, a, p),
             _uniform_force(6.0), n_envs, n_steps)
     try:
-        from jaxpole.env import _legacy
-    except ImportError:
-        _legacy = None
-    if _legacy is not None:
-        lp = _legacy.make_env_params("swingup")
-        out["legacy_swingup"] = make_run(
-            lambda k: _legacy.reset(k, lp), lambda k, s, a: _legacy.step(k, s, a, lp),
-            _uniform_force(6.0), n_envs, n_steps)
-    try:
         import gymnax
     except ImportError:
         gymnax = None
@@ -111,15 +103,18 @@ def main(argv=None):
     only = {s for s in args.only.split(",") if s}
     print(device_report())
     n = args.envs * args.steps
-    rates, compile_s = {}, {}
+    rates, compile_s, cpu = {}, {}, {}
     for name, run in cases(args.envs, args.steps, only).items():
         start = time.perf_counter()
         jax.block_until_ready(run(jax.random.key(0)))
         compile_s[name] = time.perf_counter() - start
+        c0 = time.process_time()
         t = median_time(lambda run=run: jax.block_until_ready(run(jax.random.key(1))),
                         args.repeats)
+        cpu[name] = (time.process_time() - c0) / args.repeats
         rates[name] = n / t
-        print(f"{name:28s} {rates[name] / 1e6:7.2f} M steps/s  "
+        print(f"{name:28s} {rates[name] / 1e6:7.2f} M steps/s wall, "
+              f"{n / cpu[name] / 1e6:7.2f} M per CPU-second  "
               f"(first call {compile_s[name]:.1f} s)", flush=True)
     base = "gymnax_CartPole-v1" if "gymnax_CartPole-v1" in rates else "jaxpole_core"
     entries = []
@@ -128,8 +123,11 @@ def main(argv=None):
             continue
         e = entry(f"env_steps_{name}_B{args.envs}", rate, "steps/s", base, rates[base])
         e["compile_s"] = compile_s[name]
+        # per CPU-second of this process: steadier than wall time on a shared host
+        e["cpu_ratio"] = cpu[base] / cpu[name]
         entries.append(e)
-        print(f"{name:28s} ratio to {base}: {e['ratio']:.2f}")
+        print(f"{name:28s} ratio to {base}: {e['ratio']:.2f} wall, "
+              f"{e['cpu_ratio']:.2f} CPU")
     write_json(args.json, entries)
     return entries
 

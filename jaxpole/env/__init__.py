@@ -8,27 +8,10 @@ to a balancer). See `jaxpole.env.core` and `jaxpole.env.wrappers`.
     obs, state = core.reset(key, params)
     obs, state, reward, terminated, truncated, info = core.step(key, state, a, params)
 
-The functional API of the previous ``jaxpole/env.py`` (``make_env_params``,
-``reset``, ``step``, ``SENSOR_SAMPLES``, ...) is re-exported from
-``jaxpole.env._legacy`` for the trainer until it moves to the core; it goes then.
+The gymnax face is `jaxpole.env.gymnax` (`make`), the Gymnasium face
+`jaxpole.env.gymnasium`; both need their optional extra.
 """
 
-from jaxpole.env._legacy import (  # transition: the trainer's old functional API
-    CRASH_PENALTIES,
-    FILTER_STARTS,
-    NOISE_SPACES,
-    SENSOR_SAMPLES,
-    FilterEstimate,
-    make_env,
-    make_env_params,
-    measure,
-    observe,
-    reset,
-    reward_and_termination,
-    step,
-)
-from jaxpole.env._legacy import EnvParams as LegacyEnvParams
-from jaxpole.env._legacy import EnvState as LegacyEnvState
 from jaxpole.env.core import (
     INITIAL_RANGES,
     OBS_SIZE,
@@ -91,19 +74,4 @@ __all__ = [
     "features",
     "plant_features",
     "uniform16",
-    # transition (jaxpole.env._legacy)
-    "CRASH_PENALTIES",
-    "FILTER_STARTS",
-    "FilterEstimate",
-    "LegacyEnvParams",
-    "LegacyEnvState",
-    "NOISE_SPACES",
-    "SENSOR_SAMPLES",
-    "make_env",
-    "make_env_params",
-    "measure",
-    "observe",
-    "reset",
-    "reward_and_termination",
-    "step",
 ]
