@@ -243,6 +243,40 @@ def test_cli_free_swing_validates_and_plots(free_logs, tmp_path, capsys):
     v = est["validation"]
     for h in ("0.2s", "0.5s", "1s"):
         assert v[h]["theta_rms"] < 0.2 * v[h]["hold_theta_rms"]
-    assert set(est["validation_routes"]) == {"psvf", "derivative_ls", "gradient"}
+    # the gradient route is reported either way: validated beside the others when
+    # it improved on its start (200 iterations, the default: L = 0.3557 m), or as
+    # FAILED with that reason (possible in these 20 iterations)
+    routes = est["validation_routes"]
+    assert {"psvf", "derivative_ls"} <= set(routes) and "route gradient" in text
+    if "gradient" in routes:
+        assert (routes["gradient"]["1s"]["theta_rms"]
+                <= 1.05 * routes["psvf"]["1s"]["theta_rms"])
+    else:
+        assert "route gradient: FAILED: did not improve on its start" in text
     assert abs(est["derivative_ls"]["length"] / est["length"] - 1) < 0.01
     assert os.path.getsize(est["plot"]) > 10000
+
+
+def test_cli_window_options_and_an_empty_window(logs, tmp_path, capsys,
+                                                shared_data_dir):
+    log = logs[0]
+    shutil.copy(os.path.join(shared_data_dir, "complexpendulum", "params.xml"),
+                tmp_path / "params.xml")
+    path = str(tmp_path / "log.csv")
+    sio.write_complexpendulum(path, log.t, log.pwm, log.x, log.theta)
+    base = [path, "--coulomb", "2.04", "--viscous", "4.26"]
+    js = tmp_path / "w.json"
+    assert _cli([*base, "--window", "0:7.5", "--json", str(js)]) == 0
+    rec = json.loads(js.read_text())["inertial"][0]
+    assert rec["window"] == [0.0, 7.5] and rec["samples"] == 751
+    np.testing.assert_allclose(rec["xi"], np.asarray(xi(PLANT)), rtol=0.05)
+    assert _cli([*base, "--start", "1", "--end", "7.5", "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["inertial"][0]["window"] == [1.0, 7.5]
+    capsys.readouterr()
+    assert _cli([*base, "--window", "100:200"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds 0 sample(s)" in err
+    # the balancing part alone: nothing informative, said so, no estimate
+    assert _cli([*base, "--window", "10:15"]) == 1
+    out = capsys.readouterr().out
+    assert "FAILED: cannot identify" in out and "estimate:" not in out
