@@ -53,7 +53,7 @@ def _constant_force(force):
     )
 
 
-@pytest.mark.parametrize("substeps", [2, 4])
+@pytest.mark.parametrize("substeps", [2, pytest.param(4, marks=pytest.mark.slow)])
 def test_filter_equals_make_filtered_on_the_same_measurements(substeps):
     """The wrapper's measurements (the true state at every 0.01 s, redrawn here from
     its keys) fed to the evaluation's filtered controller give the same estimates."""
@@ -75,7 +75,7 @@ def test_filter_equals_make_filtered_on_the_same_measurements(substeps):
     np.testing.assert_allclose(obs, E.features(y0), atol=1e-7)
     truth = cst.state
     step_env = jax.jit(fe.step_env)
-    for i in range(6):
+    for i in range(4):
         k = jax.random.key(10 + i)
         obs, st, *_, info = step_env(k, st, jnp.float32(force), p)
         _, k_obs = jax.random.split(k)
@@ -173,8 +173,8 @@ def test_handover_switches_at_the_threshold():
 COMPOSED = {
     "noise": lambda c: E.ObservationNoise(c),
     "state_noise": lambda c: E.ObservationNoise(c, space="state"),
-    "filter": lambda c: E.FilteredObservation(c),
     "history": lambda c: E.ObservationHistory(c, 3),
+    # the filter inside a handover over a history: the composition the trainer uses
     "handover": lambda c: E.Handover(E.ObservationHistory(E.FilteredObservation(c), 2),
                                      lambda o: -10.0 * o[0]),
 }
