@@ -82,3 +82,9 @@ def test_pair_checks_seed_and_out_before_training(tmp_path, monkeypatch):
         pair.train_pair(0, str(tmp_path / "p"))
     with pytest.raises(ValueError, match="budget"):
         pair.pair_configs("long")
+
+
+def test_a_negative_validate_from_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="--validate-from -1 is invalid"):
+        cli.main(["--out", str(tmp_path / "o"), "--validate", "8",
+                  "--validate-from", "-1"])

@@ -182,12 +182,15 @@ def test_progress_line_hand_values():
 def test_validation_curve_and_the_optional_keep_best_export(tmp_path):
     out = str(tmp_path / "v")
     said = []
-    run_training(T, [0], out, validation=driver.Validation(plants=4, keep_best=True),
-                 log=said.append)
+    run_training(T.replace(iterations=150),
+                 [0], out, log=said.append,
+                 validation=driver.Validation(plants=4, keep_best=True, start=100))
     assert any(s.endswith("compiling ... (one program per shape; cached in "
                           f"{jax.config.jax_compilation_cache_dir})") for s in said)
     with open(os.path.join(out, "curves.csv")) as f:
         rows = list(csv.DictReader(f))
+    assert rows[0].get("validation_success") in ("", None)  # before start: none
+    rows = rows[1:]
     scores = [float(r["validation_success"]) for r in rows]
     with open(os.path.join(out, "policy_seed0", "swingup_best.json")) as f:
         best = json.load(f)

@@ -93,8 +93,11 @@ def _main(args) -> int:
     command = args.command or "jaxpole train " + " ".join(sys.argv[2:])
     validation = None
     if args.validate:
+        if args.validate_from < 0:
+            raise ValueError(f"--validate-from {args.validate_from} is invalid: must "
+                             "be an iteration >= 0")
         validation = Validation(plants=args.validate, sensing=args.validation_sensing,
-                                keep_best=args.keep_best)
+                                keep_best=args.keep_best, start=args.validate_from)
     elif args.keep_best:
         raise ValueError("--keep-best needs --validate N (the plants to score on)")
     run_training(config, seeds, args.out, resume=args.resume, overwrite=args.overwrite,
@@ -129,6 +132,8 @@ def register(subparsers) -> None:
                    "every chunk (curves)")
     p.add_argument("--validation-sensing", choices=("none", "lab", "paper_ekf"),
                    default="none")
+    p.add_argument("--validate-from", type=int, default=0, metavar="ITERATION",
+                   help="validate only chunks ending at or after ITERATION")
     p.add_argument("--keep-best", action="store_true",
                    help="also export the best-validated actor as <task>_best")
     p.add_argument("--quiet", action="store_true")

@@ -54,13 +54,16 @@ RUN_FILES = ("config.json", "curves.csv", "curves.png")
 
 @dataclasses.dataclass(frozen=True)
 class Validation:
-    """Greedy validation after every chunk (`jaxpole.rl.validation`): ``plants``
-    Table-3 plants, ``sensing`` ``"none"`` or ``"paper_ekf"``; ``keep_best`` also
-    exports the best-scored actor as ``<task>_best``."""
+    """Greedy validation after every chunk (`jaxpole.rl.validation`) that ends at
+    or after iteration ``start``: ``plants`` Table-3 plants, ``sensing`` ``"none"``,
+    ``"lab"`` or ``"paper_ekf"``; ``keep_best`` also exports the best-scored actor
+    as ``<task>_best``. (The previous recipe's keep-best: ``chunk_iterations=100``,
+    ``Validation(512, "paper_ekf", True, start=13000)``.)"""
 
     plants: int = 256
     sensing: str = "none"
     keep_best: bool = False
+    start: int = 0
 
 
 def cache_dir() -> str:
@@ -298,7 +301,7 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
                                                                  m))
                           for i in range(len(seeds))] if many
                          else [summarize_chunk(m)])
-            if score_fn is not None:
+            if score_fn is not None and it >= validation.start:
                 scores = np.atleast_1d(np.asarray(score_fn(ts.agent.actor)))
                 for i, s in enumerate(scores):
                     summaries[i]["validation_success"] = float(s)
@@ -359,9 +362,10 @@ def _plot_curves(path, rows, task):
         x = [float(r["env_steps"]) / 500 for r in rs]  # 10 s episodes of steps
         ax[0].plot(x, [float(r["mean_return"]) for r in rs], label=f"seed {seed}")
         line = ax[1].plot(x, [float(r["success_rate"]) for r in rs])[0]
-        if rs[0].get("validation_success") not in (None, ""):
-            ax[1].plot(x, [float(r["validation_success"]) for r in rs], ls="--",
-                       color=line.get_color())
+        val = [(xi, float(r["validation_success"])) for xi, r in zip(x, rs, strict=True)
+               if r.get("validation_success") not in (None, "")]
+        if val:
+            ax[1].plot(*zip(*val, strict=True), ls="--", color=line.get_color())
     ax[0].set(xlabel="episodes (env steps / 500)",
               ylabel="mean total reward per episode", title=f"{task} (cf. Fig. 10)")
     ax[1].set(xlabel="episodes (env steps / 500)",
