@@ -24,6 +24,9 @@ def test_check_env_passes_without_warnings(env_id):
         warnings.simplefilter("error")
         check_env(env.unwrapped)
     assert env.spec.id == env_id
+    # Gymnasium's "module:id" form imports the module itself
+    other = gym.make(f"jaxpole.env.gymnasium:{env_id}")
+    assert isinstance(other.unwrapped, G.CartPoleEnv)
 
 
 def test_seeding_numpy_types_and_truncation():

@@ -5,6 +5,7 @@ env over the jitted batch.
     import gymnasium as gym
     import jaxpole.env.gymnasium  # registers the ids
     env = gym.make("jaxpole/CartPoleSwingUp-v0", render_mode="rgb_array")
+    # without the import: gym.make("jaxpole.env.gymnasium:jaxpole/CartPoleSwingUp-v0")
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     envs = gym.make_vec("jaxpole/CartPoleBalance-v0", num_envs=1024,
