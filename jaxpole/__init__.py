@@ -37,6 +37,7 @@ _LAZY = {
     "rl": "jaxpole.rl",
     "experiments": "jaxpole.experiments",
     "parallel": "jaxpole.parallel",
+    "distributed": "jaxpole.distributed",
     "lqr_gain": "jaxpole.controllers",
     "make_model_based": "jaxpole.controllers",
     "model_based_from_params": "jaxpole.controllers",

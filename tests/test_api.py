@@ -16,6 +16,7 @@ PUBLIC = [
     "TrainConfig",
     "controllers",
     "derivative",
+    "distributed",
     "dynamics",
     "env",
     "evaluate",
