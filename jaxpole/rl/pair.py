@@ -81,12 +81,14 @@ def _read_curves(path: str) -> dict[str, list[float]]:
 
 def train_pair(seed: int, out_dir: str, *, budget: str = "short",
                progress: bool = True, overwrite: bool = False,
-               configs: dict[str, TrainConfig] | None = None) -> dict:
+               configs: dict[str, TrainConfig] | None = None,
+               handover: bool = True) -> dict:
     """Train the balance agent, then the swing-up agent with that balancer frozen in
     the loop, both with ``seed``, under ``out_dir/balance`` and
     ``out_dir/swingup`` (`jaxpole.rl.driver.run_training`: config log, curves,
     checkpoints, the exported last actor). ``configs`` replaces
-    ``pair_configs(budget)`` (e.g. `paper_config`'s pair).
+    ``pair_configs(budget)`` (e.g. `paper_config`'s pair); ``handover=False``
+    trains the swing-up agent alone, as the paper did.
 
     Returns ``{"swingup": prefix, "balance": prefix, "wall_s": {task: s},
     "curves": {task: {column: [values per chunk]}}}``, each prefix an exported actor
@@ -103,7 +105,7 @@ def train_pair(seed: int, out_dir: str, *, budget: str = "short",
     out: dict = {"wall_s": {}, "curves": {}}
     for task in TASKS:
         config = configs[task]
-        if task == "swingup":
+        if task == "swingup" and handover:
             config = config.replace(env=dict(handover=out["balance"]))
         task_dir = os.path.join(out_dir, task)
         start = time.perf_counter()
