@@ -7,19 +7,21 @@ actions in one jitted ``lax.scan``, auto-reset included.
         [--repeats 3] [--only core,filter] [--json out]
 
 Compile time is reported apart (the first call); steady state is the median of
-``--repeats`` calls (wall), and beside it the mean process CPU time per call, the
-steadier figure on a shared machine. Every figure's baseline is gymnax CartPole-v1
-(ratio > 1: faster than gymnax), or the core where gymnax is missing.
+``--repeats`` rounds of one call per case (wall), and beside it the median process
+CPU time per call, the steadier figure on a shared machine. Every figure's
+baseline is gymnax CartPole-v1 (ratio > 1: faster than gymnax), or the core where
+gymnax is missing.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 
 import jax
 import jax.numpy as jnp
-from common import device_report, entry, median_time, write_json
+from common import device_report, entry, write_json
 
 from jaxpole import env as E
 
@@ -104,15 +106,23 @@ def main(argv=None):
     print(device_report())
     n = args.envs * args.steps
     rates, compile_s, cpu = {}, {}, {}
-    for name, run in cases(args.envs, args.steps, only).items():
+    runs = cases(args.envs, args.steps, only)
+    for name, run in runs.items():
         start = time.perf_counter()
         jax.block_until_ready(run(jax.random.key(0)))
         compile_s[name] = time.perf_counter() - start
-        c0 = time.process_time()
-        t = median_time(lambda run=run: jax.block_until_ready(run(jax.random.key(1))),
-                        args.repeats)
-        cpu[name] = (time.process_time() - c0) / args.repeats
-        rates[name] = n / t
+    # rounds of one call per case, so that a change of load hits every case alike
+    walls = {name: [] for name in runs}
+    cpus = {name: [] for name in runs}
+    for r in range(args.repeats):
+        for name, run in runs.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            jax.block_until_ready(run(jax.random.key(1 + r)))
+            walls[name].append(time.perf_counter() - w0)
+            cpus[name].append(time.process_time() - c0)
+    for name in runs:
+        rates[name] = n / statistics.median(walls[name])
+        cpu[name] = statistics.median(cpus[name])
         print(f"{name:28s} {rates[name] / 1e6:7.2f} M steps/s wall, "
               f"{n / cpu[name] / 1e6:7.2f} M per CPU-second  "
               f"(first call {compile_s[name]:.1f} s)", flush=True)

@@ -81,6 +81,8 @@ def test_reset_maps_the_uniforms_onto_the_ranges():
     u = _np_uniform16(key, len(lo))
     np.testing.assert_allclose(np.stack(E.uniform16(key, len(lo))), u, rtol=0,
                                atol=0)
+    raw = jax.random.key_data(key)  # the same words as a raw uint32 key
+    np.testing.assert_array_equal(np.stack(E.uniform16(raw, len(lo))), u)
     want = np.array(lo) + (np.array(hi) - np.array(lo)) * u
     for i, name in enumerate(bounds):
         np.testing.assert_allclose(getattr(st.plant, name), want[i], rtol=1e-6)
@@ -293,6 +295,7 @@ def test_bad_actions():
         with pytest.raises(TypeError, match="action must"):
             core.step(k, st, bad, p)
     core.step(k, st, jnp.zeros(1), p)  # (1,) is one force
+    core.step(jax.random.PRNGKey(1), st, 0.0, p)  # a raw uint32 key works too
     core.step(k, st, 2, p)  # an int force
     # NaN: terminated, flagged, the state never NaN
     obs, st2, r, term, trunc, info = jax.jit(core.step)(k, st, jnp.nan, p)

@@ -183,7 +183,10 @@ def uniform16(key: jax.Array, n: int, dtype=float) -> tuple[jax.Array, ...]:
     `jax.random.split` (or sequential seeds) give independent-looking draws
     (`tests/test_env.py` checks moments and correlations).
     """
-    data = jax.random.key_data(key).reshape(-1)
+    if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        data = jax.random.key_data(key).reshape(-1)
+    else:  # a raw uint32 key (jax.random.PRNGKey)
+        data = jnp.asarray(key).reshape(-1)
     k0, k1 = data[0].astype(jnp.uint32), data[1].astype(jnp.uint32)
     scale = jnp.asarray(2.0**-16, dtype)
     out = []
