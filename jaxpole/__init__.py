@@ -38,6 +38,7 @@ _LAZY = {
     "experiments": "jaxpole.experiments",
     "parallel": "jaxpole.parallel",
     "distributed": "jaxpole.distributed",
+    "make": "jaxpole.env",
     "lqr_gain": "jaxpole.controllers",
     "make_model_based": "jaxpole.controllers",
     "model_based_from_params": "jaxpole.controllers",

@@ -28,6 +28,7 @@ PUBLIC = [
     "is_valid",
     "load_policy",
     "lqr_gain",
+    "make",
     "make_filtered",
     "make_model_based",
     "make_switching",
