@@ -144,15 +144,11 @@ def episode_metrics(rollout: Rollout, params: CartPoleParams, dt: float
     )
 
 
-_STATIC = ("n_steps", "dt", "method", "substeps", "friction", "batched_controller",
-           "realism_tree")
+_STATIC = ("n_steps", "dt", "method", "substeps", "friction", "batched_controller")
 
 
-def _evaluate_impl(controller, params, keys, states0, realism_leaves, *, n_steps, dt,
-                   method, substeps, friction, batched_controller, realism_tree):
-    # `Realism` goes in as leaves + static tree: AOT lowering rebuilds pytree
-    # arguments from placeholders, which Realism's construction checks refuse
-    realism = jax.tree_util.tree_unflatten(realism_tree, realism_leaves)
+def _evaluate_impl(controller, params, keys, states0, realism, *, n_steps, dt,
+                   method, substeps, friction, batched_controller):
     rollouts = simulate_batch(
         params, controller, states0, keys, batched_controller=batched_controller,
         n_steps=n_steps, dt=dt, method=method, substeps=substeps, friction=friction,
@@ -259,11 +255,9 @@ def _prepare(
 
         params, states0, keys = shard_batch((params, states0, keys))
         controller = (shard_batch if batched_controller else replicate)(controller)
-    realism_leaves, realism_tree = jax.tree_util.tree_flatten(realism)
     static = dict(n_steps=n_steps, dt=dt, method=method, substeps=substeps,
-                  friction=friction, batched_controller=batched_controller,
-                  realism_tree=realism_tree)
-    return (controller, params, keys, states0, tuple(realism_leaves)), static
+                  friction=friction, batched_controller=batched_controller)
+    return (controller, params, keys, states0, realism), static
 
 
 def evaluate(

@@ -32,7 +32,11 @@ class Realism:
     def __post_init__(self):
         for name in ("noise_std", "quantisation"):
             value = getattr(self, name)
-            if isinstance(value, jax.core.Tracer) or type(value) is object:
+            # checks on concrete values only: tracers, and the placeholders of
+            # ahead-of-time compilation or tree unflattening, pass through
+            concrete = isinstance(value, int | float | list | tuple | np.ndarray
+                                  | jax.Array)
+            if isinstance(value, jax.core.Tracer) or not concrete:
                 continue
             arr = np.asarray(value, dtype=float)
             if arr.shape[-1:] != (4,) and arr.shape != ():

@@ -272,3 +272,16 @@ def test_batched_rollout_matches_independent_vectorised_numpy(x64, friction):
     want = simulate_linear_feedback(p, s0, np.asarray(K_NOMINAL), 300, 0.01,
                                     friction=friction)
     np.testing.assert_allclose(r.states, want, rtol=1e-9, atol=1e-10)
+
+
+def test_realism_checks_concrete_values_and_lets_placeholders_through():
+    # ahead-of-time lowering builds a Realism of ShapeDtypeStructs: no check there
+    spec = jax.ShapeDtypeStruct((4,), jnp.float32)
+    lowered = jax.jit(lambda r: r.noise_std * 2).lower(
+        Realism(noise_std=spec, quantisation=spec)
+    )
+    assert lowered.compile() is not None
+    with pytest.raises(ValueError, match=r"noise_std must have shape \(4,\)"):
+        Realism(noise_std=jnp.ones(3))
+    with pytest.raises(ValueError, match="must be finite and >= 0"):
+        Realism(quantisation=[0.0, 0.0, -1.0, 0.0])
