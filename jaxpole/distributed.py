@@ -233,6 +233,16 @@ def _is_key(x) -> bool:
     return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
+def _place(x, place):
+    """``place(numpy array) -> global jax.Array``, applied through a typed PRNG key's
+    data (keys are placed as their raw data and re-wrapped)."""
+    if not _is_key(x):
+        return place(np.asarray(x))
+    impl = jax.random.key_impl(x)
+    return jax.random.wrap_key_data(place(np.asarray(jax.random.key_data(x))),
+                                    impl=impl)
+
+
 def shard(tree, mesh: Mesh | None = None, *, pad: bool = False):
     """Place a host batch (every leaf the same leading axis B) on the global mesh.
 
@@ -257,21 +267,15 @@ def shard(tree, mesh: Mesh | None = None, *, pad: bool = False):
     replicated = NamedSharding(mesh, PartitionSpec())
 
     def put(x):
-        impl = None
-        if _is_key(x):
-            impl = jax.random.key_impl(x)
-            x = jax.random.key_data(x)
-        x = np.asarray(x)
         if x.ndim == 0:
-            out = jax.make_array_from_callback(x.shape, replicated, lambda _: x)
-        else:
-            if size != batch:
-                extra = np.broadcast_to(x[-1:], (size - batch,) + x.shape[1:])
-                x = np.concatenate([x, extra])
-            out = jax.make_array_from_callback(x.shape, sharded, lambda i: x[i])
-        return out if impl is None else jax.random.wrap_key_data(out, impl=impl)
+            return jax.make_array_from_callback(x.shape, replicated, lambda _: x)
+        if size != batch:
+            extra = np.broadcast_to(x[-1:], (size - batch,) + x.shape[1:])
+            x = np.concatenate([x, extra])
+        return jax.make_array_from_callback(x.shape, sharded, lambda i: x[i])
 
-    return jax.tree_util.tree_unflatten(treedef, [put(x) for x in leaves]), batch
+    placed = [_place(x, put) for x in leaves]
+    return jax.tree_util.tree_unflatten(treedef, placed), batch
 
 
 def replicate(tree, mesh: Mesh | None = None):
@@ -280,15 +284,9 @@ def replicate(tree, mesh: Mesh | None = None):
     replicated = NamedSharding(mesh, PartitionSpec())
 
     def put(x):
-        impl = None
-        if _is_key(x):
-            impl = jax.random.key_impl(x)
-            x = jax.random.key_data(x)
-        x = np.asarray(x)
-        out = jax.make_array_from_callback(x.shape, replicated, lambda i: x[i])
-        return out if impl is None else jax.random.wrap_key_data(out, impl=impl)
+        return jax.make_array_from_callback(x.shape, replicated, lambda i: x[i])
 
-    return jax.tree_util.tree_map(put, tree)
+    return jax.tree_util.tree_map(lambda x: _place(x, put), tree)
 
 
 def gather(tree, size: int | None = None):

@@ -196,3 +196,16 @@ def test_missing_peer_exits_with_a_message_not_a_hang():
     assert rc == dist.EXIT_TIMEOUT
     assert ("process 0: not all 2 processes joined" in err
             and "within timeout = 2 s" in err)
+
+
+def test_shard_replicate_gather_keep_typed_keys_and_values():
+    keys = jax.random.split(jax.random.key(3), 4)
+    tree = {"keys": keys, "x": np.arange(8.0).reshape(4, 2), "c": np.float32(2.0)}
+    for placed in (dist.shard(tree)[0], dist.replicate(tree)):
+        back = dist.gather(placed)
+        assert jax.dtypes.issubdtype(back["keys"].dtype, jax.dtypes.prng_key)
+        np.testing.assert_array_equal(
+            jax.random.key_data(back["keys"]), jax.random.key_data(keys)
+        )
+        np.testing.assert_array_equal(back["x"], tree["x"])
+        assert float(back["c"]) == 2.0
