@@ -104,3 +104,19 @@ def test_tiny_study_writes_a_report(tmp_path):
         "results.json",
     ):
         assert os.path.getsize(tmp_path / fig) > 0
+
+
+def test_report_names_every_departure_from_table2_and_nothing_else():
+    from jaxpole.experiments.report import _departures
+    from jaxpole.rl.pair import RECIPE
+
+    text = _departures()
+    swingup, balance = text.split(" | ")
+    for part, task in ((swingup, "swingup"), (balance, "balance")):
+        assert part.startswith(task + ":")
+        for field in ("twin_critic", "layer_norm", "n_step", "policy_delay"):
+            assert field in RECIPE[task] and f"{field} " in part
+        assert "hidden" not in part  # the paper's (128, 200) networks are kept
+    assert "env.obs_history 1 -> 4" in swingup
+    assert "obs_history" not in balance
+    assert "noise 'ou' -> 'gaussian'" in balance and "noise 'ou'" not in swingup

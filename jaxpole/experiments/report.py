@@ -10,6 +10,29 @@ import numpy as np
 from jaxpole.experiments import figures, scenario
 
 
+def _departures() -> str:
+    """The recipe's fields that differ from Table 2 (`paper_config`), per agent, as
+    one sentence; plus the hand-over to the frozen balancer during swing-up
+    training."""
+    from jaxpole.rl.config import paper_config
+    from jaxpole.rl.pair import pair_configs
+
+    loop = {"iterations", "chunk_iterations"}
+    parts = []
+    for task, cfg in pair_configs("short").items():
+        def flat(c):
+            d = c.to_dict()
+            return {**{k: v for k, v in d.items() if k != "env"},
+                    **{f"env.{k}": v for k, v in d["env"].items()}}
+
+        paper, mine = flat(paper_config(task)), flat(cfg)
+        diff = [f"{k} {paper[k]!r} -> {mine[k]!r}" for k in sorted(mine)
+                if k not in loop and mine[k] != paper[k]]
+        parts.append(f"{task}: " + ("; ".join(diff) if diff else "none"))
+    return (" | ".join(parts) + ". The swing-up agent is trained with the frozen "
+            "balancer acting at |theta| < 0.17 rad (the paper trained the two "
+            "agents apart).")
+
 def _percent(fraction) -> str:
     return "-" if fraction is None else f"{100 * fraction:.1f} %"
 
@@ -215,9 +238,12 @@ def write_report(results: dict, out_dir: str) -> str:
             "recipe `jaxpole.rl.pair.RECIPE`).",
         ]
         lines += ["", f"![Fig. 10]({os.path.basename(fig['10'])})", ""]
+    lines += ["Where the agents depart from the paper (Table 2 as written, "
+              "`jaxpole.rl.paper_config`): " + _departures(), ""]
     rows = [("trained in this run" if rl["trained"] else "shipped pair", rl["scores"])]
     if rl.get("shipped_scores"):
-        rows.append(("shipped pair (same recipe, full budget)", rl["shipped_scores"]))
+        rows.append(("shipped pair (previous trainer: two swing-up candidates, "
+                     "keep-best; full budget)", rl["shipped_scores"]))
     lines += [
         "| policy | week 1: lab | paper noise | + EKF | week 2: lab | paper noise | "
         "+ EKF |",

@@ -52,7 +52,7 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
             controller_from_files(info["balance"], "ddpg_balance"),
         )
         out["policy"] = rl_dir
-        # the shipped pair (the same recipe, full budget) is scored beside it
+        # the shipped pair (the previous trainer's, full budget) is scored beside it
         shipped = load_policy()
         out["shipped_scores"] = score_everywhere(shipped, cfg, key)
     else:
