@@ -240,17 +240,10 @@ def free_swing_derivative_ls(t, x, theta, *, gravity=9.81, weight=None, window=1
     squares of the pole equation ``[th_dd, th_d] [L, c] = g sin th - cos th x_dd``
     (module doc). Returns ``(L, c, relative residual)``. Jittable (window, order
     static)."""
-    from jaxpole.sysid.validate import savgol_derivatives
+    from jaxpole.sysid.validate import savgol_rows
 
-    theta = unwrap(theta)
-    _, _, xdd = savgol_derivatives(t, x, window=window, order=order)
-    _, thd, thdd = savgol_derivatives(t, theta, window=window, order=order)
-    n = x.shape[0]
-    half = window // 2
-    idx = jnp.arange(n)
-    w = ((idx >= half) & (idx < n - half)).astype(x.dtype)
-    if weight is not None:
-        w = w * (jnp.asarray(weight) > 0)
+    theta, _, xdd, thd, thdd, w = savgol_rows(t, x, theta, weight=weight,
+                                              window=window, order=order)
     a = jnp.stack([thdd, thd], axis=1)
     b = gravity * jnp.sin(theta) - jnp.cos(theta) * xdd
     (length, damping), rel, _ = _lstsq(a, b, w)

@@ -210,6 +210,22 @@ def savgol_derivatives(t, q, *, window=11, order=3):
     return tuple(out)
 
 
+def savgol_rows(t, x, theta, *, weight=None, window=11, order=3):
+    """What the Savitzky-Golay baselines regress on: the unwrapped angle, the
+    derivatives ``x_d, x_dd, th_d, th_dd`` and the row weight ``w`` (1 where the
+    filter window fits inside the log and ``weight > 0``, else 0); all ``(N,)``."""
+    theta = jnp.unwrap(theta)
+    _, xd, xdd = savgol_derivatives(t, x, window=window, order=order)
+    _, thd, thdd = savgol_derivatives(t, theta, window=window, order=order)
+    n = x.shape[0]
+    half = window // 2
+    idx = jnp.arange(n)
+    w = ((idx >= half) & (idx < n - half)).astype(x.dtype)
+    if weight is not None:
+        w = w * (jnp.asarray(weight) > 0)
+    return theta, xd, xdd, thd, thdd, w
+
+
 def derivative_ls(t, x, theta, force, *, coulomb=0.0, viscous=0.0, gravity=9.81,
                   weight=None, window=11, order=3):
     """The plain baseline: Savitzky-Golay derivatives + least squares of Eq. (4).
@@ -219,16 +235,9 @@ def derivative_ls(t, x, theta, force, *, coulomb=0.0, viscous=0.0, gravity=9.81,
     ``[0, cos th x_dd - g sin th, th_dd] xi = 0``. Returns ``(xi (3,),
     relative residual per equation (2,))``. Jittable (window, order static).
     """
-    theta = jnp.unwrap(theta)
-    _, xd, xdd = savgol_derivatives(t, x, window=window, order=order)
-    _, thd, thdd = savgol_derivatives(t, theta, window=window, order=order)
+    theta, xd, xdd, thd, thdd, w = savgol_rows(t, x, theta, weight=weight,
+                                               window=window, order=order)
     c, s = jnp.cos(theta), jnp.sin(theta)
-    n = x.shape[0]
-    half = window // 2
-    idx = jnp.arange(n)
-    w = ((idx >= half) & (idx < n - half)).astype(x.dtype)
-    if weight is not None:
-        w = w * (jnp.asarray(weight) > 0)
     zero = jnp.zeros_like(x)
     cart = jnp.stack([xdd, c * thdd - s * thd**2, zero], axis=1)
     pole = jnp.stack([zero, c * xdd - gravity * s, thdd], axis=1)
