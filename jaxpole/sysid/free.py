@@ -39,6 +39,7 @@ from jaxpole.sysid.inertial import (
     central_difference,
     informative,
     regression,
+    scaled_lstsq,
     unwrap,
 )
 
@@ -102,11 +103,7 @@ def _filter(t, signal, lam, reset, held):
 
 
 def _lstsq(a, b, w):
-    aw = a * w[:, None]
-    norms = jnp.linalg.norm(aw, axis=0)
-    safe = jnp.where(norms > 0, norms, 1.0)
-    coef, _, _, _ = jnp.linalg.lstsq(aw / safe, b * w)
-    coef = coef / safe
+    coef = scaled_lstsq(a, b, w)
     res = (a @ coef - b) * w
     terms = jnp.concatenate([a * coef, b[:, None]], axis=1) * w[:, None]
     rel = jnp.linalg.norm(res) / jnp.maximum(jnp.linalg.norm(terms), 1e-300)

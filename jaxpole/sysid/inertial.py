@@ -199,6 +199,17 @@ def regression(t, states, force, *, lam=10.0, gravity=9.81, coulomb=0.0, viscous
     return H, F, age
 
 
+def scaled_lstsq(a, b, w):
+    """Weighted least squares ``argmin |w (a c - b)|`` with the columns of ``w a``
+    scaled to unit norm before the solve (an all-zero column gets 0); ``a (N, P)``,
+    ``b, w (N,)`` -> ``c (P,)``. Traceable."""
+    aw = a * w[:, None]
+    norms = jnp.linalg.norm(aw, axis=0)
+    safe = jnp.where(norms > 0, norms, 1.0)
+    coef, _, _, _ = jnp.linalg.lstsq(aw / safe, b * w)
+    return coef / safe
+
+
 def unwrap(theta):
     """Traceable angle unwrapping [rad] (``jnp.unwrap``; the first sample is kept)."""
     return jnp.unwrap(theta)
@@ -274,11 +285,7 @@ def identify_inertial_arrays(t, states, force, *, lam=10.0, gravity=9.81, coulom
     w = jnp.repeat(use.astype(dtype) * weight, 2)
     Hm = H.reshape(-1, 3)
     Fm = F.reshape(-1)
-    Hw = Hm * w[:, None]
-    norms = jnp.linalg.norm(Hw, axis=0)
-    safe = jnp.where(norms > 0, norms, 1.0)
-    coef, _, _, _ = jnp.linalg.lstsq(Hw / safe, Fm * w)
-    xi = coef / safe
+    xi = scaled_lstsq(Hm, Fm, w)
     res = (Hm @ xi - Fm) * w
     n_rows = jnp.sum(w)
     rms = jnp.linalg.norm(res) / jnp.sqrt(jnp.maximum(n_rows, 1.0))
@@ -290,7 +297,7 @@ def identify_inertial_arrays(t, states, force, *, lam=10.0, gravity=9.81, coulom
     rel_eq = jnp.linalg.norm(res2, axis=0) / jnp.maximum(
         jnp.sqrt(jnp.sum(terms**2, axis=(0, 2))), 1e-300)
     cond = st.scaled_condition(Hm, w)
-    sv = jnp.linalg.svd(Hw, compute_uv=False)
+    sv = jnp.linalg.svd(Hm * w[:, None], compute_uv=False)
     raw = jnp.where(sv[-1] > 0, sv[0] / sv[-1], jnp.inf)
     physical = (xi[0] > 0) & (xi[1] > 0) & (xi[2] > 0) & (xi[0] * xi[2] > xi[1] ** 2)
     status = st.worst(
