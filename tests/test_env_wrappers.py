@@ -143,31 +143,123 @@ def test_history_order_newest_first_and_reset_fill():
 
 def test_handover_switches_at_the_threshold():
     core = E.CartPole("swingup")
-    p = core.default_params
 
     def balancer(obs):
         return -4.0 + 0.0 * obs[0]
 
-    ho = E.Handover(core, balancer, threshold=0.17)
+    ho = E.Handover(core, balancer, threshold=0.17)  # the callable-only form
+    p = ho.default_params
+    assert p.weights is None
+    chex.assert_trees_all_equal(p.env, core.default_params)
     for theta, handed in ((0.1, True), (-0.16, True), (0.2, False), (np.pi, False)):
         pt = p.replace(theta0=jnp.array([theta, theta]),
                        theta_dot0=jnp.zeros(2), v0=jnp.zeros(2))
+        assert isinstance(pt, E.HandoverParams)
+        np.testing.assert_array_equal(pt.env.theta0, jnp.array([theta, theta]))
         obs, st = ho.reset(jax.random.key(0), pt)
         obs2, st2, r, term, trunc, info = ho.step(jax.random.key(1), st, 3.0, pt)
         assert bool(info["handed_over"]) == handed
         assert float(info["force"]) == (-4.0 if handed else 3.0)
-        _, cst = core.reset(jax.random.key(0), pt)
-        want = core.step(jax.random.key(1), cst, -4.0 if handed else 3.0, pt)
+        _, cst = core.reset(jax.random.key(0), pt.env)
+        want = core.step(jax.random.key(1), cst, -4.0 if handed else 3.0, pt.env)
         chex.assert_trees_all_close(obs2, want[0])
         chex.assert_trees_all_close(st2.env_state, want[1])
     # the newest frame decides, through a history of noisy observations
     noisy = E.Handover(E.ObservationHistory(E.ObservationNoise(core), 2),
                        lambda o: o[0] * 0.0 + 1.0)
-    obs, st = noisy.reset(jax.random.key(2), p)
-    _, _, _, _, _, info = noisy.step(jax.random.key(3), st, 0.0, p)
+    obs, st = noisy.reset(jax.random.key(2), noisy.default_params)
+    _, _, _, _, _, info = noisy.step(jax.random.key(3), st, 0.0,
+                                     noisy.default_params)
     assert not bool(info["handed_over"])
-    with pytest.raises(TypeError, match="force_fn"):
+    with pytest.raises(TypeError, match="apply_fn must be callable"):
         E.Handover(core, 3.0)
+
+
+def _linear(weights, obs):
+    """A balancer that is data: ``force = k . obs + b`` [N]."""
+    return weights["k"] @ obs + weights["b"]
+
+
+def test_handover_params_read_and_replace_through_to_the_inner_params():
+    core = E.CartPole("swingup")
+    w = dict(k=jnp.arange(5.0), b=jnp.float32(0.5))
+    ho = E.Handover(E.ObservationHistory(core, 2), lambda w, o: _linear(w, o[:5]), w)
+    p = ho.default_params
+    inner = core.default_params
+    assert p.weights is w
+    chex.assert_trees_all_equal(p.env, inner)
+    chex.assert_trees_all_equal((p.base, p.ranges), (inner.base, inner.ranges))
+    assert p.max_steps_in_episode == inner.max_steps_in_episode
+    np.testing.assert_array_equal(p.x0, inner.x0)
+    q = p.replace(x0=jnp.zeros(2), theta0=jnp.ones(2), weights=dict(w, b=1.0))
+    assert isinstance(q, E.HandoverParams) and float(q.weights["b"]) == 1.0
+    np.testing.assert_array_equal(q.env.x0, [0.0, 0.0])
+    np.testing.assert_array_equal(q.theta0, [1.0, 1.0])
+    np.testing.assert_array_equal(q.v0, inner.v0)  # untouched
+    assert q.replace(env=inner).env is inner
+    with pytest.raises(TypeError, match="nonsense"):
+        p.replace(nonsense=1.0)
+    with pytest.raises(AttributeError, match="nonsense"):
+        p.nonsense  # noqa: B018
+    # nested hand-overs route through both
+    two = E.Handover(ho, _linear, dict(k=jnp.ones(10), b=jnp.float32(0.0)))
+    pp = two.default_params.replace(x0=jnp.full(2, 0.25))
+    np.testing.assert_array_equal(pp.env.env.x0, [0.25, 0.25])
+    assert pp.env.weights is w
+    chex.assert_trees_all_equal(pp.base, inner.base)
+    # pickle and copies keep the type and leaves
+    import copy
+    import pickle
+
+    for back in (pickle.loads(pickle.dumps(q)), copy.deepcopy(q), copy.copy(q)):
+        assert type(back) is E.HandoverParams
+        chex.assert_trees_all_equal(back, q)
+    with pytest.raises(TypeError, match="HandoverParams"):
+        ho.reset(jax.random.key(0), inner)
+    with pytest.raises(ValueError, match="params.weights must be None"):
+        ho.reset(jax.random.key(0), p.replace(weights=None))
+
+
+@pytest.mark.parametrize("x64", [False, True])
+def test_handover_weights_are_data_one_program_vmap_equals_loop(x64):
+    with jax.enable_x64(x64):
+        core = E.CartPole("balance")
+        dtype = jnp.result_type(float)
+        gains = [jnp.array([2.0, 1.0, 20.0, 0.0, 2.0], dtype),
+                 jnp.array([-1.0, 0.5, 5.0, 0.0, 1.0], dtype)]
+        ws = [dict(k=g, b=jnp.asarray(0.25, dtype)) for g in gains]
+        ho = E.Handover(core, _linear, ws[0])
+        p = ho.default_params.replace(theta0=jnp.asarray([0.05, 0.05], dtype))
+        traces = []
+
+        def run(key, params):
+            traces.append(1)  # a Python side effect: runs once per trace
+            obs, st = ho.reset(key, params)
+            out = ho.step(jax.random.key(1), st, jnp.asarray(3.0, dtype), params)
+            return out[5]["force"], out[5]["handed_over"], obs
+
+        jrun = jax.jit(run)
+        key = jax.random.key(0)
+        forces = []
+        for w in ws:
+            force, handed, obs = jrun(key, p.replace(weights=w))
+            assert bool(handed) and force.dtype == dtype
+            # independent reference: the dot product in NumPy, clipped to 6 N
+            want = np.clip(np.dot(np.asarray(w["k"], float), np.asarray(obs, float))
+                           + 0.25, -6.0, 6.0)
+            np.testing.assert_allclose(float(force), want, rtol=1e-5)
+            forces.append(float(force))
+        assert len(traces) == 1 and jrun._cache_size() == 1
+        assert forces[0] != forces[1]
+        # vmap over keys AND over the two balancers = the loop
+        stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *ws)
+        keys = jax.random.split(jax.random.key(5), 2)
+        vf, vh, _ = jax.vmap(run, in_axes=(0, E.HandoverParams(env=None, weights=0)))(
+            keys, p.replace(weights=stacked))
+        for i in range(2):
+            lf, lh, _ = jrun(keys[i], p.replace(weights=ws[i]))
+            np.testing.assert_allclose(vf[i], lf, rtol=1e-6)
+            assert bool(vh[i]) == bool(lh)
 
 
 COMPOSED = {
@@ -184,7 +276,7 @@ COMPOSED = {
 def test_final_obs_is_the_step_env_observation_and_vmap_equals_loop(name):
     core = E.CartPole("balance", episode_seconds=0.04)
     env = COMPOSED[name](core)
-    p = core.default_params
+    p = env.default_params
     keys = jax.random.split(jax.random.key(7), 3)
     actions = jnp.array([-1.0, 0.5, 2.0])
     obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, p)

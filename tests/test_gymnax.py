@@ -165,9 +165,11 @@ def _states():
     p = core.default_params
     key = jax.random.key(0)
     trees = {"EnvParams": p}
+    handover = E.Handover(core, lambda w, o: w @ o, jnp.zeros(5))
+    trees["HandoverParams"] = handover.default_params
     for env in (core, E.FilteredObservation(core), E.ObservationHistory(core, 2),
-                E.Handover(core, lambda o: 0.0 * o[0])):
-        _, s = env.reset(key, p)
+                handover):
+        _, s = env.reset(key, env.default_params)
         trees[type(s).__name__] = s
     genv, gp = E.make("CartPoleSwingUp-v0")
     trees["GymnaxParams"] = gp
@@ -178,7 +180,8 @@ def _states():
 def test_pickle_deepcopy_and_tree_round_trips():
     trees = _states()
     assert set(trees) >= {"EnvParams", "EnvState", "FilteredState", "HistoryState",
-                          "HandoverState", "GymnaxParams", "GymnaxState"}
+                          "HandoverState", "HandoverParams", "GymnaxParams",
+                          "GymnaxState"}
     for name, tree in trees.items():
         for back in (pickle.loads(pickle.dumps(tree)), copy.deepcopy(tree),
                      copy.copy(tree)):

@@ -17,12 +17,18 @@ same way. Compose by nesting, e.g.
   `jaxpole.controllers.make_filtered` (the measurements are the core's
   ``info["substates"]``).
 * `ObservationHistory`: the last ``k`` observations, newest first, ``(k * obs,)``.
-* `Handover`: a frozen balancer ``force_fn(obs) -> force [N]`` acts instead of the
-  agent while ``|theta|`` of the newest observation is below ``threshold``.
+* `Handover`: a frozen balancer ``apply_fn(weights, obs) -> force [N]`` acts instead
+  of the agent while ``|theta|`` of the newest observation is below ``threshold``;
+  its weights are data, in the env params (`HandoverParams`), not constants.
+
+Params: a wrapper without params of its own passes the inner env's through;
+`Handover` wraps them in `HandoverParams` (``params.env``), which reads and replaces
+the inner fields through (``params.base``, ``params.replace(x0=...)``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import jax
@@ -302,49 +308,130 @@ class HandoverState:
     obs: jax.Array
 
 
+@struct.dataclass
+class HandoverParams:
+    """`Handover`'s params: the inner env's and the frozen balancer's weights.
+
+    Fields the wrapper does not own read through to the inner params
+    (``params.ranges``, ``params.base``, ``params.x0``, ``params.max_steps_in_episode``
+    ...), and ``params.replace(...)`` routes them there too: ``env`` and ``weights``
+    are replaced here, every other name in ``env``
+    (``params.replace(x0=..., weights=w)``).
+
+    Attributes:
+      env: the inner environment's params (`EnvParams`, or another wrapper's).
+      weights: the balancer's pytree (e.g. a flax actor's variables) passed to
+        ``apply_fn(weights, obs)``; None for a plain ``force_fn(obs)``. Traced: one
+        compiled program serves every balancer of the same structure and shapes.
+    """
+
+    env: object
+    weights: object = None
+
+    def __getattr__(self, name):
+        if name.startswith("__") or name in _OWN_FIELDS:
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+
+_OWN_FIELDS = ("env", "weights")
+
+
+def _routed_replace(self, **changes):
+    """``replace`` of `HandoverParams`: own fields here, the others in ``env``."""
+    own = {k: changes.pop(k) for k in _OWN_FIELDS if k in changes}
+    env = own.pop("env", self.env)
+    if changes:
+        env = env.replace(**changes)
+    return dataclasses.replace(self, env=env, **own)
+
+
+# flax's struct.dataclass installs its own ``replace``; this one routes
+HandoverParams.replace = _routed_replace
+
+
 class Handover(Wrapper):
     """A frozen balancer acts instead of the agent near the top (Sec. 4.2.2's
     switch, 0.17 rad).
 
     At each step, if ``|theta|`` of the newest observation (``atan2`` of its entries
-    2 and 3, the newest frame's sin and cos) is below ``threshold``, the force is
-    ``force_fn(obs)`` [N] (the observation of the inner env, e.g. a history) instead
-    of the agent's action; ``info["handed_over"]`` (bool) says which acted.
-    ``force_fn`` is any pure jittable function, e.g. a trained balancer's actor
-    closed over its weights.
+    2 and 3, the newest frame's sin and cos) is below ``threshold`` [rad], the force
+    [N] is the balancer's, ``apply_fn(params.weights, obs)`` (``obs`` the inner env's
+    observation, e.g. a history ``(k * 5,)``), instead of the agent's action;
+    ``info["handed_over"]`` (bool) says which acted.
+
+    The balancer is data: its weights live in the env params (`HandoverParams`,
+    ``default_params`` holds ``weights``), so they are traced, not constants of the
+    compiled program; swap them with ``params.replace(weights=other)`` or vmap over
+    a stack of them. With ``weights=None``, ``apply_fn`` is a plain
+    ``force_fn(obs) -> force [N]`` (whatever it closes over is a constant).
+
+    Args:
+      env: the inner environment.
+      apply_fn: pure jittable ``apply_fn(weights, obs) -> force [N]`` (shape ``()``
+        or ``(1,)``), or ``force_fn(obs)`` when ``weights`` is None.
+      weights: the default ``params.weights`` (a pytree of arrays), or None.
+      threshold: [rad] > 0, the hand-over angle (static).
     """
 
-    def __init__(self, env: Environment, force_fn: Callable, threshold: float = 0.17):
+    def __init__(self, env: Environment, apply_fn: Callable, weights=None, *,
+                 threshold: float = 0.17):
         super().__init__(env)
-        if not callable(force_fn):
-            raise TypeError(f"Handover: force_fn must be callable, got {force_fn!r}")
+        if not callable(apply_fn):
+            raise TypeError(f"Handover: apply_fn must be callable, got {apply_fn!r}")
         threshold = float(threshold)
         if not (np.isfinite(threshold) and threshold > 0):
             raise ValueError(
                 f"Handover: threshold must be a finite angle > 0 [rad], got "
                 f"{threshold!r}")
-        self.force_fn = force_fn
+        self.apply_fn = apply_fn
+        self.weights = weights
         self.threshold = threshold
+
+    @property
+    def default_params(self) -> HandoverParams:
+        return HandoverParams(env=self._env.default_params, weights=self.weights)
+
+    def _check_params(self, params):
+        if not isinstance(params, HandoverParams):
+            raise TypeError(
+                "Handover: params must be HandoverParams (the wrapper's "
+                f"default_params, holding the inner params), got "
+                f"{type(params).__name__}")
+        if (self.weights is None) != (params.weights is None):
+            raise ValueError(
+                "Handover: params.weights must be None exactly when the wrapper was "
+                f"built with weights=None (a force_fn(obs)); got weights "
+                f"{'None' if params.weights is None else 'set'} for a wrapper built "
+                f"with weights {'None' if self.weights is None else 'set'}")
+
+    def force(self, obs, params: HandoverParams) -> jax.Array:
+        """The balancer's force [N] on observation ``obs`` with ``params.weights``."""
+        self._check_params(params)
+        if self.weights is None:
+            return check_action(self.apply_fn(obs))
+        return check_action(self.apply_fn(params.weights, obs))
 
     def handed_over(self, obs) -> jax.Array:
         """Whether the balancer acts on observation ``obs`` (bool)."""
         return jnp.abs(jnp.arctan2(obs[2], obs[3])) < self.threshold
 
-    def reset_env(self, key, params):
-        obs, state = self._env.reset_env(key, params)
+    def reset_env(self, key, params: HandoverParams):
+        self._check_params(params)
+        obs, state = self._env.reset_env(key, params.env)
         return obs, HandoverState(env_state=state, obs=obs)
 
     def core_state(self, state: HandoverState):
         return self._env.core_state(state.env_state)
 
-    def step_env(self, key, state: HandoverState, action, params):
+    def step_env(self, key, state: HandoverState, action, params: HandoverParams):
         action = check_action(action)
         handed = self.handed_over(state.obs)
-        balancer = check_action(self.force_fn(state.obs))
+        balancer = self.force(state.obs, params)
         dtype = jnp.result_type(state.obs)
         force = jnp.where(handed, balancer.astype(dtype), action.astype(dtype))
         obs, env_state, reward, terminated, truncated, info = self._env.step_env(
-            key, state.env_state, force, params)
+            key, state.env_state, force, params.env)
         info = {**info, "handed_over": handed}
         out = HandoverState(env_state=env_state, obs=obs)
         return obs, out, reward, terminated, truncated, info
