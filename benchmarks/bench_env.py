@@ -25,9 +25,13 @@ from common import device_report, entry, write_json
 
 from jaxpole import env as E
 
+# the hand-over's balancer as data (in the params, as the trainer's): a linear
+# feedback on [x, x_dot, sin th, cos th, th_dot], force [N] = gains . obs
+_GAINS = jnp.array([-2.0, -1.0, -20.0, 0.0, -2.0])
 
-def _balancer(obs):
-    return -2.0 * obs[0] - 1.0 * obs[1] - 20.0 * obs[2] - 2.0 * obs[4]
+
+def _balancer(gains, obs):
+    return gains @ obs
 
 
 def jaxpole_envs():
@@ -37,7 +41,7 @@ def jaxpole_envs():
         "noise": E.ObservationNoise(core),
         "state_noise": E.ObservationNoise(core, space="state"),
         "history3": E.ObservationHistory(core, 3),
-        "handover": E.Handover(core, _balancer),
+        "handover": E.Handover(core, _balancer, _GAINS),
         "filter": E.FilteredObservation(core),
     }
 

@@ -3,6 +3,8 @@
 non-finite stop, and what the buffer rows hold with the environment's wrappers
 (history, the plant for a privileged critic, the hand-over)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -122,11 +124,128 @@ def test_the_handover_balancer_drives_the_env_near_the_top(tmp_path):
     want = 6.0 * float(Actor(hidden=(8, 8)).apply(p, near.obs[:5]))
     assert bool(info["handed_over"]) and float(info["force"]) == pytest.approx(
         want, rel=1e-5)
+    assert isinstance(params, E.HandoverParams) and _leaves_equal(params.weights, p)
+    # the balancer is data: other weights in the params, another force
+    other = Actor(hidden=(8, 8)).init(jax.random.key(1), jnp.zeros(5))
+    info2 = env.step(jax.random.key(1), near, jnp.float32(3.0),
+                     params.replace(weights=other))[5]
+    assert float(info2["force"]) == pytest.approx(
+        6.0 * float(Actor(hidden=(8, 8)).apply(other, near.obs[:5])), rel=1e-5)
+    import pickle  # the env pickles (its apply_fn is an ActorForce, no closure)
+
+    back = pickle.loads(pickle.dumps(env))
+    assert back.apply_fn == env.apply_fn
+    assert float(back.step(jax.random.key(1), near, jnp.float32(3.0), params)[5][
+        "force"]) == float(info["force"])
     three = Actor(hidden=(8, 8), obs_scale=DEFAULT_OBS_SCALE * 3)
     export_policy(prefix, three.init(jax.random.key(0), jnp.zeros(15)),
                   dict(task="balance", hidden=[8, 8], obs_history=3))
     with pytest.raises(ValueError, match="reads 3 observations"):
         make_env("swingup", EnvConfig(obs_history=2, handover=prefix))
+
+
+@pytest.fixture(scope="module")
+def two_balancers(tmp_path_factory):
+    """Swing-up configs behind two exported balancers of one architecture (seeds 0
+    and 1), started near the top so that the balancer acts from the first step."""
+    from jaxpole.rl.checkpoint import export_policy
+    from jaxpole.rl.networks import Actor
+
+    folder = tmp_path_factory.mktemp("balancers")
+    configs = []
+    for seed in (0, 1):
+        w = Actor(hidden=(8, 8)).init(jax.random.key(seed), jnp.zeros(5))
+        prefix = str(folder / f"balance{seed}")
+        export_policy(prefix, w, dict(task="balance", hidden=[8, 8], force_limit=6.0))
+        configs.append(TrainConfig(**TINY, env=EnvConfig(
+            noise_variance=0.0, handover=prefix,
+            start=dict(theta=[-0.15, 0.15], theta_dot=[0.0, 0.0]))))
+    tr = make_train(configs[0])
+    return tr, make_train(configs[1]), jax.jit(tr.init)
+
+
+class _Frozen(E.Wrapper):
+    """Today's closure form: the env ignores the params it is given and uses
+    ``params``, constants of the compiled program."""
+
+    def __init__(self, env, params):
+        super().__init__(env)
+        self.frozen = params
+
+    def reset_env(self, key, params):
+        return self._env.reset_env(key, self.frozen)
+
+    def step_env(self, key, state, action, params):
+        return self._env.step_env(key, state, action, self.frozen)
+
+
+def test_two_balancers_share_one_compiled_chunk_and_match_the_closure_form(
+        two_balancers):
+    tr_a, tr_b, init = two_balancers
+    assert isinstance(tr_a.env, E.Handover)
+    assert isinstance(tr_a.env_params, E.HandoverParams)
+    w_a, w_b = tr_a.env_params.weights, tr_b.env_params.weights
+    assert not _leaves_equal(w_a, w_b)
+    traces = []
+
+    def counted(ts):
+        traces.append(1)  # a Python side effect: once per trace
+        return tr_a.chunk(ts)
+
+    chunk = jax.jit(counted)
+    key = jax.random.key(0)
+    ts_a = init(key)
+    ts_b = init(key, None, tr_b.env_params)  # B's weights, read by make_env
+    out_a, m_a = chunk(ts_a)
+    out_b, m_b = chunk(ts_b)
+    assert len(traces) == 1 and chunk._cache_size() == 1
+    assert not _leaves_equal(out_a.buffer.data.next_obs, out_b.buffer.data.next_obs)
+    assert not _leaves_equal(out_a.agent.actor, out_b.agent.actor)
+    # two runs (two make_train calls) lower to the same program: one entry of the
+    # persistent compilation cache serves both
+    text_a = jax.jit(tr_a.chunk).lower(ts_a).as_text()
+    assert text_a == jax.jit(tr_b.chunk).lower(ts_b).as_text()
+    # B's run equals B's own trainer
+    own_b = jax.jit(tr_b.chunk)(jax.jit(tr_b.init)(key))[0]
+    assert _leaves_equal(own_b, out_b)
+    # regression: balancer A closed over (a constant of the program) and every env
+    # param a constant too, as before, gives the same bits
+    apply_fn = tr_a.env.apply_fn
+    closure = E.Handover(tr_a.env._env, lambda obs: apply_fn(w_a, obs),
+                         threshold=tr_a.env.threshold)
+    const = tr_a.env_params.replace(weights=None)
+    tr_c = make_train(tr_a.config, env=_Frozen(closure, const), env_params=const)
+    out_c, m_c = jax.jit(tr_c.chunk)(jax.jit(tr_c.init)(key))
+    assert _leaves_equal(out_c.replace(env_params=None),
+                         out_a.replace(env_params=None))
+    assert _leaves_equal(m_c, m_a)
+
+
+def test_vmap_over_keys_and_balancers_equals_separate_runs(two_balancers):
+    tr_a, tr_b, init = two_balancers
+    keys = jnp.stack([jax.random.key(0), jax.random.key(3)])
+    both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]),
+                                  tr_a.env_params.weights, tr_b.env_params.weights)
+    stacked = tr_a.env_params.replace(weights=both)
+    axes = (0, None, E.HandoverParams(env=None, weights=0))
+    ts = jax.jit(jax.vmap(tr_a.init, in_axes=axes))(keys, None, stacked)
+    out = jax.jit(jax.vmap(tr_a.chunk))(ts)[0]
+    whole = jax.jit(jax.vmap(tr_a.train, in_axes=axes))(keys, None, stacked)[0]
+    chunk = jax.jit(tr_a.chunk)
+    for i, (k, tr) in enumerate(((keys[0], tr_a), (keys[1], tr_b))):
+        one = chunk(init(k, None, tr.env_params))[0]
+        at = functools.partial(jax.tree_util.tree_map, lambda x, i=i: x[i])
+        assert _leaves_equal(at(out.env_params.weights), tr.env_params.weights)
+        np.testing.assert_allclose(at(out.buffer.data.next_obs),
+                                   one.buffer.data.next_obs, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(
+            jax.tree_util.tree_leaves(one.agent.actor)[0],
+            jax.tree_util.tree_leaves(out.agent.actor)[0][i], rtol=1e-5, atol=1e-6)
+        two = chunk(one)[0]  # train = init + num_chunks (2) chunks, vmapped
+        np.testing.assert_allclose(
+            jax.tree_util.tree_leaves(two.agent.actor)[0],
+            jax.tree_util.tree_leaves(whole.agent.actor)[0][i], rtol=1e-4,
+            atol=1e-5)
 
 
 @pytest.mark.slow

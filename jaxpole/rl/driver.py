@@ -29,7 +29,9 @@ the later actor). The shipped recipe does not need it.
 
 Compilation: JAX's persistent compilation cache is switched on under the user's
 cache directory (`enable_compilation_cache`), so a second run of the same shapes
-loads its programs instead of compiling them.
+loads its programs instead of compiling them; the env params (plant and start
+ranges, a hand-over balancer's weights) are data in the `TrainState`, so a swing-up
+run behind another balancer of the same architecture loads them too.
 """
 
 from __future__ import annotations
@@ -261,8 +263,11 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
         log(f"[{config.task}] compiling ... (one program per shape; cached in "
             f"{jax.config.jax_compilation_cache_dir or 'memory'})")
     t_compile = time.perf_counter()
-    init = jax.jit(lift(trainer.init))
-    ts = init(keys if many else keys[0])
+    # the env params (a hand-over balancer's weights included) are an argument, not
+    # constants: runs behind other balancers of one architecture share the programs
+    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)) if many
+                   else trainer.init)
+    ts = init(keys if many else keys[0], None, trainer.env_params)
     chunk = jax.jit(lift(trainer.chunk)).lower(ts).compile()
     score_fn = None if score is None else jax.jit(lift(score))
     compile_s = time.perf_counter() - t_compile

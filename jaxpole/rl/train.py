@@ -5,9 +5,10 @@ environment and its wrappers), `jaxpole.rl.agent.make_agent` (networks and optax
 transforms), `jaxpole.rl.noise` (the exploration process), `jaxpole.rl.nstep`
 (the n-step window) and `jaxpole.rl.replay` (the ring buffer):
 
-* ``trainer.init(key, hyper) -> TrainState``: agent, replay buffer, N environments
-  reset, noise state, the run's key, counters; ``hyper`` (`Hyper`, the traced rates)
-  defaults to the config's;
+* ``trainer.init(key, hyper=None, env_params=None) -> TrainState``: agent, replay
+  buffer, N environments reset, noise state, the env params, the run's key,
+  counters; ``hyper`` (`Hyper`, the traced rates) defaults to the config's,
+  ``env_params`` to ``trainer.env_params`` (`make_env`'s);
 * ``trainer.chunk(state) -> (state, metrics)``: ``config.chunk_iterations``
   iterations of a ``lax.scan``; one iteration
 
@@ -18,13 +19,18 @@ transforms), `jaxpole.rl.noise` (the exploration process), `jaxpole.rl.nstep`
      ``max(warmup_steps, batch_size)`` transitions;
 
   ``metrics`` are per-iteration arrays ``(chunk_iterations,)``;
-* ``trainer.train(key, hyper=None) -> (state, metrics)``: init and all
-  ``config.num_chunks`` chunks, one pure function: ``jax.jit(trainer.train)(key)``
-  or ``jax.jit(jax.vmap(trainer.train))(keys)`` for several seeds in one call.
+* ``trainer.train(key, hyper=None, env_params=None) -> (state, metrics)``: init
+  and all ``config.num_chunks`` chunks, one pure function:
+  ``jax.jit(trainer.train)(key)`` or ``jax.jit(jax.vmap(trainer.train))(keys)`` for
+  several seeds in one call (``jax.vmap(trainer.train, (0, None, 0))(keys, None,
+  stacked_params)`` gives each seed its own env params, e.g. its own balancer).
 
 The host driver (`jaxpole.rl.driver`) runs ``chunk`` to show progress, checkpoint
-and validate between chunks. The rates live in the state (``state.hyper`` and the
-optimiser states), so equal shapes mean one compiled program. At the first
+and validate between chunks. The rates (``state.hyper`` and the optimiser states)
+and the env params (``state.env_params``: the plant ranges, the initial-state
+ranges, a `jaxpole.env.Handover` balancer's weights) live in the state, not in the
+program as constants, so equal shapes mean one compiled program: two swing-up runs
+behind different balancers of one architecture share it. At the first
 non-finite loss the agent keeps its last finite weights, updates stop, and
 ``state.nonfinite_iteration`` records the iteration (`check_finite` raises).
 """
@@ -51,6 +57,7 @@ class TrainState:
     hyper: Hyper
     buffer: ReplayBuffer
     env_state: Any
+    env_params: Any  # the env's params (unbatched over the N envs), e.g. EnvParams
     obs: jax.Array  # (N, F) what the policy sees now
     noise: jax.Array  # (N,) exploration state
     window: Any  # the n-step window (None for n_step = 1)
@@ -89,7 +96,6 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
     window_init, window_push = make_nstep(config.n_step)
     buf_init, buf_add, buf_sample = make_replay(config.buffer_size)
     scales = env_scales(n, config.per_env_noise)
-    force_limit = jnp.asarray(params.base.force_limit, jnp.float32)
     v_reset = jax.vmap(env.reset, in_axes=(0, None))
     v_step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
     ready_size = max(config.warmup_steps, config.batch_size)
@@ -97,10 +103,11 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
     def critic_extra(info):  # what only the critic sees (privileged_critic)
         return info["plant_features"].astype(jnp.float32) if extra else None
 
-    def init(key, hyper: Hyper | None = None) -> TrainState:
+    def init(key, hyper: Hyper | None = None, env_params=None) -> TrainState:
         hyper = hyper_of(config) if hyper is None else hyper
+        env_params = params if env_params is None else env_params
         k_agent, k_env, k_run = jax.random.split(key, 3)
-        obs, env_state = v_reset(jax.random.split(k_env, n), params)
+        obs, env_state = v_reset(jax.random.split(k_env, n), env_params)
         obs = obs.astype(jnp.float32)
         z = jnp.zeros((n,), jnp.float32)
         example = Transition(
@@ -113,6 +120,7 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
             hyper=hyper,
             buffer=buf_init(jax.tree_util.tree_map(lambda x: x[0], example)),
             env_state=env_state,
+            env_params=env_params,
             obs=obs,
             noise=explore.init(),
             window=window_init(example._replace(steps=None)),
@@ -128,8 +136,10 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
         unit, noise = explore.sample(k_noise, ts.noise, ts.hyper.noise_sigma)
         action = jnp.clip(agent.act(ts.agent.actor, ts.obs) + eps * scales * unit,
                           -1.0, 1.0)
+        force_limit = jnp.asarray(ts.env_params.base.force_limit, jnp.float32)  # [N]
         obs, env_state, reward, term, trunc, info = v_step(
-            jax.random.split(k_env, n), ts.env_state, force_limit * action, params)
+            jax.random.split(k_env, n), ts.env_state, force_limit * action,
+            ts.env_params)
         done = term | trunc
         # 2. store: the transition ends at the final observation, before any reset
         step = Transition(
@@ -169,7 +179,8 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
         )
         return TrainState(
             agent=new_agent, hyper=ts.hyper, buffer=buffer, env_state=env_state,
-            obs=obs.astype(jnp.float32), noise=explore.reset(noise, done),
+            env_params=ts.env_params, obs=obs.astype(jnp.float32),
+            noise=explore.reset(noise, done),
             window=window, key=key, iteration=ts.iteration + 1,
             nonfinite_iteration=nonfinite,
         ), metrics
@@ -177,9 +188,9 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
     def chunk(ts: TrainState):
         return jax.lax.scan(iteration, ts, None, length=config.chunk_iterations)
 
-    def train(key, hyper: Hyper | None = None):
-        ts, m = jax.lax.scan(lambda s, _: chunk(s), init(key, hyper), None,
-                             length=config.num_chunks)
+    def train(key, hyper: Hyper | None = None, env_params=None):
+        ts, m = jax.lax.scan(lambda s, _: chunk(s), init(key, hyper, env_params),
+                             None, length=config.num_chunks)
         return ts, jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), m)
 
     return Trainer(init=init, chunk=chunk, train=train, act=agent.act,
