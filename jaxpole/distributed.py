@@ -8,7 +8,8 @@ devices of *all* processes, and the batched functions below spread a batch over 
 * `evaluate(controller, params, key)` — `jaxpole.evaluate.evaluate` over plants,
 * `identify_friction_batch` / `identify_inertial_batch` — `jaxpole.sysid`'s jittable
   cores (`identify_friction_arrays`, `identify_inertial_arrays`) over experiments,
-* `train_seeds(train_fn, keys)` — any ``train_fn(key) -> pytree`` over seeds.
+* `train_seeds(train_fn, keys, *per_seed)` — any ``train_fn(key, *data) -> pytree``
+  over seeds (with per-seed data, e.g. each seed's own balancer weights).
 
 Each process passes the *whole* batch (build it the same way everywhere, e.g. from the
 same seed: plants and keys are small), computes only its share of it (the rows that
@@ -405,12 +406,21 @@ def identify_inertial_batch(t, states, force, *, pad: bool = False, **kwargs):
     return map_batch(core, (t, states, force), pad=pad)
 
 
-def train_seeds(train_fn: Callable, keys, *, pad: bool = False):
-    """``jax.vmap(train_fn)(keys)`` with the seeds spread over the global mesh.
+def train_seeds(train_fn: Callable, keys, *per_seed, pad: bool = False):
+    """``jax.vmap(train_fn)(keys, *per_seed)`` with the seeds spread over the global
+    mesh.
 
-    ``train_fn(key) -> pytree`` must be jittable and vmappable, e.g. the trainer's
-    ``jaxpole.rl.make_train(config).train`` (its result ``(train_state, metrics)``
-    comes back with a leading seed axis). ``keys``: ``(S,)`` PRNG keys (typed or raw
-    ``uint32`` key data). Returns the results as NumPy arrays on every process.
+    ``train_fn(key, *data) -> pytree`` must be jittable and vmappable, e.g. the
+    trainer's ``jaxpole.rl.make_train(config).train`` (its result ``(train_state,
+    metrics)`` comes back with a leading seed axis). ``keys``: ``(S,)`` PRNG keys
+    (typed or raw ``uint32`` key data); ``per_seed``: pytrees whose leaves all have
+    the leading axis S, seed ``s`` gets row ``s``, e.g. each seed its own balancer::
+
+        train_seeds(lambda k, w: tr.train(k, None, tr.env_params.replace(weights=w)),
+                    keys, stacked_weights)
+
+    Returns the results as NumPy arrays on every process.
     """
-    return map_batch(jax.vmap(train_fn), keys, pad=pad)
+    if not per_seed:
+        return map_batch(jax.vmap(train_fn), keys, pad=pad)
+    return map_batch(jax.vmap(lambda a: train_fn(*a)), (keys, *per_seed), pad=pad)

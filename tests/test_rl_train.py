@@ -230,7 +230,12 @@ def test_vmap_over_keys_and_balancers_equals_separate_runs(two_balancers):
     axes = (0, None, E.HandoverParams(env=None, weights=0))
     ts = jax.jit(jax.vmap(tr_a.init, in_axes=axes))(keys, None, stacked)
     out = jax.jit(jax.vmap(tr_a.chunk))(ts)[0]
-    whole = jax.jit(jax.vmap(tr_a.train, in_axes=axes))(keys, None, stacked)[0]
+    # train vmapped over both, through the scale-out's train_seeds (one process)
+    import jaxpole.distributed as dist
+
+    whole = dist.train_seeds(
+        lambda k, w: tr_a.train(k, None, tr_a.env_params.replace(weights=w)),
+        keys, both)[0]
     chunk = jax.jit(tr_a.chunk)
     for i, (k, tr) in enumerate(((keys[0], tr_a), (keys[1], tr_b))):
         one = chunk(init(k, None, tr.env_params))[0]

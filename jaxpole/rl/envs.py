@@ -38,8 +38,9 @@ class ActorForce:
     """``apply_fn(weights, obs) -> force [N]`` of an exported actor architecture:
     ``actor_force(net.apply(weights, obs[..., :width]), force_limit)``, reading the
     newest ``width = 5 * obs_history`` entries of an observation history ``obs``
-    ``(..., 5 k)``, ``k >= obs_history``. Hashable and picklable (a static part of
-    the program: equal architectures, equal programs)."""
+    ``(..., 5 k)``, ``k >= obs_history``. Hashable and picklable; a static part of
+    the program (the architecture, ``width`` and ``force_limit``): balancers equal
+    in these share one program, their weights being data."""
 
     net: Actor
     width: int
