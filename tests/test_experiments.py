@@ -5,7 +5,12 @@ import numpy as np
 import pytest
 
 from jaxpole.experiments import scenario
-from jaxpole.experiments.study import StudyConfig, _push_plot, identify_real_pushes
+from jaxpole.experiments.study import (
+    BUDGETS,
+    StudyConfig,
+    _push_plot,
+    identify_real_pushes,
+)
 from jaxpole.params import CartPoleParams
 
 
@@ -43,6 +48,29 @@ def test_study_config_validation():
         StudyConfig(f_max_sweep=(0.0,))
     with pytest.raises(ValueError, match="rl_budget"):
         StudyConfig(rl_budget="long")
+    with pytest.raises(ValueError, match="paper_ddpg = 'yes' must be True or False"):
+        StudyConfig(paper_ddpg="yes")
+    with pytest.raises(ValueError, match="train = 1 must be True or False"):
+        StudyConfig(train=1)
+
+
+def test_full_budget_trains_the_papers_ddpg_and_the_flags_set_it():
+    from jaxpole.cli import build_parser
+    from jaxpole.experiments.cli import _config
+
+    assert BUDGETS["full"].paper_ddpg and not BUDGETS["short"].paper_ddpg
+
+    def cfg(*argv):
+        return _config(build_parser().parse_args(["study", *argv]))
+
+    assert cfg("--budget", "full").paper_ddpg
+    assert not cfg().paper_ddpg
+    assert cfg("--paper-ddpg").paper_ddpg
+    assert not cfg("--budget", "full", "--no-paper-ddpg").paper_ddpg
+    # --no-train trains nothing, unless the paper's pair is asked for by name
+    assert not cfg("--budget", "full", "--no-train").paper_ddpg
+    no_train = cfg("--budget", "full", "--no-train", "--paper-ddpg")
+    assert no_train.paper_ddpg and not no_train.train
 
 
 def test_push_plot_models_are_eq10_with_the_fitted_parameters():
@@ -110,13 +138,170 @@ def test_report_names_every_departure_from_table2_and_nothing_else():
     from jaxpole.experiments.report import _departures
     from jaxpole.rl.pair import RECIPE
 
-    text = _departures()
-    swingup, balance = text.split(" | ")
+    swingup, balance, handover = _departures()
     for part, task in ((swingup, "swingup"), (balance, "balance")):
-        assert part.startswith(task + ":")
+        assert part.startswith(f"- {task} agent: ")
         for field in ("twin_critic", "layer_norm", "n_step", "policy_delay"):
             assert field in RECIPE[task] and f"{field} " in part
         assert "hidden" not in part  # the paper's (128, 200) networks are kept
     assert "env.obs_history 1 -> 4" in swingup
     assert "obs_history" not in balance
     assert "noise 'ou' -> 'gaussian'" in balance and "noise 'ou'" not in swingup
+    assert handover.startswith("- training: ") and "frozen balancer" in handover
+
+
+# -- the paper's DDPG (Table 2 as written) beside the recipe ------------------------
+
+
+def test_paper_pair_is_table2_as_written_at_the_papers_episode_counts():
+    from jaxpole.experiments.rl_stage import paper_pair_configs
+    from jaxpole.rl.config import paper_config
+
+    configs = paper_pair_configs()
+    # 1000 swing-up / 500 balancing episodes of 500 steps over 256 environments
+    # = 1953 / 977 iterations, in whole chunks of 100
+    assert {t: c.iterations for t, c in configs.items()} == {
+        "swingup": 2000, "balance": 1000}
+    for task, c in configs.items():
+        assert c.num_envs == 256 and c.task == task
+        assert c == paper_config(task, iterations=c.iterations)  # nothing else
+        assert c.env.handover is None and c.env.noise_variance == 0.01
+
+
+def _fake_pair_training(monkeypatch):
+    """`train_pair` and `score_everywhere` replaced by recorders (no training: the
+    "trained" actors are the shipped files); returns the lists of their calls."""
+    from jaxpole.experiments import rl_stage, study
+    from jaxpole.rl.policy import SHIPPED
+
+    calls = {"train": [], "score": []}
+
+    def train_pair(seed, out_dir, **kw):
+        calls["train"].append(dict(seed=seed, out_dir=out_dir, **kw))
+        return {**{t: os.path.join(SHIPPED, t) for t in rl_stage.TASKS},
+                "wall_s": {"swingup": 12.0, "balance": 3.0},
+                "curves": {t: {"env_steps": [1.0, 2.0], "mean_return": [-9.0, -8.0]}
+                           for t in rl_stage.TASKS}}
+
+    def score_everywhere(controller, cfg, key):
+        calls["score"].append((controller, key))
+        return {"n_calls": len(calls["score"])}
+
+    monkeypatch.setattr(rl_stage, "train_pair", train_pair)
+    monkeypatch.setattr(study, "score_everywhere", score_everywhere)
+    monkeypatch.setattr(study, "_trajectory", lambda *a, **k: {"t": np.zeros(1)})
+    return calls
+
+
+def test_study_trains_the_paper_pair_apart_and_scores_it_like_the_other(
+        monkeypatch, tmp_path):
+    import json
+
+    from jaxpole.experiments import rl_stage
+    from jaxpole.experiments.report import _jsonable
+    from jaxpole.experiments.study import _rl_controllers
+
+    calls = _fake_pair_training(monkeypatch)
+    stale = tmp_path / "rl_paper" / "old.txt"
+    stale.parent.mkdir()
+    stale.write_text("from an earlier run")
+    cfg = StudyConfig(trials=2, population=2, train=False, paper_ddpg=True, seed=7)
+    out = rl_stage.run(cfg, str(tmp_path), jax.random.key(3), log=lambda s: None)
+
+    (train,) = calls["train"]
+    assert train["seed"] == 7 and train["out_dir"] == str(tmp_path / "rl_paper")
+    assert train["handover"] is False and train["progress"] is True
+    assert train["configs"] == rl_stage.paper_pair_configs()
+    assert not stale.exists()  # a study run starts afresh
+    # scored as the other pair: the same function, the same key (the same trials)
+    (_, k_other), (ctrl, k_paper) = calls["score"]
+    assert np.array_equal(jax.random.key_data(k_other), jax.random.key_data(k_paper))
+    assert out["paper"]["scores"] == {"n_calls": 2}
+    assert _rl_controllers(out) == {"rl_composite": out["controller"],
+                                    "rl_paper_table2": ctrl}
+    t = out["paper"]["training"]
+    assert t["swingup"]["iterations"] == 2000 and t["balance"]["iterations"] == 1000
+    assert t["swingup"]["env_steps"] == 2000 * 256
+    assert t["swingup"]["episodes"] == 1024 and t["balance"]["episodes"] == 512
+    assert t["swingup"]["wall_s"] == 12.0 and out["paper"]["total_wall_s"] >= 0
+    # results.json holds it (the controllers are dropped by run_study)
+    for name in ("controller", "shipped_controller", "paper_controller"):
+        out.pop(name)
+    saved = json.loads(json.dumps(_jsonable(out)))
+    assert saved["paper"]["training"]["balance"]["iterations"] == 1000
+    assert saved["paper"]["scores"] == {"n_calls": 2}
+
+    # off: nothing of it is trained or kept
+    calls["train"].clear()
+    cfg = StudyConfig(trials=2, population=2, train=False)
+    out = rl_stage.run(cfg, str(tmp_path), jax.random.key(3), log=lambda s: None)
+    assert not calls["train"] and "paper" not in out
+    assert list(_rl_controllers(out)) == ["rl_composite"]
+
+
+def _cell(rate):
+    return {name: {"success_rate": rate}
+            for name in (*scenario.sensing_conditions(), scenario.FILTERED)}
+
+
+def test_report_shows_the_paper_pair_beside_the_trained_and_shipped():
+    from jaxpole.experiments.report import PAPER_ROW, _rl_lines
+
+    def training(wall, iterations):
+        return {"wall_s": wall, "iterations": iterations, "num_envs": 256,
+                "env_steps": iterations * 256, "episodes": iterations * 256 / 500}
+
+    rl = {"trained": True,
+          "training": {"swingup": training(20.0, 100), "balance": training(10.0, 100)},
+          "scores": {"week1": _cell(0.5), "week2": _cell(0.25)},
+          "shipped_scores": {"week1": _cell(1.0), "week2": _cell(1.0)},
+          "paper": {"training": {"swingup": training(61.0, 2000),
+                                 "balance": training(33.0, 1000)},
+                    "total_wall_s": 94.0,
+                    "scores": {"week1": _cell(0.0), "week2": _cell(0.125)}}}
+    text = "\n".join(_rl_lines(rl, {"10": "a/fig10.png", "10_paper": "a/p.png"}))
+    assert "| swingup, Table 2 as written | 2000 x 256 | 512,000 | 1,024 | 61 s |" \
+        in text
+    assert "| balance, Table 2 as written | 1000 x 256 | 256,000 | 512 | 33 s |" in text
+    assert f"| {PAPER_ROW} | 0 % | 0 % | 0 % | 12 % | 12 % | 12 % |" in text
+    assert "| trained in this run | 50 % | 50 % | 50 % | 25 % |" in text
+    assert "| shipped pair" in text
+    assert "1,024 swing-up and 512 balancing episodes" in text
+    assert "no hand-over" in text and "![Fig. 10, Table 2 as written](p.png)" in text
+    assert "\n- swingup agent: " in text and "\n- balance agent: " in text
+    # without it: no row, no sentence
+    del rl["paper"]
+    text = "\n".join(_rl_lines(rl, {"10": "a/fig10.png"}))
+    assert PAPER_ROW not in text and "Table 2 as written |" not in text
+
+
+@pytest.mark.slow
+def test_tiny_study_reports_the_paper_pair(monkeypatch, tmp_path):
+    # the real study, the paper pair's training replaced by the shipped actors
+    import json
+
+    from jaxpole.experiments import rl_stage
+    from jaxpole.experiments.report import PAPER_ROW, write_report
+    from jaxpole.experiments.study import run_study
+    from jaxpole.rl.policy import SHIPPED
+
+    def train_pair(seed, out_dir, **kw):
+        assert kw["handover"] is False
+        return {**{t: os.path.join(SHIPPED, t) for t in rl_stage.TASKS},
+                "wall_s": {t: 1.0 for t in rl_stage.TASKS},
+                "curves": {t: {"env_steps": [1.0], "mean_return": [-1.0]}
+                           for t in rl_stage.TASKS}}
+
+    monkeypatch.setattr(rl_stage, "train_pair", train_pair)
+    cfg = StudyConfig(trials=4, population=4, f_max_sweep=(3.0,), train=False,
+                      paper_ddpg=True)
+    results = run_study(cfg, str(tmp_path), log=lambda s: None)
+    text = open(write_report(results, str(tmp_path))).read()
+    assert PAPER_ROW in text and "| rl_paper_table2 |" in text
+    saved = json.load(open(tmp_path / "results.json"))
+    assert saved["config"]["paper_ddpg"] is True
+    assert saved["rl"]["paper"]["training"]["swingup"]["iterations"] == 2000
+    # the same actors on the same trials score the same
+    assert saved["rl"]["paper"]["scores"] == saved["rl"]["scores"]
+    assert saved["population"]["rl_paper_table2"] == saved["population"]["rl_composite"]
+    assert os.path.getsize(tmp_path / "fig10_paper_training.png") > 0

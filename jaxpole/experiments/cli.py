@@ -8,6 +8,7 @@ Every input is checked before any work (`check_args`): ``--out`` a writable dire
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
 
@@ -31,8 +32,10 @@ def _config(args):
         changes["trials"] = args.trials
     if args.population is not None:
         changes["population"] = args.population
-    if args.no_train:
-        changes["train"] = False
+    if args.no_train:  # no training at all, unless --paper-ddpg asks for it
+        changes["train"] = changes["paper_ddpg"] = False
+    if args.paper_ddpg is not None:
+        changes["paper_ddpg"] = args.paper_ddpg
     if args.rl_budget is not None:
         changes["rl_budget"] = args.rl_budget
     if args.seed is not None:
@@ -97,7 +100,8 @@ def register(subparsers) -> None:
         "--budget",
         choices=["short", "full"],
         default="short",
-        help="short (default, minutes) or full (larger batches)",
+        help="short (default, minutes) or full (larger batches, the full training "
+        "length, and the paper's Table 2 DDPG beside the recipe)",
     )
     p.add_argument("--trials", type=even_int,
                    help="episodes per table cell (even, >= 2)")
@@ -111,6 +115,14 @@ def register(subparsers) -> None:
         "--rl-budget",
         choices=["short", "full"],
         help="DDPG training length (default: the budget's; full = the shipped pair's)",
+    )
+    p.add_argument(
+        "--paper-ddpg",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="also train the paper's DDPG as written (Table 2, jaxpole.rl."
+        "paper_config) at the paper's episode counts and report it beside the "
+        "recipe (default: the budget's, on with --budget full; off with --no-train)",
     )
     p.add_argument("--seed", type=seed, help="root seed (default 0)")
     p.add_argument("--data-dir", help="folder holding complexpendulum/ (real pushes); "

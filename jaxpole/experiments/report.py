@@ -10,28 +10,30 @@ import numpy as np
 from jaxpole.experiments import figures, scenario
 
 
-def _departures() -> str:
-    """The recipe's fields that differ from Table 2 (`paper_config`), per agent, as
-    one sentence; plus the hand-over to the frozen balancer during swing-up
-    training."""
+def _departures() -> list[str]:
+    """Where the recipe differs from Table 2 (`paper_config`), as Markdown bullets:
+    one per agent (``field paper -> recipe``, the loop lengths aside), and one for
+    the hand-over to the frozen balancer during swing-up training."""
     from jaxpole.rl.config import paper_config
     from jaxpole.rl.pair import pair_configs
 
-    loop = {"iterations", "chunk_iterations"}
-    parts = []
-    for task, cfg in pair_configs("short").items():
-        def flat(c):
-            d = c.to_dict()
-            return {**{k: v for k, v in d.items() if k != "env"},
-                    **{f"env.{k}": v for k, v in d["env"].items()}}
+    def flat(c):
+        d = c.to_dict()
+        return {**{k: v for k, v in d.items() if k != "env"},
+                **{f"env.{k}": v for k, v in d["env"].items()}}
 
+    loop = {"iterations", "chunk_iterations"}
+    lines = []
+    for task, cfg in pair_configs("short").items():
         paper, mine = flat(paper_config(task)), flat(cfg)
         diff = [f"{k} {paper[k]!r} -> {mine[k]!r}" for k in sorted(mine)
                 if k not in loop and mine[k] != paper[k]]
-        parts.append(f"{task}: " + ("; ".join(diff) if diff else "none"))
-    return (" | ".join(parts) + ". The swing-up agent is trained with the frozen "
-            "balancer acting at |theta| < 0.17 rad (the paper trained the two "
-            "agents apart).")
+        lines.append(f"- {task} agent: " + ("; ".join(diff) if diff else "none") + ".")
+    lines.append("- training: the swing-up agent is trained with the frozen balancer "
+                 "acting at |theta| < 0.17 rad (the paper trained the two agents "
+                 "apart).")
+    return lines
+
 
 def _percent(fraction) -> str:
     return "-" if fraction is None else f"{100 * fraction:.1f} %"
@@ -72,6 +74,72 @@ def _failures(summary: dict) -> str:
     return ", ".join(f"{k} {v}" for k, v in counts.items()) or "-"
 
 
+PAPER_ROW = "paper's DDPG (Table 2 as written, `paper_config`)"
+
+
+def _rl_lines(rl: dict, fig: dict) -> list[str]:
+    """Section 3 (Table 5): training lengths, Fig. 10, the departures from Table 2,
+    and the scores of the pair(s) ``rl`` holds (`rl_stage.run`'s results; ``fig``:
+    figure paths by name)."""
+    paper = rl.get("paper")
+    training = list(rl.get("training", {}).items())
+    if paper:
+        training += [(f"{task}, Table 2 as written", t)
+                     for task, t in paper["training"].items()]
+    lines = []
+    if training:
+        lines += [
+            "| agent | iterations x envs | env steps | episodes of 10 s | wall time |",
+            "| --- | --- | --- | --- | --- |",
+        ]
+        lines += [
+            f"| {name} | {t['iterations']} x {t['num_envs']} | {t['env_steps']:,} "
+            f"| {t['episodes']:,.0f} | {t['wall_s']:.0f} s |"
+            for name, t in training
+        ]
+        lines.append("")
+    if rl.get("training"):
+        lines += [
+            "Both agents are the last actors of their runs (no selection; the "
+            "recipe `jaxpole.rl.pair.RECIPE`).",
+            "",
+            f"![Fig. 10]({os.path.basename(fig['10'])})",
+            "",
+        ]
+    lines += ["Where the recipe departs from the paper (Table 2 as written, "
+              "`jaxpole.rl.paper_config`; field paper -> recipe):", "",
+              *_departures(), ""]
+    if paper:
+        t = paper["training"]
+        lines += [
+            f"The row *{PAPER_ROW}* is Table 2 as written, trained in this run at "
+            f"the paper's episode counts ({t['swingup']['episodes']:,.0f} swing-up "
+            f"and {t['balance']['episodes']:,.0f} balancing episodes of 10 s: "
+            f"{t['swingup']['iterations']} and {t['balance']['iterations']} "
+            f"iterations x {t['swingup']['num_envs']} environments), the two agents "
+            "apart as the paper trained them (no hand-over), with the study's "
+            "seed; its last actors are scored on the same trials as the other "
+            f"rows ({paper['total_wall_s']:.0f} s of training).",
+            "",
+            f"![Fig. 10, Table 2 as written]({os.path.basename(fig['10_paper'])})",
+            "",
+        ]
+    rows = [("trained in this run" if rl["trained"] else "shipped pair", rl["scores"])]
+    if rl.get("shipped_scores"):
+        rows.append(("shipped pair (previous trainer: two swing-up candidates, "
+                     "keep-best; full budget)", rl["shipped_scores"]))
+    if paper:
+        rows.append((PAPER_ROW, paper["scores"]))
+    lines += [
+        "| policy | week 1: lab | paper noise | + EKF | week 2: lab | paper noise | "
+        "+ EKF |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    lines += [f"| {label} | {_conds(sc['week1'])} | {_conds(sc['week2'])} |"
+              for label, sc in rows]
+    return lines
+
+
 def write_report(results: dict, out_dir: str) -> str:
     """Write figures, ``results.json`` and ``report.md``; returns the report's path."""
     os.makedirs(out_dir, exist_ok=True)
@@ -102,6 +170,11 @@ def write_report(results: dict, out_dir: str) -> str:
         fig["10"] = figures.training_curves(
             rl["training"], os.path.join(out_dir, "fig10_training.png")
         )
+    if rl.get("paper"):
+        fig["10_paper"] = figures.training_curves(
+            {f"{task}, Table 2": t for task, t in rl["paper"]["training"].items()},
+            os.path.join(out_dir, "fig10_paper_training.png"),
+        )
     fig["11"] = figures.trajectory(
         rl["trajectory"],
         os.path.join(out_dir, "fig11_rl.png"),
@@ -126,7 +199,10 @@ def write_report(results: dict, out_dir: str) -> str:
         "",
         f"Budget: {cfg['trials']} trials per cell, {cfg['population']} Table 3 plants, "
         f"seed {cfg['seed']}, RL "
-        f"{'trained in this run' if rl['trained'] else 'shipped policy'}. "
+        f"{'trained in this run' if rl['trained'] else 'shipped policy'}"
+        + (", and the paper's Table 2 pair trained beside it" if rl.get("paper")
+           else "")
+        + ". "
         f"Device: {results['device']}.",
         "",
         "Scenario: week 1 is the Table 3 nominal rig; in week 2 its Coulomb friction "
@@ -222,35 +298,7 @@ def write_report(results: dict, out_dir: str) -> str:
         "## 3. Reinforcement learning (Sec. 4; Table 5)",
         "",
     ]
-    if rl.get("training"):
-        lines += [
-            "| agent | iterations x envs | env steps | wall time |",
-            "| --- | --- | --- | --- |",
-        ]
-        lines += [
-            f"| {task} | {t['iterations']} x {t['num_envs']} | {t['env_steps']:,} "
-            f"| {t['wall_s']:.0f} s |"
-            for task, t in rl["training"].items()
-        ]
-        lines += [
-            "",
-            "Both agents are the last actors of their runs (no selection; the "
-            "recipe `jaxpole.rl.pair.RECIPE`).",
-        ]
-        lines += ["", f"![Fig. 10]({os.path.basename(fig['10'])})", ""]
-    lines += ["Where the agents depart from the paper (Table 2 as written, "
-              "`jaxpole.rl.paper_config`): " + _departures(), ""]
-    rows = [("trained in this run" if rl["trained"] else "shipped pair", rl["scores"])]
-    if rl.get("shipped_scores"):
-        rows.append(("shipped pair (previous trainer: two swing-up candidates, "
-                     "keep-best; full budget)", rl["shipped_scores"]))
-    lines += [
-        "| policy | week 1: lab | paper noise | + EKF | week 2: lab | paper noise | "
-        "+ EKF |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
-    ]
-    for label, sc in rows:
-        lines.append(f"| {label} | {_conds(sc['week1'])} | {_conds(sc['week2'])} |")
+    lines += _rl_lines(rl, fig)
     lines += [
         "",
         "Paper (10 trials each on the real rig): 100 %, 100 %.",
@@ -270,7 +318,9 @@ def write_report(results: dict, out_dir: str) -> str:
         "parameters; _nominal: from the nominal plant's; _identified: from the week-1 "
         "identification. The EKF's model: the plant's own parameters for "
         "model_based_exact, the nominal plant for _nominal and the DDPG pair, the "
-        "week-1 identification for _identified.",
+        "week-1 identification for _identified."
+        + (" rl_paper_table2: Table 2 as written (`paper_config`), at the paper's "
+           "episode counts." if "rl_paper_table2" in results["population"] else ""),
         "",
         f"![population]({os.path.basename(fig['pop'])})",
         "",

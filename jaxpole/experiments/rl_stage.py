@@ -5,28 +5,40 @@ Table 2 plus the stabilisers documented in ``jaxpole/policies/README.md``; the l
 actors are scored) with the study's seed and budget
 (``StudyConfig.rl_budget``). Without training the shipped pair
 (`jaxpole.rl.load_policy()`) is scored instead.
+
+With ``StudyConfig.paper_ddpg`` (the full budget) `train_paper_pair` also trains the
+paper's DDPG as written (`jaxpole.rl.paper_config`, Table 2) at the paper's episode
+counts, the two agents apart as the paper trained them, and scores it on the same
+trials.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import time
 from collections.abc import Callable
 
 import jax
 
+from jaxpole.rl.config import TrainConfig, paper_config
 from jaxpole.rl.pair import pair_configs, train_pair
 from jaxpole.rl.policy import controller_from_files, load_policy, make_composite
 
 TASKS = ("swingup", "balance")
+# Sec. 4.4: "swing-up and balancing DDPG agents for 1000 episodes, 500 episodes each"
+PAPER_EPISODES = {"swingup": 1000, "balance": 500}
+EPISODE_STEPS = 500  # 10 s episodes at the 0.02 s control step (fixed in training)
 
 
 def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
-    """Train (``cfg.train``) or load the agents; score the composite on both weeks."""
+    """Train (``cfg.train``) or load the agents; score the composite on both weeks;
+    with ``cfg.paper_ddpg`` also `train_paper_pair` (scored on the same trials)."""
     from jaxpole.experiments import scenario
     from jaxpole.experiments.study import _trajectory, score_everywhere
 
     out: dict = {"trained": bool(cfg.train), "training": {}}
+    k_score, k_traj = jax.random.split(key)
     if cfg.train:
         rl_dir = os.path.join(out_dir, "rl")
         shutil.rmtree(rl_dir, ignore_errors=True)  # a study run starts afresh
@@ -38,19 +50,8 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
             )
         info = train_pair(cfg.seed, rl_dir, budget=cfg.rl_budget, progress=True,
                           overwrite=True)
-        for task in TASKS:
-            c = configs[task]
-            out["training"][task] = {
-                "wall_s": info["wall_s"][task],
-                "iterations": c.iterations,
-                "num_envs": c.num_envs,
-                "env_steps": c.iterations * c.num_envs,
-                "curves": info["curves"][task],
-            }
-        controller = make_composite(
-            controller_from_files(info["swingup"], "ddpg_swingup"),
-            controller_from_files(info["balance"], "ddpg_balance"),
-        )
+        out["training"] = _training(info, configs)
+        controller = _composite(info)
         out["policy"] = rl_dir
         # the shipped pair (the previous trainer's, full budget) is scored beside it
         shipped = load_policy()
@@ -58,11 +59,90 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
     else:
         controller = load_policy()
         out["policy"] = "shipped (jaxpole/policies)"
-    k_score, k_traj = jax.random.split(key)
     out["scores"] = score_everywhere(controller, cfg, k_score)
     out["trajectory"] = _trajectory(
         controller, scenario.week1_plant(), scenario.lab_sensing(), k_traj
     )
     out["controller"] = controller
     out["shipped_controller"] = shipped if cfg.train else None
+    if cfg.paper_ddpg:
+        out["paper"], out["paper_controller"] = train_paper_pair(
+            cfg, out_dir, k_score, log
+        )
     return out
+
+
+def paper_pair_configs() -> dict[str, TrainConfig]:
+    """Table 2 as written (`paper_config`), each agent for its `PAPER_EPISODES`:
+    ``iterations = episodes x EPISODE_STEPS / num_envs``, rounded to whole chunks
+    (swing-up 2000, balance 1000 iterations at 256 environments, if every episode
+    runs to its 10 s limit)."""
+    out = {}
+    for task in TASKS:
+        c = paper_config(task)
+        steps = PAPER_EPISODES[task] * EPISODE_STEPS
+        chunks = max(1, round(steps / (c.num_envs * c.chunk_iterations)))
+        out[task] = c.replace(iterations=chunks * c.chunk_iterations)
+    return out
+
+
+def train_paper_pair(
+    cfg, out_dir: str, key, log: Callable[[str], None]
+) -> tuple[dict, object]:
+    """The paper's DDPG pair (`paper_pair_configs`), trained with ``cfg.seed`` into
+    ``out_dir/rl_paper`` without the hand-over (the paper trained the two agents
+    apart), and scored by `study.score_everywhere` with ``key`` (the trained pair's
+    key: the same trials and noise draws).
+
+    Returns ``(results, controller)``: ``results`` holds ``training`` (per agent:
+    wall time [s], iterations, environments, env steps, episodes at the time limit,
+    curves), ``scores``, ``policy`` (the folder) and ``total_wall_s``; the controller
+    is the composite of the two last actors (for the population comparison).
+    """
+    from jaxpole.experiments.study import score_everywhere
+
+    paper_dir = os.path.join(out_dir, "rl_paper")
+    shutil.rmtree(paper_dir, ignore_errors=True)
+    configs = paper_pair_configs()
+    for task, c in configs.items():
+        log(
+            f"[study] paper's {task} agent (Table 2 as written, no hand-over): "
+            f"{c.iterations} iterations x {c.num_envs} environments "
+            f"(~{c.iterations * c.num_envs // EPISODE_STEPS} episodes)"
+        )
+    start = time.perf_counter()
+    info = train_pair(cfg.seed, paper_dir, configs=configs, handover=False,
+                      progress=True, overwrite=True)
+    total = time.perf_counter() - start
+    controller = _composite(info)
+    results = {
+        "training": _training(info, configs),
+        "total_wall_s": total,
+        "policy": paper_dir,
+        "scores": score_everywhere(controller, cfg, key),
+    }
+    return results, controller
+
+
+def _training(info: dict, configs: dict[str, TrainConfig]) -> dict:
+    """Per agent: the lengths of ``configs`` and the wall time and curves of
+    `train_pair`'s ``info``."""
+    out = {}
+    for task in TASKS:
+        c = configs[task]
+        out[task] = {
+            "wall_s": info["wall_s"][task],
+            "iterations": c.iterations,
+            "num_envs": c.num_envs,
+            "env_steps": c.iterations * c.num_envs,
+            "episodes": c.iterations * c.num_envs / EPISODE_STEPS,
+            "curves": info["curves"][task],
+        }
+    return out
+
+
+def _composite(info: dict):
+    return make_composite(
+        controller_from_files(info["swingup"], "ddpg_swingup"),
+        controller_from_files(info["balance"], "ddpg_balance"),
+    )

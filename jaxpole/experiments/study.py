@@ -12,7 +12,8 @@ Stages, each a function of its own:
 3. `week_two`: the rig after its friction changed, with the old and re-identified
    parameters (Table 4, week 2).
 4. `reinforcement_learning`: the two DDPG agents (trained with the budget's settings,
-   or the shipped pair), scored the same way (Table 5).
+   or the shipped pair), scored the same way (Table 5); with ``paper_ddpg`` also the
+   paper's Table 2 pair as written.
 5. `population`: every controller on a batch of Table 3 plants (robustness).
 
 Every controller is scored under lab sensing, under the paper's noise, and under that
@@ -67,6 +68,9 @@ class StudyConfig:
       train: train the two DDPG agents (True) or load the shipped pair (False).
       rl_budget: `jaxpole.rl.train_pair` budget, "short" or "full" (the shipped
         pair's length).
+      paper_ddpg: also train the paper's DDPG as written (Table 2,
+        `jaxpole.rl.paper_config`) at the paper's episode counts and score it beside
+        the other pair (`rl_stage.train_paper_pair`; the full budget does).
       seed: the study's root seed.
       data_dir: where the real lab pushes are (None: ``../shared/data`` beside the
         repository, skipped when absent).
@@ -77,6 +81,7 @@ class StudyConfig:
     f_max_sweep: tuple[float, ...] = (2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 6.0)
     train: bool = True
     rl_budget: str = "short"
+    paper_ddpg: bool = False
     seed: int = 0
     data_dir: str | None = None
 
@@ -87,6 +92,12 @@ class StudyConfig:
                 raise ValueError(
                     f"StudyConfig.{name} = {value!r} must be an even int >= 2 "
                     "(batches are split over the CPU devices)"
+                )
+        for name in ("train", "paper_ddpg"):
+            value = getattr(self, name)
+            if not isinstance(value, bool):
+                raise ValueError(
+                    f"StudyConfig.{name} = {value!r} must be True or False"
                 )
         if self.rl_budget not in ("short", "full"):
             raise ValueError(
@@ -101,7 +112,8 @@ class StudyConfig:
 
 BUDGETS = {
     "short": StudyConfig(),
-    "full": StudyConfig(trials=500, population=4096, rl_budget="full"),
+    "full": StudyConfig(trials=500, population=4096, rl_budget="full",
+                        paper_ddpg=True),
 }
 
 
@@ -401,9 +413,15 @@ def population(
 
 
 def _rl_controllers(rl: dict) -> dict[str, Controller]:
+    """The DDPG composites of the population comparison, by row name."""
     if rl.get("shipped_controller") is None:
-        return {"rl_composite": rl["controller"]}
-    return {"rl_trained_now": rl["controller"], "rl_shipped": rl["shipped_controller"]}
+        out = {"rl_composite": rl["controller"]}
+    else:
+        out = {"rl_trained_now": rl["controller"],
+               "rl_shipped": rl["shipped_controller"]}
+    if rl.get("paper_controller") is not None:
+        out["rl_paper_table2"] = rl["paper_controller"]
+    return out
 
 
 def run_study(
@@ -464,6 +482,6 @@ def run_study(
         _rl_controllers(rl),
         results["identification"],
     )
-    rl.pop("controller", None)
-    rl.pop("shipped_controller", None)
+    for name in ("controller", "shipped_controller", "paper_controller"):
+        rl.pop(name, None)
     return results
