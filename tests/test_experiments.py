@@ -266,7 +266,8 @@ def test_report_shows_the_paper_pair_beside_the_trained_and_shipped():
     assert f"| {PAPER_ROW} | 0 % | 0 % | 0 % | 12 % | 12 % | 12 % |" in text
     assert "| trained in this run | 50 % | 50 % | 50 % | 25 % |" in text
     assert "| shipped pair" in text
-    assert "1,024 swing-up and 512 balancing episodes" in text
+    assert "1000 swing-up and 500 balancing episodes: 2000 and 1000 iterations x " \
+        "256 environments, 1,024 and 512 episodes of 10 s" in text
     assert "no hand-over" in text and "![Fig. 10, Table 2 as written](p.png)" in text
     assert "\n- swingup agent: " in text and "\n- balance agent: " in text
     # without it: no row, no sentence

@@ -110,16 +110,20 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
               "`jaxpole.rl.paper_config`; field paper -> recipe):", "",
               *_departures(), ""]
     if paper:
-        t = paper["training"]
+        from jaxpole.experiments.rl_stage import PAPER_EPISODES
+
+        t, n = paper["training"], PAPER_EPISODES
         lines += [
             f"The row *{PAPER_ROW}* is Table 2 as written, trained in this run at "
-            f"the paper's episode counts ({t['swingup']['episodes']:,.0f} swing-up "
-            f"and {t['balance']['episodes']:,.0f} balancing episodes of 10 s: "
-            f"{t['swingup']['iterations']} and {t['balance']['iterations']} "
-            f"iterations x {t['swingup']['num_envs']} environments), the two agents "
-            "apart as the paper trained them (no hand-over), with the study's "
-            "seed; its last actors are scored on the same trials as the other "
-            f"rows ({paper['total_wall_s']:.0f} s of training).",
+            f"the paper's episode counts ({n['swingup']} swing-up and "
+            f"{n['balance']} balancing episodes: {t['swingup']['iterations']} and "
+            f"{t['balance']['iterations']} iterations x "
+            f"{t['swingup']['num_envs']} environments, "
+            f"{t['swingup']['episodes']:,.0f} and {t['balance']['episodes']:,.0f} "
+            "episodes of 10 s), the two agents apart as the paper trained them (no "
+            "hand-over), with the study's seed; its last actors are scored on the "
+            "same trials as the other rows "
+            f"({paper['total_wall_s']:.0f} s of training).",
             "",
             f"![Fig. 10, Table 2 as written]({os.path.basename(fig['10_paper'])})",
             "",
