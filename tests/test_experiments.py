@@ -1,3 +1,4 @@
+import inspect
 import os
 
 import jax
@@ -175,8 +176,10 @@ def _fake_pair_training(monkeypatch):
     from jaxpole.rl.policy import SHIPPED
 
     calls = {"train": [], "score": []}
+    real = inspect.signature(rl_stage.train_pair)
 
     def train_pair(seed, out_dir, **kw):
+        real.bind(seed, out_dir, **kw)  # called as the real one can be
         calls["train"].append(dict(seed=seed, out_dir=out_dir, **kw))
         return {**{t: os.path.join(SHIPPED, t) for t in rl_stage.TASKS},
                 "wall_s": {"swingup": 12.0, "balance": 3.0},
