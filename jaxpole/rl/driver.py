@@ -23,7 +23,9 @@ run's files are deleted first). ``resume`` restores the newest intact checkpoint
 same seed, same bits as an uninterrupted run on the same machine and device count.
 
 Optional ``validation=Validation(plants, sensing, keep_best)``: after every chunk the
-greedy actor is scored (`jaxpole.rl.validation`) into the curves; with ``keep_best``
+greedy actor is scored (`jaxpole.rl.validation`) into the curves (column
+``validation_success``; ``validation_s``: the seconds of ``wall_s`` spent scoring,
+so ``wall_s - validation_s`` is the training's own time); with ``keep_best``
 the best-scored actor is exported beside the last as ``<task>_best`` (a tie keeps
 the later actor). The shipped recipe does not need it.
 
@@ -294,20 +296,22 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
     done = int(np.max(jax.device_get(ts.iteration)))
     first_chunk = done // config.chunk_iterations
     best = [None] * len(seeds)  # (score, iteration, actor) per seed
-    t0 = time.perf_counter()
+    t0, score_s = time.perf_counter(), 0.0  # score_s: validation's share of wall_s
     with ck.Checkpointer(ckpt_dir) as saver:
         for c in range(first_chunk, config.num_chunks):
             ts, m = chunk(ts)
             ts = jax.block_until_ready(ts)
             check_finite(ts)
-            wall = time.perf_counter() - t0
+            wall, scored = time.perf_counter() - t0, score_s  # both up to this chunk
             it = (c + 1) * config.chunk_iterations
             summaries = ([summarize_chunk(jax.tree_util.tree_map(lambda x, i=i: x[i],
                                                                  m))
                           for i in range(len(seeds))] if many
                          else [summarize_chunk(m)])
             if score_fn is not None and it >= validation.start:
+                t_score = time.perf_counter()
                 scores = np.atleast_1d(np.asarray(score_fn(ts.agent.actor)))
+                score_s += time.perf_counter() - t_score
                 for i, s in enumerate(scores):
                     summaries[i]["validation_success"] = float(s)
                     if validation.keep_best and (best[i] is None or s >= best[i][0]):
@@ -316,7 +320,8 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
                         best[i] = (float(s), it, jax.device_get(actor))
             for s, summ in zip(seeds, summaries, strict=True):
                 rows.append(dict(seed=s, iteration=it, env_steps=it * config.num_envs,
-                                 wall_s=round(wall, 3), **summ))
+                                 wall_s=round(wall, 3),
+                                 validation_s=round(scored, 3), **summ))
             if progress:
                 ran = it - first_chunk * config.chunk_iterations
                 sps = ran * config.num_envs * len(seeds) / max(wall, 1e-9)

@@ -40,14 +40,16 @@ RECIPE = {
     # OU noise; the last 4 observations; a critic that also sees the plant; the
     # frozen balancer in the loop (train_pair sets env.handover).
     "swingup": dict(
-        _COMMON, task="swingup", noise="ou", noise_sigma=0.5, privileged_critic=True,
+        _COMMON, task="swingup", hidden=(128, 128), noise="ou", noise_sigma=0.5,
+        privileged_critic=True,
         env=dict(obs_history=4, noise_variance=0.0,
                  start=dict(theta=[-3.14159, 3.14159], theta_dot=[-1.0, 1.0])),
     ),
     # Balance: Eq. (41); gamma 0.98; x0 in (-0.1, 0.1), v0 in (-0.5, 0.5); Gaussian
     # noise.
     "balance": dict(
-        _COMMON, task="balance", noise="gaussian", noise_sigma=0.3, gamma=0.98,
+        _COMMON, task="balance", hidden=(64, 64), noise="gaussian", noise_sigma=0.3,
+        gamma=0.98,
         env=dict(noise_variance=0.0,
                  start=dict(x=[-0.1, 0.1], x_dot=[-0.5, 0.5])),
     ),
@@ -82,13 +84,15 @@ def _read_curves(path: str) -> dict[str, list[float]]:
 def train_pair(seed: int, out_dir: str, *, budget: str = "short",
                progress: bool = True, overwrite: bool = False,
                configs: dict[str, TrainConfig] | None = None,
-               handover: bool = True) -> dict:
+               handover: bool = True, validation=None) -> dict:
     """Train the balance agent, then the swing-up agent with that balancer frozen in
     the loop, both with ``seed``, under ``out_dir/balance`` and
     ``out_dir/swingup`` (`jaxpole.rl.driver.run_training`: config log, curves,
     checkpoints, the exported last actor). ``configs`` replaces
     ``pair_configs(budget)`` (e.g. `paper_config`'s pair); ``handover=False``
-    trains the swing-up agent alone, as the paper did.
+    trains the swing-up agent alone, as the paper did. ``validation`` (a
+    `jaxpole.rl.driver.Validation`) scores the swing-up run's greedy composite
+    after every chunk into its curves (it changes nothing of the training).
 
     Returns ``{"swingup": prefix, "balance": prefix, "wall_s": {task: s},
     "curves": {task: {column: [values per chunk]}}}``, each prefix an exported actor
@@ -110,7 +114,8 @@ def train_pair(seed: int, out_dir: str, *, budget: str = "short",
         task_dir = os.path.join(out_dir, task)
         start = time.perf_counter()
         run_training(config, [seed], task_dir, progress=progress, command=command,
-                     overwrite=overwrite)
+                     overwrite=overwrite,
+                     validation=validation if task == "swingup" else None)
         out["wall_s"][task] = time.perf_counter() - start
         out["curves"][task] = _read_curves(os.path.join(task_dir, "curves.csv"))
         out[task] = os.path.join(task_dir, f"policy_seed{seed}", task)
@@ -118,6 +123,20 @@ def train_pair(seed: int, out_dir: str, *, budget: str = "short",
 
 
 MAX_SCORING_PLANTS = 100_000
+
+
+def time_to_95(info: dict, target: float = 0.95) -> float | None:
+    """Training seconds of both agents (compile and validation excluded) until the
+    swing-up run's validation first reaches ``target``, from `train_pair`'s
+    ``info`` of a run with ``validation``; None if it never did."""
+    balance = info["curves"]["balance"]
+    su = info["curves"]["swingup"]
+    base = balance["wall_s"][-1] - balance.get("validation_s", [0.0])[-1]
+    for wall, val, score in zip(su["wall_s"], su.get("validation_s", []),
+                                su.get("validation_success", []), strict=False):
+        if score >= target:
+            return round(base + wall - val, 1)
+    return None
 
 
 def main(argv=None) -> int:
@@ -133,12 +152,23 @@ def main(argv=None) -> int:
     ap.add_argument("--budget", choices=BUDGETS, default="full")
     ap.add_argument("--n", type=int, default=1000,
                     help="plants to score on (0: skip scoring)")
+    ap.add_argument("--validate", type=int, default=0, metavar="PLANTS",
+                    help="score the swing-up run's composite on PLANTS validation "
+                         "plants (lab sensing) after every chunk, into its curves "
+                         "(0: no validation)")
     ap.add_argument("--overwrite", action="store_true")
     a = ap.parse_args(argv)
     if not 0 <= a.n <= MAX_SCORING_PLANTS:
         ap.error(f"--n {a.n} is invalid: must be in [0, {MAX_SCORING_PLANTS}]")
+    if not 0 <= a.validate <= MAX_SCORING_PLANTS:
+        ap.error(f"--validate {a.validate} is invalid: must be in "
+                 f"[0, {MAX_SCORING_PLANTS}]")
+    from jaxpole.rl.driver import Validation
+
+    validation = Validation(a.validate, "lab") if a.validate else None
     try:
-        info = train_pair(a.seed, a.out, budget=a.budget, overwrite=a.overwrite)
+        info = train_pair(a.seed, a.out, budget=a.budget, overwrite=a.overwrite,
+                          validation=validation)
     except ValueError as err:
         ap.error(str(err))
     pol = os.path.join(a.out, "policy")
@@ -147,6 +177,8 @@ def main(argv=None) -> int:
         for ext in (".npz", ".json"):
             shutil.copyfile(info[task] + ext, os.path.join(pol, task + ext))
     summary = {"seed": a.seed, "budget": a.budget, "wall_s": info["wall_s"]}
+    if validation is not None:
+        summary["time_to_95_s"] = time_to_95(info)
     if a.n:
         from jaxpole.rl.evaluation import evaluate_pair
 
