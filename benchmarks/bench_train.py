@@ -4,7 +4,7 @@ number of environments.
 
     .venv/bin/python benchmarks/bench_train.py [--seeds 0 1 2 3 4] \
         [--configs recipe paper] [--envs 32 256 1024 4096] [--plants 256] \
-        [--cap-minutes 10] [--json out]
+        [--cap-minutes 10] [--recipe-runs DIR ...] [--widths AxB ...] [--json out]
 
 * **compile**: the recipe's balance chunk built and compiled in a fresh process with
   an empty persistent cache (cold), then in a second fresh process (warm: loaded
@@ -17,6 +17,12 @@ number of environments.
   (compile and scoring excluded, both reported), or "not reached" within
   ``--cap-minutes`` of swing-up training. The median over seeds and how many
   reached it are reported.
+* ``--recipe-runs DIR ...``: the recipe's times are read from runs of
+  ``python -m jaxpole.rl.pair SEED DIR --validate 256`` (the same validation, key
+  2024, 256 plants, lab sensing; ``time_to_95_s`` in ``DIR/policy/evaluation.json``)
+  instead of training the recipe again.
+* ``--widths 64x64 128x128``: iterations per second of the recipe's swing-up
+  chunk at those hidden widths against Table 2's (128, 200).
 * **num_envs**: the same for the recipe with ``num_envs`` changed (seed 0 only,
   the swing-up agent with the shipped balancer in the loop, so the balancer's
   time is not counted); the baseline is 32 environments.
@@ -131,6 +137,58 @@ def time_to_95(configs, seed, plants, cap_s, balance_prefix=None, log=print):
     return out
 
 
+def update_rate(config, iterations: int = 200) -> float:
+    """Iterations per second of ``config``'s chunk once updates run (the buffer
+    past its warm-up), compile excluded."""
+    cfg = config.replace(warmup_steps=config.batch_size, chunk_iterations=iterations,
+                         iterations=iterations)
+    tr = make_train(cfg)
+    ts = jax.jit(tr.init)(jax.random.key(0))
+    chunk = jax.jit(tr.chunk).lower(ts).compile()
+    ts = jax.block_until_ready(chunk(ts)[0])  # fills the buffer past the warm-up
+    t = time.perf_counter()
+    jax.block_until_ready(chunk(ts)[0])
+    return iterations / (time.perf_counter() - t)
+
+
+def bench_widths(widths) -> list[dict]:
+    """The recipe's swing-up chunk at other network widths against Table 2's
+    (128, 200): iterations (8 updates of batch 256 each) per second."""
+    base_cfg = pair_configs("full")["swingup"]
+    base = update_rate(base_cfg)
+    print(f"hidden (128, 200): {base:.1f} it/s", flush=True)
+    out = []
+    for w in widths:
+        hidden = tuple(int(v) for v in w.split("x"))
+        r = update_rate(base_cfg.replace(hidden=hidden))
+        print(f"hidden {hidden}: {r:.1f} it/s ({r / base:.2f}x)", flush=True)
+        out.append(entry(f"swing-up iterations/s, hidden {w}", r, "it/s",
+                         "hidden 128x200", base))
+    return out
+
+
+def _from_runs(dirs) -> list[float]:
+    """The recipe's times to 95 % recorded by `python -m jaxpole.rl.pair ...
+    --validate` (``time_to_95_s`` of each ``DIR/policy/evaluation.json``)."""
+    import json
+
+    done = []
+    for d in dirs:
+        with open(os.path.join(d, "policy", "evaluation.json")) as f:
+            r = json.load(f)
+        if "time_to_95_s" not in r:
+            raise SystemExit(f"{d}: evaluation.json has no time_to_95_s (run "
+                             "python -m jaxpole.rl.pair with --validate)")
+        t = r["time_to_95_s"]
+        print(f"recipe seed {r['seed']} ({d}): 95 % after "
+              + ("not reached" if t is None else f"{t:.0f} s"), flush=True)
+        if t is not None:
+            done.append(t)
+    print(f"recipe: {len(done)} of {len(dirs)} runs at 95 %; median "
+          + (f"{statistics.median(done):.0f} s" if done else "-"), flush=True)
+    return done
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
@@ -140,6 +198,13 @@ def main(argv=None) -> int:
     ap.add_argument("--plants", type=int, default=256)
     ap.add_argument("--budget", choices=("short", "full"), default="full")
     ap.add_argument("--cap-minutes", type=float, default=10.0)
+    ap.add_argument("--recipe-runs", nargs="*", default=None, metavar="DIR",
+                    help="take the recipe's times to 95 %% from these runs of "
+                         "`python -m jaxpole.rl.pair SEED DIR --validate 256` "
+                         "(DIR/policy/evaluation.json) instead of training it again")
+    ap.add_argument("--widths", nargs="*", default=[], metavar="AxB",
+                    help="also time the swing-up chunk at these hidden widths "
+                         "(e.g. 64x64 128x128) against Table 2's 128x200")
     ap.add_argument("--no-compile", action="store_true")
     ap.add_argument("--json", default=None)
     ap.add_argument("--compile-only", action="store_true", help=argparse.SUPPRESS)
@@ -158,12 +223,18 @@ def main(argv=None) -> int:
         entries.append(entry("train compile, warm cache [s]", c["warm_s"], "s",
                              "cold cache", c["cold_s"]))
     driver.enable_compilation_cache()
+    if a.widths:
+        entries += bench_widths(a.widths)
     recipe = pair_configs(a.budget)
     paper = {task: paper_config(task, iterations=recipe[task].iterations,
                                 chunk_iterations=recipe[task].chunk_iterations)
              for task in recipe}
     results = {}
+    if a.recipe_runs:
+        results["recipe"] = _from_runs(a.recipe_runs)
     for name in a.configs:
+        if name in results:
+            continue
         configs = recipe if name == "recipe" else paper
         reached = []
         for seed in a.seeds:

@@ -144,9 +144,7 @@ def test_report_names_every_departure_from_table2_and_nothing_else():
         assert part.startswith(f"- {task} agent: ")
         for field in ("twin_critic", "layer_norm", "n_step", "policy_delay"):
             assert field in RECIPE[task] and f"{field} " in part
-    # the networks are smaller than the paper's (128, 200): faster updates on a CPU
-    assert "hidden [128, 200] -> [128, 128]" in swingup
-    assert "hidden [128, 200] -> [64, 64]" in balance
+        assert "hidden" not in part  # the paper's (128, 200) networks are kept
     assert "env.obs_history 1 -> 4" in swingup
     assert "obs_history" not in balance
     assert "noise 'ou' -> 'gaussian'" in balance and "noise 'ou'" not in swingup

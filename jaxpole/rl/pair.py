@@ -40,16 +40,14 @@ RECIPE = {
     # OU noise; the last 4 observations; a critic that also sees the plant; the
     # frozen balancer in the loop (train_pair sets env.handover).
     "swingup": dict(
-        _COMMON, task="swingup", hidden=(128, 128), noise="ou", noise_sigma=0.5,
-        privileged_critic=True,
+        _COMMON, task="swingup", noise="ou", noise_sigma=0.5, privileged_critic=True,
         env=dict(obs_history=4, noise_variance=0.0,
                  start=dict(theta=[-3.14159, 3.14159], theta_dot=[-1.0, 1.0])),
     ),
     # Balance: Eq. (41); gamma 0.98; x0 in (-0.1, 0.1), v0 in (-0.5, 0.5); Gaussian
     # noise.
     "balance": dict(
-        _COMMON, task="balance", hidden=(64, 64), noise="gaussian", noise_sigma=0.3,
-        gamma=0.98,
+        _COMMON, task="balance", noise="gaussian", noise_sigma=0.3, gamma=0.98,
         env=dict(noise_variance=0.0,
                  start=dict(x=[-0.1, 0.1], x_dot=[-0.5, 0.5])),
     ),
