@@ -100,8 +100,8 @@ def register(subparsers) -> None:
         "--budget",
         choices=["short", "full"],
         default="short",
-        help="short (default, minutes) or full (more trials and plants, and the "
-        "paper's Table 2 DDPG beside the recipe)",
+        help="short (default, minutes) or full (more trials and plants, the "
+        "recipe's full training length, and the paper's Table 2 DDPG beside it)",
     )
     p.add_argument("--trials", type=even_int,
                    help="episodes per table cell (even, >= 2)")
@@ -114,8 +114,8 @@ def register(subparsers) -> None:
     p.add_argument(
         "--rl-budget",
         choices=["short", "full"],
-        help="DDPG training length (default: full, the recipe; short: a quick look "
-        "at a third of it)",
+        help="DDPG training length (default: the budget's; full = the recipe's, "
+        "short = a third of it)",
     )
     p.add_argument(
         "--paper-ddpg",

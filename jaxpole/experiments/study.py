@@ -66,9 +66,9 @@ class StudyConfig:
       population: Table 3 plants in the robustness comparison.
       f_max_sweep: forces F_max [N] of the model-based sweep.
       train: train the two DDPG agents (True) or load the shipped pair (False).
-      rl_budget: `jaxpole.rl.train_pair` budget: "full" (the recipe, the default
-        of every study budget) or "short" (a quick look at a third of the length,
-        short of the recipe's success).
+      rl_budget: `jaxpole.rl.train_pair` budget: "short" (the default budget's: a
+        third of the recipe's length, below its success) or "full" (the recipe,
+        about 10 min on 2 cores; the full budget's).
       paper_ddpg: also train the paper's DDPG as written (Table 2,
         `jaxpole.rl.paper_config`) at the paper's episode counts and score it beside
         the other pair (`rl_stage.train_paper_pair`; the full budget does).
@@ -81,7 +81,7 @@ class StudyConfig:
     population: int = 1000
     f_max_sweep: tuple[float, ...] = (2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 6.0)
     train: bool = True
-    rl_budget: str = "full"
+    rl_budget: str = "short"
     paper_ddpg: bool = False
     seed: int = 0
     data_dir: str | None = None
@@ -113,7 +113,8 @@ class StudyConfig:
 
 BUDGETS = {
     "short": StudyConfig(),
-    "full": StudyConfig(trials=500, population=4096, paper_ddpg=True),
+    "full": StudyConfig(trials=500, population=4096, rl_budget="full",
+                        paper_ddpg=True),
 }
 
 
