@@ -130,8 +130,8 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
         ]
     rows = [("trained in this run" if rl["trained"] else "shipped pair", rl["scores"])]
     if rl.get("shipped_scores"):
-        rows.append(("shipped pair (previous trainer: two swing-up candidates, "
-                     "keep-best; full budget)", rl["shipped_scores"]))
+        rows.append(("shipped pair (the recipe at its full length, seed 0, last "
+                     "actors)", rl["shipped_scores"]))
     if paper:
         rows.append((PAPER_ROW, paper["scores"]))
     lines += [

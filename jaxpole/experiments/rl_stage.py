@@ -53,7 +53,7 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         out["training"] = _training(info, configs)
         controller = _composite(info)
         out["policy"] = rl_dir
-        # the shipped pair (the previous trainer's, full budget) is scored beside it
+        # the shipped pair (the recipe's full length, seed 0) is scored beside it
         shipped = load_policy()
         out["shipped_scores"] = score_everywhere(shipped, cfg, key)
     else:
