@@ -197,3 +197,9 @@ def test_validation_curve_and_the_optional_keep_best_export(tmp_path):
     assert best["selected"]["validation_success"] == max(scores)
     assert best["iteration"] == max(int(r["iteration"]) for r in rows
                                     if float(r["validation_success"]) == max(scores))
+    # validation_s: the scoring seconds inside wall_s, i.e. of the chunks before
+    spent = [float(r["validation_s"]) for r in rows]
+    walls = [float(r["wall_s"]) for r in rows]
+    assert spent[0] == 0.0 and spent[-1] > 0.0  # the first validation ends row 1
+    assert all(a <= b for a, b in zip(spent, spent[1:], strict=False))
+    assert all(0.0 <= v < w for v, w in zip(spent, walls, strict=True))

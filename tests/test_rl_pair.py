@@ -44,3 +44,27 @@ def test_train_pair_trains_the_balancer_first_and_hands_over_to_it(tmp_path):
     assert meta["config"]["env"]["handover"] == info["balance"]
     assert os.path.isfile(info["balance"] + ".npz")
     assert set(info["wall_s"]) == {"swingup", "balance"}
+
+
+def test_time_to_95_is_training_time_without_scoring():
+    # a hand-built train_pair info: the balancer 100 s (4 s of it scoring), the
+    # swing-up's validation reaching 0.95 at its second chunk, 20 s of wall with 2 s
+    # of scoring before it: 96 + 18 = 114 s
+    info = {"curves": {
+        "balance": {"wall_s": [50.0, 100.0], "validation_s": [0.0, 4.0]},
+        "swingup": {"wall_s": [10.0, 20.0, 30.0], "validation_s": [0.0, 2.0, 4.0],
+                    "validation_success": [0.5, 0.96, 0.99]}}}
+    assert pair.time_to_95(info) == 114.0
+    assert pair.time_to_95(info, target=0.999) is None
+    del info["curves"]["balance"]["validation_s"]  # a balancer run without it
+    assert pair.time_to_95(info) == 118.0
+
+
+@pytest.mark.parametrize("bad", [["--validate", "-1"], ["--validate", "100001"],
+                                 ["--n", "-3"]])
+def test_pair_cli_refuses_bad_counts_before_training(tmp_path, capsys, bad):
+    with pytest.raises(SystemExit) as err:
+        pair.main(["0", str(tmp_path / "p"), *bad])
+    assert err.value.code == 2
+    assert "is invalid" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "p")
