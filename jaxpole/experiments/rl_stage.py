@@ -22,13 +22,13 @@ from collections.abc import Callable
 import jax
 
 from jaxpole.rl.config import TrainConfig, paper_config
+from jaxpole.rl.envs import EPISODE_STEPS
 from jaxpole.rl.pair import pair_configs, train_pair
 from jaxpole.rl.policy import controller_from_files, load_policy, make_composite
 
 TASKS = ("swingup", "balance")
 # Sec. 4.4: "swing-up and balancing DDPG agents for 1000 episodes, 500 episodes each"
 PAPER_EPISODES = {"swingup": 1000, "balance": 500}
-EPISODE_STEPS = 500  # 10 s episodes at the 0.02 s control step (fixed in training)
 
 
 def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:

@@ -359,6 +359,8 @@ def _write_curves(path, rows):
 
 
 def _plot_curves(path, rows, task):
+    from jaxpole.rl.envs import EPISODE_STEPS
+
     try:
         import matplotlib
 
@@ -369,16 +371,16 @@ def _plot_curves(path, rows, task):
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
     for seed in sorted({int(r["seed"]) for r in rows}):
         rs = [r for r in rows if int(r["seed"]) == seed]
-        x = [float(r["env_steps"]) / 500 for r in rs]  # 10 s episodes of steps
+        x = [float(r["env_steps"]) / EPISODE_STEPS for r in rs]
         ax[0].plot(x, [float(r["mean_return"]) for r in rs], label=f"seed {seed}")
         line = ax[1].plot(x, [float(r["success_rate"]) for r in rs])[0]
         val = [(xi, float(r["validation_success"])) for xi, r in zip(x, rs, strict=True)
                if r.get("validation_success") not in (None, "")]
         if val:
             ax[1].plot(*zip(*val, strict=True), ls="--", color=line.get_color())
-    ax[0].set(xlabel="episodes (env steps / 500)",
+    ax[0].set(xlabel=f"episodes (env steps / {EPISODE_STEPS})",
               ylabel="mean total reward per episode", title=f"{task} (cf. Fig. 10)")
-    ax[1].set(xlabel="episodes (env steps / 500)",
+    ax[1].set(xlabel=f"episodes (env steps / {EPISODE_STEPS})",
               ylabel="success rate (dashed: greedy validation)", ylim=(-0.02, 1.02))
     ax[0].legend(fontsize=7)
     fig.tight_layout()

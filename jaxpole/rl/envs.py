@@ -29,6 +29,9 @@ from jaxpole.rl.config import EnvConfig
 from jaxpole.rl.networks import Actor, actor_force
 
 HANDOVER_THRESHOLD = 0.17  # [rad] the composite's switch (Sec. 4.2.2)
+# the training episodes' time limit in control steps (`make_env`'s core: 10 s of
+# 0.02 s steps)
+EPISODE_STEPS = E.CartPole().max_steps_in_episode
 # EnvConfig.start names -> EnvParams fields
 _START = {"x": "x0", "x_dot": "v0", "theta": "theta0", "theta_dot": "theta_dot0"}
 
