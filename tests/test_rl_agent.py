@@ -8,7 +8,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxpole.rl.agent import REWARD_SCALE, critic_target, hyper_of, make_agent, td_loss
+from jaxpole.rl.agent import (
+    REWARD_SCALE,
+    critic_target,
+    hyper_of,
+    make_agent,
+    scheduled,
+    td_loss,
+)
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.driver import enable_compilation_cache
 from jaxpole.rl.networks import Actor, Critic
@@ -173,6 +180,36 @@ def test_rates_are_traced_one_program_serves_any_rates():
     assert step._cache_size() == 1
     assert not np.allclose(a.critic["params"]["Dense_0"]["kernel"],
                            b.critic["params"]["Dense_0"]["kernel"])
+
+
+def test_the_actor_cooldown_by_hand():
+    # 10 iterations, the last 4 cool down: rates 1, ..., 1, 4/4, 3/4, 2/4, 1/4
+    h = hyper_of(TrainConfig(iterations=10, chunk_iterations=5, actor_cooldown=4,
+                             actor_lr=2e-4, critic_lr=1e-3))
+    rates = jax.vmap(lambda i: scheduled(h, i).actor_lr)(jnp.arange(10))
+    np.testing.assert_allclose(rates, 2e-4 * np.array(
+        [1, 1, 1, 1, 1, 1, 1, 0.75, 0.5, 0.25]), rtol=1e-6)
+    assert float(scheduled(h, 9).critic_lr) == pytest.approx(1e-3)
+    flat = hyper_of(TrainConfig(iterations=10, chunk_iterations=5))
+    np.testing.assert_array_equal(
+        jax.vmap(lambda i: scheduled(flat, i).actor_lr)(jnp.arange(10)),
+        np.full(10, np.float32(1e-4)))
+
+
+def test_each_update_uses_the_rate_it_is_given():
+    cfg = TrainConfig(hidden=(8, 8), batch_size=8)
+    agent = make_agent(cfg, 5)
+    h = hyper_of(cfg)
+    s0 = agent.init(jax.random.key(0), h)
+    step = jax.jit(lambda s, h: agent.update(s, _fixed_batch, jax.random.key(1), h)[0])
+    frozen = step(s0, h.replace(actor_lr=jnp.float32(0.0)))
+    moved = step(s0, h)
+    np.testing.assert_array_equal(frozen.actor["params"]["Dense_0"]["kernel"],
+                                  s0.actor["params"]["Dense_0"]["kernel"])
+    assert not np.array_equal(moved.actor["params"]["Dense_0"]["kernel"],
+                              s0.actor["params"]["Dense_0"]["kernel"])
+    assert not np.array_equal(frozen.critic["params"]["Dense_0"]["kernel"],
+                              s0.critic["params"]["Dense_0"]["kernel"])
 
 
 def test_a_non_finite_loss_leaves_the_agent_unchanged():

@@ -79,6 +79,22 @@ def test_one_program_serves_any_rates_and_chunk_does_not_retrace(tiny):
     assert not _leaves_equal(a.agent.critic, b.agent.critic)
 
 
+def test_the_actor_cools_down_over_the_last_iterations_only(tiny):
+    tr, init, chunk = tiny
+    cool = hyper_of(tr.config.replace(actor_cooldown=50))  # the second chunk
+    plain, cooled = init(jax.random.key(0)), jax.jit(tr.init)(jax.random.key(0), cool)
+    plain, cooled = chunk(plain)[0], chunk(cooled)[0]
+    assert _leaves_equal(plain.agent, cooled.agent)  # before the cool-down: same bits
+    plain, cooled = chunk(plain)[0], chunk(cooled)[0]
+    assert chunk._cache_size() == 1
+    rate = lambda opt: float(opt[1].hyperparams["learning_rate"])  # noqa: E731
+    # the last update ran at iteration 99: 1/50 of the rate; the critic's unchanged
+    assert rate(cooled.agent.actor_opt) == pytest.approx(tr.config.actor_lr / 50)
+    assert rate(plain.agent.actor_opt) == pytest.approx(tr.config.actor_lr)
+    assert rate(cooled.agent.critic_opt) == pytest.approx(tr.config.critic_lr)
+    assert not _leaves_equal(plain.agent.actor, cooled.agent.actor)
+
+
 def test_a_non_finite_loss_stops_updates_and_is_named(tiny):
     tr, init, chunk = tiny
     bad = hyper_of(tr.config).replace(critic_lr=jnp.float32(jnp.nan))

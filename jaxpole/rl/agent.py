@@ -9,9 +9,11 @@ the actor and the targets after every d critic updates.
 Actions are normalised to [-1, 1] (the actor's tanh); the caller multiplies by the
 force bound. Critic parameters are stacked with a leading axis of size 1 or 2 and
 applied with ``vmap``. Each network's optimiser is ``clip_by_global_norm(10)`` then
-Adam with its rate injected (`optax.inject_hyperparams`): the rate is a leaf of the
-optimiser state, as gamma, tau and the target noise are leaves of `Hyper`, so runs
-that differ only in those share one compiled program.
+Adam with its rate injected (`optax.inject_hyperparams`): each step writes the
+rate of ``hyper`` into the optimiser state, so the rates, like gamma, tau and the
+target noise, are traced leaves of `Hyper` (runs that differ only in those share one
+compiled program) and may change from step to step (`scheduled`: the actor's
+cool-down).
 """
 
 from __future__ import annotations
@@ -42,16 +44,32 @@ class Hyper:
     target_noise: jax.Array
     noise_sigma: jax.Array
     decay_every: jax.Array  # env steps per epsilon decay tick (`jaxpole.rl.noise`)
+    cooldown_start: jax.Array  # iteration where the actor's rate starts to fall
+    cooldown_end: jax.Array  # iteration where it reaches 0 (the run's end)
 
 
 def hyper_of(config) -> Hyper:
-    """`Hyper` holding ``config``'s rates as float32 arrays."""
+    """`Hyper` holding ``config``'s rates as float32 arrays (the cool-down over
+    the last ``config.actor_cooldown`` of its ``iterations``)."""
     f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
     return Hyper(gamma=f(config.gamma), tau=f(config.tau),
                  actor_lr=f(config.actor_lr), critic_lr=f(config.critic_lr),
                  target_noise=f(config.target_noise),
                  noise_sigma=f(config.noise_sigma),
-                 decay_every=f(config.decay_every))
+                 decay_every=f(config.decay_every),
+                 cooldown_start=f(config.iterations - config.actor_cooldown),
+                 cooldown_end=f(config.iterations))
+
+
+def scheduled(hyper: Hyper, iteration) -> Hyper:
+    """``hyper`` at collection step ``iteration`` (0-based): the actor's rate
+    times ``clip((end - iteration) / (end - start), 0, 1)``, so it is constant
+    before ``cooldown_start`` and falls linearly to ``actor_lr / k`` at the last of
+    the run's iterations (k = ``end - start``, the cool-down's length; k = 0:
+    constant)."""
+    k = jnp.maximum(hyper.cooldown_end - hyper.cooldown_start, 1.0)
+    left = hyper.cooldown_end - jnp.asarray(iteration, jnp.float32)
+    return hyper.replace(actor_lr=hyper.actor_lr * jnp.clip(left / k, 0.0, 1.0))
 
 
 @struct.dataclass
@@ -152,7 +170,8 @@ def make_agent(config, obs_size: int, extra_size: int = 0) -> Agent:
             return td_loss(q, y), q
 
         (cl, q), grads = jax.value_and_grad(loss, has_aux=True)(agent.critic)
-        updates, opt = tx.update(grads, agent.critic_opt, agent.critic)
+        updates, opt = tx.update(grads, _with_rate(agent.critic_opt, hyper.critic_lr),
+                                 agent.critic)
         agent = agent.replace(critic=optax.apply_updates(agent.critic, updates),
                               critic_opt=opt)
         return agent, dict(critic_loss=cl, q_mean=jnp.mean(q))
@@ -165,7 +184,8 @@ def make_agent(config, obs_size: int, extra_size: int = 0) -> Agent:
             return -jnp.mean(critic.apply(first, seen(batch.obs, batch.privileged), a))
 
         al, grads = jax.value_and_grad(loss)(agent.actor)
-        updates, opt = tx.update(grads, agent.actor_opt, agent.actor)
+        updates, opt = tx.update(grads, _with_rate(agent.actor_opt, hyper.actor_lr),
+                                 agent.actor)
         new_actor = optax.apply_updates(agent.actor, updates)
         return agent.replace(
             actor=new_actor, actor_opt=opt,

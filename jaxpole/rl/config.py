@@ -20,7 +20,8 @@ crash penalties of Eq. (40)/(41), the control step 0.02 s and the 10 s episodes.
 Static (shape the compiled program): sizes, loop lengths, network widths, the
 noise kind, the booleans and the environment. Traced (leaves of the training
 state, `jaxpole.rl.agent.Hyper`): ``gamma``, ``tau``, ``actor_lr``, ``critic_lr``,
-``target_noise``, ``noise_sigma``, ``decay_every``; runs that differ only in those, in
+``target_noise``, ``noise_sigma``, ``decay_every``, the actor's cool-down
+(``actor_cooldown`` with ``iterations``); runs that differ only in those, in
 ``iterations`` or in the seed share one compiled program. `TrainConfig.static_key`
 is the part that shapes the program.
 
@@ -156,6 +157,7 @@ class TrainConfig:
     target_noise: float = 0.0  # std of target-policy smoothing (normalised action)
     n_step: int = 1  # n-step returns
     policy_delay: int = 1  # actor and targets updated every k critic updates (TD3)
+    actor_cooldown: int = 0  # last k iterations: the actor's rate falls linearly to 0
     privileged_critic: bool = False  # the critic also sees the plant (asymmetric)
     # exploration (Eq. 39)
     noise: str = "ou"
@@ -187,6 +189,10 @@ class TrainConfig:
                 bad(name, "must be a positive int")
         if not _is_int(self.warmup_steps) or self.warmup_steps < 0:
             bad("warmup_steps", "must be an int >= 0")
+        if (not _is_int(self.actor_cooldown) or self.actor_cooldown < 0
+                or self.actor_cooldown > self.iterations):
+            bad("actor_cooldown", f"must be an int in [0, iterations = "
+                f"{self.iterations}]")
         if (not isinstance(self.hidden, tuple) or not self.hidden
                 or not all(_is_int(h) and h > 0 for h in self.hidden)):
             bad("hidden", "must be a non-empty list of positive ints")
@@ -236,7 +242,7 @@ class TrainConfig:
         """The fields that shape the compiled chunk (everything but the traced
         rates and the run length): equal keys, one program."""
         traced = ("gamma", "tau", "actor_lr", "critic_lr", "target_noise",
-                  "noise_sigma", "decay_every", "iterations")
+                  "noise_sigma", "decay_every", "iterations", "actor_cooldown")
         d = self.to_dict()
         return tuple(sorted((k, json.dumps(v, sort_keys=True))
                             for k, v in d.items() if k not in traced))

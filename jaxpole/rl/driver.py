@@ -17,8 +17,9 @@ seeds, command, where it resumed).
 
 A directory that holds any run (``config.json``, ``curves.csv``, a policy or a
 checkpoint) is refused unless ``resume`` (the same seeds and configuration; only
-``iterations`` may grow, to at least the iterations done) or ``overwrite`` (the old
-run's files are deleted first). ``resume`` restores the newest intact checkpoint
+``iterations`` may grow, to at least the iterations done; an ``actor_cooldown``
+then moves to the new end) or ``overwrite`` (the old run's files are deleted
+first). ``resume`` restores the newest intact checkpoint
 (older ones when the newest is damaged, saying which) and continues exactly:
 same seed, same bits as an uninterrupted run on the same machine and device count.
 
@@ -202,6 +203,18 @@ def _precheck_resume(out_dir, config, seeds):
                          seeds, latest, f"the run in {out_dir!r}")
 
 
+def _schedule_to(ts, config: TrainConfig):
+    """``ts`` with its cool-down placed at the end of ``config.iterations`` (a
+    resumed run may have grown; the saved state holds the old end)."""
+    from jaxpole.rl.agent import hyper_of
+
+    new = hyper_of(config)
+    at = lambda old, v: jax.numpy.broadcast_to(v, jax.numpy.shape(old))  # noqa: E731
+    return ts.replace(hyper=ts.hyper.replace(
+        cooldown_start=at(ts.hyper.cooldown_start, new.cooldown_start),
+        cooldown_end=at(ts.hyper.cooldown_end, new.cooldown_end)))
+
+
 def _progress_line(config, iteration, summary, steps_per_s, wall_s,
                    left_s=None) -> str:
     """One progress line for the first seed's chunk summary; ``left_s`` the
@@ -282,6 +295,7 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
         ts, saved, step = ck.restore_latest(ckpt_dir, ts, log)
         _check_resumable(saved, config, seeds, step, f"checkpoint step {step}")
         ck.discard_after(ckpt_dir, step)
+        ts = _schedule_to(ts, config)
         resumed_from = step
         if os.path.isfile(curves_path):
             with open(curves_path) as f:

@@ -2,7 +2,7 @@
 
 `RECIPE` holds each agent's `TrainConfig` fields (Table 2 plus the stabilisers whose
 effect is recorded in ``jaxpole/policies/README.md``), `ITERATIONS` the run length
-per budget; `pair_configs(budget)` builds the two configs. `train_pair(seed,
+and `COOLDOWN` the actor's final cool-down per budget; `pair_configs(budget)` builds the two configs. `train_pair(seed,
 out_dir)` trains the balancer, then the swing-up agent with that balancer frozen in
 the loop (`EnvConfig.handover`), and returns where the two **last** actors are::
 
@@ -53,8 +53,17 @@ RECIPE = {
     ),
 }
 ITERATIONS = {
-    "swingup": {"short": 5000, "full": 15000},
-    "balance": {"short": 3000, "full": 4000},
+    "swingup": {"short": 5000, "full": 18000},
+    "balance": {"short": 3000, "full": 5000},
+}
+# The actor's cool-down (`TrainConfig.actor_cooldown`): over the last iterations of
+# each run its rate falls linearly to 0, so the last actor settles instead of
+# oscillating (policies README: continuing seeds 2 and 3 from iteration 15000,
+# 3000 iterations, lifted their last swing-up actors from 93.1 / 53.8 % at a
+# constant rate to 96.6 / 76.9 %).
+COOLDOWN = {
+    "swingup": {"short": 1000, "full": 3000},
+    "balance": {"short": 500, "full": 1000},
 }
 
 
@@ -63,9 +72,9 @@ def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
     swing-up config without its hand-over, which `train_pair` adds)."""
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {BUDGETS}, got {budget!r}")
-    return {task: TrainConfig.from_dict(dict(RECIPE[task],
-                                             iterations=ITERATIONS[task][budget]))
-            for task in RECIPE}
+    return {task: TrainConfig.from_dict(dict(
+        RECIPE[task], iterations=ITERATIONS[task][budget],
+        actor_cooldown=COOLDOWN[task][budget])) for task in RECIPE}
 
 
 def _read_curves(path: str) -> dict[str, list[float]]:

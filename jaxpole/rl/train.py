@@ -16,7 +16,8 @@ transforms), `jaxpole.rl.noise` (the exploration process), `jaxpole.rl.nstep`
      ``clip(mu(obs) + epsilon scale_i n_i, -1, 1)`` times the force bound,
   2. writes the N transitions (through the n-step window) to the replay buffer,
   3. does ``updates_per_step`` gradient updates once the buffer holds
-     ``max(warmup_steps, batch_size)`` transitions;
+     ``max(warmup_steps, batch_size)`` transitions, at the rates of
+     `jaxpole.rl.agent.scheduled` (the actor's cool-down at the end of the run);
 
   ``metrics`` are per-iteration arrays ``(chunk_iterations,)``;
 * ``trainer.train(key, hyper=None, env_params=None) -> (state, metrics)``: init
@@ -43,7 +44,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxpole.rl.agent import AgentState, Hyper, hyper_of, make_agent
+from jaxpole.rl.agent import AgentState, Hyper, hyper_of, make_agent, scheduled
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.envs import make_env
 from jaxpole.rl.noise import NOISES, env_scales, epsilon
@@ -155,7 +156,7 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
 
         def learn(a):
             return agent.update(a, lambda k: buf_sample(buffer, k, config.batch_size),
-                                k_upd, ts.hyper)
+                                k_upd, scheduled(ts.hyper, ts.iteration))
 
         def wait(a):
             zero = jnp.zeros((), jnp.float32)
