@@ -48,3 +48,23 @@ def test_replay_add_is_jittable_without_retrace():
         buf = add_j(buf, _tr([i, i]))
     assert add_j._cache_size() == 1
     np.testing.assert_array_equal(buf.data.reward, [4, 4, 5, 5])
+
+
+def test_an_invalid_add_changes_nothing_even_when_full_and_vmaps_per_seed():
+    init, add, _ = make_replay(5)
+    empty = init(_one())
+    full = add(add(empty, _tr([1, 2, 3])), _tr([4, 5, 6, 7]))  # wrapped, ptr 2
+    for buf in (empty, full):
+        same = add(buf, _tr([8, 9]), False)
+        for a, b in zip(jax.tree_util.tree_leaves(buf),
+                        jax.tree_util.tree_leaves(same), strict=True):
+            np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(add(full, _tr([8, 9]), True).data.reward,
+                                  [6, 7, 8, 9, 5])
+    # a batched flag under vmap (seeds at different stages) acts per seed
+    two = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), full)
+    both = jax.vmap(add)(two, jax.tree_util.tree_map(
+        lambda x: jnp.stack([x, x]), _tr([8, 9])), jnp.array([True, False]))
+    np.testing.assert_array_equal(both.data.reward, [[6, 7, 8, 9, 5],
+                                                     [6, 7, 3, 4, 5]])
+    np.testing.assert_array_equal(both.ptr, [4, 2])

@@ -2,7 +2,10 @@
 
 ``buffer = init(example_transition)``; ``buffer = add(buffer, batch_of_transitions)``
 writes N transitions at the write pointer, wrapping around at ``capacity`` (the oldest
-are overwritten); ``sample(buffer, key, batch_size)`` draws uniformly with replacement
+are overwritten); ``add(buffer, batch, valid)`` with a traced bool ``valid`` writes
+them only where it is true and leaves the buffer unchanged otherwise, without a
+``lax.cond`` (under ``vmap`` over seeds a cond on a batched flag becomes a select of
+two whole buffers per step); ``sample(buffer, key, batch_size)`` draws uniformly with replacement
 from the filled part. Capacity and batch size are static; everything else is a value.
 """
 
@@ -61,16 +64,19 @@ def make_replay(capacity: int):
             data=data, ptr=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32)
         )
 
-    def add(buf: ReplayBuffer, batch: Transition) -> ReplayBuffer:
+    def add(buf: ReplayBuffer, batch: Transition, valid=True) -> ReplayBuffer:
         n = jax.tree_util.tree_leaves(batch)[0].shape[0]
         if n > capacity:
             raise ValueError(f"cannot add {n} transitions to a buffer of {capacity}")
         idx = (buf.ptr + jnp.arange(n, dtype=jnp.int32)) % capacity
-        data = jax.tree_util.tree_map(lambda d, b: d.at[idx].set(b), buf.data, batch)
+        valid = jnp.asarray(valid, bool)
+        data = jax.tree_util.tree_map(
+            lambda d, b: d.at[idx].set(jnp.where(valid, b, d[idx])), buf.data, batch)
+        step = jnp.where(valid, n, 0).astype(jnp.int32)
         return ReplayBuffer(
             data=data,
-            ptr=(buf.ptr + n) % capacity,
-            size=jnp.minimum(buf.size + n, capacity),
+            ptr=(buf.ptr + step) % capacity,
+            size=jnp.minimum(buf.size + step, capacity),
         )
 
     def sample(buf: ReplayBuffer, key: jax.Array, batch_size: int) -> Transition:

@@ -149,8 +149,7 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
             terminated=term.astype(jnp.float32), privileged=critic_extra(info),
         )
         window, out = window_push(ts.window, step, done, ts.hyper.gamma)
-        buffer = jax.lax.cond(ts.iteration >= config.n_step - 1,
-                              lambda b: buf_add(b, out), lambda b: b, ts.buffer)
+        buffer = buf_add(ts.buffer, out, ts.iteration >= config.n_step - 1)
         # 3. learn
         learning = (buffer.size >= ready_size) & (ts.nonfinite_iteration < 0)
 
