@@ -23,6 +23,8 @@ number of environments.
   instead of training the recipe again.
 * ``--widths 64x64 128x128``: iterations per second of the recipe's swing-up
   chunk at those hidden widths against Table 2's (128, 200).
+* ``--seeds-side-by-side``: two seeds of the recipe's swing-up chunk one after
+  the other, vmapped into one program, and in two threads (the driver's way).
 * **num_envs**: the same for the recipe with ``num_envs`` changed (seed 0 only,
   the swing-up agent with the shipped balancer in the loop, so the balancer's
   time is not counted); the baseline is 32 environments.
@@ -167,6 +169,41 @@ def bench_widths(widths) -> list[dict]:
     return out
 
 
+def bench_seeds_side_by_side(iterations: int = 200) -> list[dict]:
+    """Two seeds of the recipe's swing-up chunk: run one after the other (the
+    baseline), vmapped into one program, and side by side in two threads (what
+    `jaxpole.rl.driver.run_training` does for several seeds)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    cfg = pair_configs("full")["swingup"].replace(
+        warmup_steps=256, chunk_iterations=iterations, iterations=iterations)
+    tr = make_train(cfg)
+    chunk = jax.jit(tr.chunk)
+    vchunk = jax.jit(jax.vmap(tr.chunk))
+    a, b = (jax.block_until_ready(chunk(jax.jit(tr.init)(jax.random.key(k)))[0])
+            for k in (0, 1))
+    both = jax.tree_util.tree_map(lambda x, y: jax.numpy.stack([x, y]), a, b)
+    jax.block_until_ready(vchunk(both))
+
+    def timed(f):
+        t = time.perf_counter()
+        jax.block_until_ready(f())
+        return time.perf_counter() - t
+
+    one_by_one = timed(lambda: (jax.block_until_ready(chunk(a)), chunk(b)))
+    vmapped = timed(lambda: vchunk(both))
+    with ThreadPoolExecutor(2) as pool:
+        threads = timed(lambda: list(pool.map(
+            lambda s: jax.block_until_ready(chunk(s)), (a, b))))
+    print(f"two seeds x {iterations} swing-up iterations: one after the other "
+          f"{one_by_one:.2f} s, vmapped {vmapped:.2f} s, side by side in two "
+          f"threads {threads:.2f} s", flush=True)
+    return [entry("two seeds side by side (threads) [s]", threads, "s",
+                  "one after the other", one_by_one),
+            entry("two seeds vmapped into one program [s]", vmapped, "s",
+                  "one after the other", one_by_one)]
+
+
 def _from_runs(dirs) -> list[float]:
     """The recipe's times to 95 % recorded by `python -m jaxpole.rl.pair ...
     --validate` (``time_to_95_s`` of each ``DIR/policy/evaluation.json``)."""
@@ -205,6 +242,9 @@ def main(argv=None) -> int:
     ap.add_argument("--widths", nargs="*", default=[], metavar="AxB",
                     help="also time the swing-up chunk at these hidden widths "
                          "(e.g. 64x64 128x128) against Table 2's 128x200")
+    ap.add_argument("--seeds-side-by-side", action="store_true",
+                    help="also time two seeds one after the other, vmapped, and "
+                         "side by side in two threads")
     ap.add_argument("--no-compile", action="store_true")
     ap.add_argument("--json", default=None)
     ap.add_argument("--compile-only", action="store_true", help=argparse.SUPPRESS)
@@ -225,6 +265,8 @@ def main(argv=None) -> int:
     driver.enable_compilation_cache()
     if a.widths:
         entries += bench_widths(a.widths)
+    if a.seeds_side_by_side:
+        entries += bench_seeds_side_by_side()
     recipe = pair_configs(a.budget)
     paper = {task: paper_config(task, iterations=recipe[task].iterations,
                                 chunk_iterations=recipe[task].chunk_iterations)

@@ -216,3 +216,18 @@ def test_a_resumed_run_that_grows_moves_its_cooldown_to_the_new_end():
             float(grown.hyper.cooldown_end)) == (150, 200)
     stacked = jax.tree_util.tree_map(lambda x: jax.numpy.stack([x, x]), ts)
     assert driver._schedule_to(stacked, cfg).hyper.cooldown_end.shape == (2,)
+
+
+def test_several_seeds_run_side_by_side_each_as_if_alone_and_resume(finished,
+                                                                    tmp_path):
+    full, _ = finished
+    out = str(tmp_path / "two")
+    ts, rows = run_training(T.replace(iterations=50), [3, 0], out, **QUIET)
+    assert isinstance(ts, tuple) and [int(s.iteration) for s in ts] == [50, 50]
+    assert [r["seed"] for r in rows] == [3, 0]
+    run_training(T, [3, 0], out, resume=True, **QUIET)  # 50 -> 100, both seeds
+    assert _same(_weights(out, seed=0), _weights(full))  # = seed 0 trained alone
+    assert not _same(_weights(out, seed=3), _weights(full))
+    with open(os.path.join(out, "curves.csv")) as f:
+        assert [(int(r["seed"]), int(r["iteration"])) for r in csv.DictReader(f)] == [
+            (3, 50), (0, 50), (3, 100), (0, 100)]

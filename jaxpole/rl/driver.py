@@ -6,8 +6,11 @@
 `run_training` checks everything it can before compiling (the seeds, that ``out_dir``
 is a writable directory and ``out_dir/checkpoints`` is not a file, that ``out_dir``
 holds no other run), prints ``compiling ...``, then runs
-`jaxpole.rl.train.make_train`'s ``chunk`` (jitted once; vmapped over seeds when
-there are several) chunk by chunk. After each chunk it checks the losses, saves a
+`jaxpole.rl.train.make_train`'s ``chunk`` (compiled once) chunk by chunk. Several
+seeds are separate runs of that one program, side by side in a thread per CPU core
+(each seed's bits are those of its run alone; on 2 cores two seeds train in about
+the time of one, where vmapping them into one program costs 1.7x one seed,
+``benchmarks/bench_train.py --seeds-side-by-side``). After each chunk it checks the losses, saves a
 checkpoint in the background (`jaxpole.rl.checkpoint.Checkpointer`), appends a row
 per seed to ``curves.csv`` and prints a progress line with the time left. At the end
 it writes ``curves.png`` (Fig. 10: return and success per episode, with the greedy
@@ -46,6 +49,7 @@ import os
 import shutil
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import numpy as np
@@ -248,9 +252,10 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
                  overwrite: bool = False, checkpoint_every: int = 1,
                  progress: bool = True, command: str | None = None,
                  validation: Validation | None = None, log=_stderr):
-    """Train ``seeds`` (vmapped when more than one) into ``out_dir``; see the module
-    docstring. Returns ``(train_state, rows)`` (rows: the curves, one dict per
-    seed and chunk). Raises ``ValueError`` on bad input (before compiling) and
+    """Train ``seeds`` (side by side when more than one) into ``out_dir``; see the
+    module docstring. Returns ``(train_state, rows)``: the `TrainState`, or for
+    several seeds a tuple of them in the order given (also what a checkpoint
+    holds), and the curves, one dict per seed and chunk. Raises ``ValueError`` on bad input (before compiling) and
     ``FloatingPointError`` at a non-finite loss."""
     from jaxpole.rl.train import check_finite, make_train, summarize_chunk
 
@@ -272,19 +277,17 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
 
         score = make_validation(config, validation.plants, validation.sensing)
     many = len(seeds) > 1
-    lift = jax.vmap if many else (lambda f: f)
-    keys = jax.numpy.stack([jax.random.key(s) for s in seeds])
+    keys = [jax.random.key(s) for s in seeds]
     if progress:
         log(f"[{config.task}] compiling ... (one program per shape; cached in "
             f"{jax.config.jax_compilation_cache_dir or 'memory'})")
     t_compile = time.perf_counter()
     # the env params (a hand-over balancer's weights included) are an argument, not
     # constants: runs behind other balancers of one architecture share the programs
-    init = jax.jit(jax.vmap(trainer.init, in_axes=(0, None, None)) if many
-                   else trainer.init)
-    ts = init(keys if many else keys[0], None, trainer.env_params)
-    chunk = jax.jit(lift(trainer.chunk)).lower(ts).compile()
-    score_fn = None if score is None else jax.jit(lift(score))
+    init = jax.jit(trainer.init)
+    states = [init(k, None, trainer.env_params) for k in keys]
+    chunk = jax.jit(trainer.chunk).lower(states[0]).compile()
+    score_fn = None if score is None else jax.jit(score)
     compile_s = time.perf_counter() - t_compile
     if progress:
         log(f"[{config.task}] compiled in {compile_s:.1f} s")
@@ -292,10 +295,10 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
     curves_path = os.path.join(out_dir, "curves.csv")
     rows, resumed_from = [], None
     if resume:
-        ts, saved, step = ck.restore_latest(ckpt_dir, ts, log)
+        ts, saved, step = ck.restore_latest(ckpt_dir, _packed(states), log)
         _check_resumable(saved, config, seeds, step, f"checkpoint step {step}")
         ck.discard_after(ckpt_dir, step)
-        ts = _schedule_to(ts, config)
+        states = [_schedule_to(s, config) for s in (list(ts) if many else [ts])]
         resumed_from = step
         if os.path.isfile(curves_path):
             with open(curves_path) as f:
@@ -307,31 +310,31 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
         json.dump(dict(record, command=command, resumed_from=resumed_from,
                        jax_version=jax.__version__, devices=str(jax.devices()),
                        compile_s=round(compile_s, 2)), f, indent=2, sort_keys=True)
-    done = int(np.max(jax.device_get(ts.iteration)))
+    done = max(int(jax.device_get(s.iteration)) for s in states)
     first_chunk = done // config.chunk_iterations
     best = [None] * len(seeds)  # (score, iteration, actor) per seed
     t0, score_s = time.perf_counter(), 0.0  # score_s: validation's share of wall_s
-    with ck.Checkpointer(ckpt_dir) as saver:
+    # one program per seed, run side by side: on a CPU each run uses about one
+    # core and vmapping seeds into one program does not spread them over more
+    workers = ThreadPoolExecutor(max_workers=min(len(seeds), os.cpu_count() or 1))
+    with ck.Checkpointer(ckpt_dir) as saver, workers:
         for c in range(first_chunk, config.num_chunks):
-            ts, m = chunk(ts)
-            ts = jax.block_until_ready(ts)
-            check_finite(ts)
+            out = list(workers.map(lambda s: jax.block_until_ready(chunk(s)), states))
+            states = [o[0] for o in out]
+            for s in states:
+                check_finite(s)
             wall, scored = time.perf_counter() - t0, score_s  # both up to this chunk
             it = (c + 1) * config.chunk_iterations
-            summaries = ([summarize_chunk(jax.tree_util.tree_map(lambda x, i=i: x[i],
-                                                                 m))
-                          for i in range(len(seeds))] if many
-                         else [summarize_chunk(m)])
+            summaries = [summarize_chunk(o[1]) for o in out]
             if score_fn is not None and it >= validation.start:
                 t_score = time.perf_counter()
-                scores = np.atleast_1d(np.asarray(score_fn(ts.agent.actor)))
+                scores = list(workers.map(
+                    lambda s: float(score_fn(s.agent.actor)), states))
                 score_s += time.perf_counter() - t_score
-                for i, s in enumerate(scores):
-                    summaries[i]["validation_success"] = float(s)
-                    if validation.keep_best and (best[i] is None or s >= best[i][0]):
-                        actor = jax.tree_util.tree_map(
-                            lambda x, i=i: x[i] if many else x, ts.agent.actor)
-                        best[i] = (float(s), it, jax.device_get(actor))
+                for i, sc in enumerate(scores):
+                    summaries[i]["validation_success"] = sc
+                    if validation.keep_best and (best[i] is None or sc >= best[i][0]):
+                        best[i] = (sc, it, jax.device_get(states[i].agent.actor))
             for s, summ in zip(seeds, summaries, strict=True):
                 rows.append(dict(seed=s, iteration=it, env_steps=it * config.num_envs,
                                  wall_s=round(wall, 3),
@@ -343,22 +346,26 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
                 log(_progress_line(config, it, summaries[0], sps, wall, left))
             if (checkpoint_every and (c + 1) % checkpoint_every == 0) or (
                     c + 1 == config.num_chunks):
-                saver.save(ts, record)
+                saver.save(_packed(states), record)
             _write_curves(curves_path, rows)
     for i, s in enumerate(seeds):
         prefix = os.path.join(out_dir, f"policy_seed{s}", config.task)
         meta = policy_meta(config, s, command)
-        last = jax.tree_util.tree_map(lambda x, i=i: x[i] if many else x,
-                                      ts.agent.actor)
         export_meta = dict(meta, iteration=int(config.iterations))
-        ck.export_policy(prefix, last, export_meta)
+        ck.export_policy(prefix, states[i].agent.actor, export_meta)
         if best[i] is not None:
             ck.export_policy(prefix + "_best", best[i][2], dict(
                 export_meta, iteration=best[i][1], selected=dict(
                     validation_success=best[i][0], validation_plants=validation.plants,
                     validation_sensing=validation.sensing)))
     _plot_curves(os.path.join(out_dir, "curves.png"), rows, config.task)
-    return ts, rows
+    return _packed(states), rows
+
+
+def _packed(states: list):
+    """What a checkpoint holds and `run_training` returns: the one seed's
+    `TrainState`, or a tuple of them (one per seed, in the order given)."""
+    return states[0] if len(states) == 1 else tuple(states)
 
 
 def _write_curves(path, rows):
