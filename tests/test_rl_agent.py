@@ -184,7 +184,7 @@ def test_rates_are_traced_one_program_serves_any_rates():
 
 def test_the_actor_cooldown_by_hand():
     # 10 iterations, the last 4 cool down: rates 1, ..., 1, 4/4, 3/4, 2/4, 1/4
-    h = hyper_of(TrainConfig(iterations=10, chunk_iterations=5, actor_cooldown=4,
+    h = hyper_of(TrainConfig(iterations=10, chunk_iterations=5, actor_cooldown=0.4,
                              actor_lr=2e-4, critic_lr=1e-3))
     rates = jax.vmap(lambda i: scheduled(h, i).actor_lr)(jnp.arange(10))
     np.testing.assert_allclose(rates, 2e-4 * np.array(

@@ -24,10 +24,10 @@ from jaxpole.rl.config import EnvConfig, TrainConfig, paper_config
     ("batch_size", 2_000_000, "must be <= buffer_size"),
     ("iterations", 150, "multiple of chunk_iterations"),
     ("env", 5, "TrainConfig.env"),
-    ("actor_cooldown", -1, "TrainConfig.actor_cooldown = -1 is invalid: must be an int "
-                           "in \\[0, iterations = 2000\\]"),
-    ("actor_cooldown", 2001, "TrainConfig.actor_cooldown = 2001"),
-    ("actor_cooldown", 10.0, "TrainConfig.actor_cooldown = 10.0"),
+    ("actor_cooldown", -0.1, "TrainConfig.actor_cooldown = -0.1 is invalid: must be a "
+                             "fraction of the iterations in \\[0, 1\\)"),
+    ("actor_cooldown", 1.0, "TrainConfig.actor_cooldown = 1.0"),
+    ("actor_cooldown", "0.2", "TrainConfig.actor_cooldown = '0.2'"),
 ])
 def test_config_validation_messages(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -76,7 +76,7 @@ def test_static_key_ignores_rates_and_length_but_not_shapes():
     a = TrainConfig()
     assert a.static_key() == a.replace(gamma=0.9, actor_lr=1e-3, iterations=400,
                                        target_noise=0.1,
-                                       actor_cooldown=100).static_key()
+                                       actor_cooldown=0.25).static_key()
     assert a.static_key() != a.replace(num_envs=64).static_key()
     assert a.static_key() != a.replace(env={"obs_history": 2}).static_key()
 

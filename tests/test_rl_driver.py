@@ -208,12 +208,12 @@ def test_validation_curve_and_the_optional_keep_best_export(tmp_path):
 def test_a_resumed_run_that_grows_moves_its_cooldown_to_the_new_end():
     from jaxpole.rl.train import make_train
 
-    cfg = T.replace(actor_cooldown=50)
+    cfg = T.replace(actor_cooldown=0.5)
     ts = jax.jit(make_train(cfg).init)(jax.random.key(0))
     assert (float(ts.hyper.cooldown_start), float(ts.hyper.cooldown_end)) == (50, 100)
     grown = driver._schedule_to(ts, cfg.replace(iterations=200))
     assert (float(grown.hyper.cooldown_start),
-            float(grown.hyper.cooldown_end)) == (150, 200)
+            float(grown.hyper.cooldown_end)) == (100, 200)
     stacked = jax.tree_util.tree_map(lambda x: jax.numpy.stack([x, x]), ts)
     assert driver._schedule_to(stacked, cfg).hyper.cooldown_end.shape == (2,)
 

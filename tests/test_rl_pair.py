@@ -18,8 +18,7 @@ def test_the_recipe_is_defined_once_and_both_budgets_build():
         for task, cfg in c.items():
             assert isinstance(cfg, TrainConfig) and cfg.task == task
             assert cfg.iterations == pair.ITERATIONS[task][budget]
-            assert 0 < cfg.actor_cooldown == pair.COOLDOWN[task][budget] < (
-                cfg.iterations)
+            assert 0 < cfg.actor_cooldown < 1
             assert cfg.env.handover is None  # train_pair adds it
     assert pair.pair_configs()["swingup"].env.obs_history == 4
 

@@ -81,7 +81,7 @@ def test_one_program_serves_any_rates_and_chunk_does_not_retrace(tiny):
 
 def test_the_actor_cools_down_over_the_last_iterations_only(tiny):
     tr, init, chunk = tiny
-    cool = hyper_of(tr.config.replace(actor_cooldown=50))  # the second chunk
+    cool = hyper_of(tr.config.replace(actor_cooldown=0.5))  # the second chunk
     plain, cooled = init(jax.random.key(0)), jax.jit(tr.init)(jax.random.key(0), cool)
     plain, cooled = chunk(plain)[0], chunk(cooled)[0]
     assert _leaves_equal(plain.agent, cooled.agent)  # before the cool-down: same bits

@@ -50,14 +50,15 @@ class Hyper:
 
 def hyper_of(config) -> Hyper:
     """`Hyper` holding ``config``'s rates as float32 arrays (the cool-down over
-    the last ``config.actor_cooldown`` of its ``iterations``)."""
+    the last fraction ``config.actor_cooldown`` of its ``iterations``)."""
     f = lambda v: jnp.asarray(v, jnp.float32)  # noqa: E731
     return Hyper(gamma=f(config.gamma), tau=f(config.tau),
                  actor_lr=f(config.actor_lr), critic_lr=f(config.critic_lr),
                  target_noise=f(config.target_noise),
                  noise_sigma=f(config.noise_sigma),
                  decay_every=f(config.decay_every),
-                 cooldown_start=f(config.iterations - config.actor_cooldown),
+                 cooldown_start=f(config.iterations
+                                  - config.iterations * config.actor_cooldown),
                  cooldown_end=f(config.iterations))
 
 

@@ -157,7 +157,7 @@ class TrainConfig:
     target_noise: float = 0.0  # std of target-policy smoothing (normalised action)
     n_step: int = 1  # n-step returns
     policy_delay: int = 1  # actor and targets updated every k critic updates (TD3)
-    actor_cooldown: int = 0  # last k iterations: the actor's rate falls linearly to 0
+    actor_cooldown: float = 0.0  # last fraction of the run: actor's rate falls to 0
     privileged_critic: bool = False  # the critic also sees the plant (asymmetric)
     # exploration (Eq. 39)
     noise: str = "ou"
@@ -189,10 +189,8 @@ class TrainConfig:
                 bad(name, "must be a positive int")
         if not _is_int(self.warmup_steps) or self.warmup_steps < 0:
             bad("warmup_steps", "must be an int >= 0")
-        if (not _is_int(self.actor_cooldown) or self.actor_cooldown < 0
-                or self.actor_cooldown > self.iterations):
-            bad("actor_cooldown", f"must be an int in [0, iterations = "
-                f"{self.iterations}]")
+        if not _is_real(self.actor_cooldown) or not 0 <= self.actor_cooldown < 1:
+            bad("actor_cooldown", "must be a fraction of the iterations in [0, 1)")
         if (not isinstance(self.hidden, tuple) or not self.hidden
                 or not all(_is_int(h) and h > 0 for h in self.hidden)):
             bad("hidden", "must be a non-empty list of positive ints")

@@ -21,7 +21,7 @@ seeds, command, where it resumed).
 A directory that holds any run (``config.json``, ``curves.csv``, a policy or a
 checkpoint) is refused unless ``resume`` (the same seeds and configuration; only
 ``iterations`` may grow, to at least the iterations done; an ``actor_cooldown``
-then moves to the new end) or ``overwrite`` (the old run's files are deleted
+then covers its fraction of the new length) or ``overwrite`` (the old run's files are deleted
 first). ``resume`` restores the newest intact checkpoint
 (older ones when the newest is damaged, saying which) and continues exactly:
 same seed, same bits as an uninterrupted run on the same machine and device count.
@@ -208,8 +208,9 @@ def _precheck_resume(out_dir, config, seeds):
 
 
 def _schedule_to(ts, config: TrainConfig):
-    """``ts`` with its cool-down placed at the end of ``config.iterations`` (a
-    resumed run may have grown; the saved state holds the old end)."""
+    """``ts`` with its cool-down over the last ``config.actor_cooldown`` of
+    ``config.iterations`` (a resumed run may have grown; the saved state holds the
+    old length)."""
     from jaxpole.rl.agent import hyper_of
 
     new = hyper_of(config)

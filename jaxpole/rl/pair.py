@@ -2,7 +2,7 @@
 
 `RECIPE` holds each agent's `TrainConfig` fields (Table 2 plus the stabilisers whose
 effect is recorded in ``jaxpole/policies/README.md``), `ITERATIONS` the run length
-and `COOLDOWN` the actor's final cool-down per budget; `pair_configs(budget)` builds the two configs. `train_pair(seed,
+per budget; `pair_configs(budget)` builds the two configs. `train_pair(seed,
 out_dir)` trains the balancer, then the swing-up agent with that balancer frozen in
 the loop (`EnvConfig.handover`), and returns where the two **last** actors are::
 
@@ -28,7 +28,11 @@ TASKS = ("balance", "swingup")  # training order: the swing-up agent needs the b
 
 # Both agents: Table 2 with TD3's stabilisers (twin critics, target smoothing 0.2,
 # policy delay 2), layer norm, 3-step returns, 8 updates of batch 256 per step of
-# 32 environments, noise on a fixed per-environment ladder, no sensor noise.
+# 32 environments, noise on a fixed per-environment ladder, no sensor noise; the
+# actor's cool-down (`TrainConfig.actor_cooldown`): over the last part of each run
+# its rate falls linearly to 0, so the last actor settles instead of oscillating
+# (policies README: continued 3000 iterations from iteration 15000, the last
+# swing-up actors of four seeds scored 96-98 % / 77 % cooled, 85-93 % / 54 % not).
 _COMMON = dict(
     num_envs=32, chunk_iterations=500, updates_per_step=8, warmup_steps=5000,
     buffer_size=1_000_000, batch_size=256, gamma=0.99, tau=5e-3, actor_lr=3e-4,
@@ -41,6 +45,7 @@ RECIPE = {
     # frozen balancer in the loop (train_pair sets env.handover).
     "swingup": dict(
         _COMMON, task="swingup", noise="ou", noise_sigma=0.5, privileged_critic=True,
+        actor_cooldown=1 / 6,  # the last 3000 of the full budget's 18000
         env=dict(obs_history=4, noise_variance=0.0,
                  start=dict(theta=[-3.14159, 3.14159], theta_dot=[-1.0, 1.0])),
     ),
@@ -48,6 +53,7 @@ RECIPE = {
     # noise.
     "balance": dict(
         _COMMON, task="balance", noise="gaussian", noise_sigma=0.3, gamma=0.98,
+        actor_cooldown=0.2,  # the last 1000 of the full budget's 5000
         env=dict(noise_variance=0.0,
                  start=dict(x=[-0.1, 0.1], x_dot=[-0.5, 0.5])),
     ),
@@ -56,15 +62,6 @@ ITERATIONS = {
     "swingup": {"short": 5000, "full": 18000},
     "balance": {"short": 3000, "full": 5000},
 }
-# The actor's cool-down (`TrainConfig.actor_cooldown`): over the last iterations of
-# each run its rate falls linearly to 0, so the last actor settles instead of
-# oscillating (policies README: continuing seeds 2 and 3 from iteration 15000,
-# 3000 iterations, lifted their last swing-up actors from 93.1 / 53.8 % at a
-# constant rate to 96.6 / 76.9 %).
-COOLDOWN = {
-    "swingup": {"short": 1000, "full": 3000},
-    "balance": {"short": 500, "full": 1000},
-}
 
 
 def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
@@ -72,9 +69,9 @@ def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
     swing-up config without its hand-over, which `train_pair` adds)."""
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {BUDGETS}, got {budget!r}")
-    return {task: TrainConfig.from_dict(dict(
-        RECIPE[task], iterations=ITERATIONS[task][budget],
-        actor_cooldown=COOLDOWN[task][budget])) for task in RECIPE}
+    return {task: TrainConfig.from_dict(dict(RECIPE[task],
+                                             iterations=ITERATIONS[task][budget]))
+            for task in RECIPE}
 
 
 def _read_curves(path: str) -> dict[str, list[float]]:
