@@ -146,6 +146,7 @@ def test_report_names_every_departure_from_table2_and_nothing_else():
             assert field in RECIPE[task] and f"{field} " in part
         assert "hidden" not in part  # the paper's (128, 200) networks are kept
     assert "env.obs_history 1 -> 4" in swingup
+    assert "actor_cooldown 0 -> 0.1667" in swingup  # floats to 4 significant digits
     assert "obs_history" not in balance
     assert "noise 'ou' -> 'gaussian'" in balance and "noise 'ou'" not in swingup
     assert handover.startswith("- training: ") and "frozen balancer" in handover

@@ -26,7 +26,8 @@ def _departures() -> list[str]:
     lines = []
     for task, cfg in pair_configs("short").items():
         paper, mine = flat(paper_config(task)), flat(cfg)
-        diff = [f"{k} {paper[k]!r} -> {mine[k]!r}" for k in sorted(mine)
+        show = lambda v: f"{v:.4g}" if isinstance(v, float) else repr(v)  # noqa: E731
+        diff = [f"{k} {show(paper[k])} -> {show(mine[k])}" for k in sorted(mine)
                 if k not in loop and mine[k] != paper[k]]
         lines.append(f"- {task} agent: " + ("; ".join(diff) if diff else "none") + ".")
     lines.append("- training: the swing-up agent is trained with the frozen balancer "
