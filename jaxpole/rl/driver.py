@@ -10,9 +10,10 @@ holds no other run), prints ``compiling ...``, then runs
 seeds are separate runs of that one program, side by side in a thread per CPU core
 (each seed's bits are those of its run alone; on 2 cores two seeds train in about
 the time of one, where vmapping them into one program costs 1.7x one seed,
-``benchmarks/bench_train.py --seeds-side-by-side``). After each chunk it checks the losses, saves a
-checkpoint in the background (`jaxpole.rl.checkpoint.Checkpointer`), appends a row
-per seed to ``curves.csv`` and prints a progress line with the time left. At the end
+``benchmarks/bench_train.py --seeds-side-by-side``). After each chunk it checks the
+losses, saves a checkpoint in the background (`jaxpole.rl.checkpoint.Checkpointer`),
+appends a row per seed to ``curves.csv`` and prints a progress line with the time
+left. At the end
 it writes ``curves.png`` (Fig. 10: return and success per episode, with the greedy
 validation where there is one) and exports each seed's **last** actor to
 ``policy_seed<k>/<task>.npz/.json``. ``config.json`` records the run (config,
@@ -21,8 +22,8 @@ seeds, command, where it resumed).
 A directory that holds any run (``config.json``, ``curves.csv``, a policy or a
 checkpoint) is refused unless ``resume`` (the same seeds and configuration; only
 ``iterations`` may grow, to at least the iterations done; an ``actor_cooldown``
-then covers its fraction of the new length) or ``overwrite`` (the old run's files are deleted
-first). ``resume`` restores the newest intact checkpoint
+then covers its fraction of the new length) or ``overwrite`` (the old run's files
+are deleted first). ``resume`` restores the newest intact checkpoint
 (older ones when the newest is damaged, saying which) and continues exactly:
 same seed, same bits as an uninterrupted run on the same machine and device count.
 
@@ -256,8 +257,8 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
     """Train ``seeds`` (side by side when more than one) into ``out_dir``; see the
     module docstring. Returns ``(train_state, rows)``: the `TrainState`, or for
     several seeds a tuple of them in the order given (also what a checkpoint
-    holds), and the curves, one dict per seed and chunk. Raises ``ValueError`` on bad input (before compiling) and
-    ``FloatingPointError`` at a non-finite loss."""
+    holds), and the curves, one dict per seed and chunk. Raises ``ValueError`` on
+    bad input (before compiling) and ``FloatingPointError`` at a non-finite loss."""
     from jaxpole.rl.train import check_finite, make_train, summarize_chunk
 
     if not isinstance(config, TrainConfig):

@@ -5,8 +5,9 @@ writes N transitions at the write pointer, wrapping around at ``capacity`` (the 
 are overwritten); ``add(buffer, batch, valid)`` with a traced bool ``valid`` writes
 them only where it is true and leaves the buffer unchanged otherwise, without a
 ``lax.cond`` (under ``vmap`` over seeds a cond on a batched flag becomes a select of
-two whole buffers per step); ``sample(buffer, key, batch_size)`` draws uniformly with replacement
-from the filled part. Capacity and batch size are static; everything else is a value.
+two whole buffers per step); ``sample(buffer, key, batch_size)`` draws uniformly
+with replacement from the filled part. Capacity and batch size are static;
+everything else is a value.
 """
 
 from __future__ import annotations
