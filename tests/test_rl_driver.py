@@ -108,6 +108,9 @@ def test_resume_continues_exactly_and_refuses_another_seed_or_config(
         run_training(T.replace(gamma=0.9), [0], out, resume=True, **QUIET)
     run_training(T, [0], out, resume=True, **QUIET)  # 50 -> 100
     assert _same(_weights(out), _weights(full))  # = the uninterrupted run
+    with open(os.path.join(out, "curves.csv")) as f:  # training time continues
+        walls = [float(r["wall_s"]) for r in csv.DictReader(f)]
+    assert walls[1] > walls[0] > 0
     with open(os.path.join(out, "config.json")) as f:
         log = json.load(f)
     assert log["resumed_from"] == 50 and log["config"]["iterations"] == 100

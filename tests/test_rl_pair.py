@@ -69,3 +69,30 @@ def test_pair_cli_refuses_bad_counts_before_training(tmp_path, capsys, bad):
     assert err.value.code == 2
     assert "is invalid" in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "p")
+
+
+def test_the_full_swingup_run_is_continued_to_its_second_cycle(tmp_path, monkeypatch):
+    import jaxpole.rl.driver as driver
+
+    calls = []
+
+    def fake(config, seeds, out_dir, resume=False, **kw):
+        calls.append((config.task, config.iterations, resume))
+        os.makedirs(out_dir, exist_ok=True)
+        with open(os.path.join(out_dir, "curves.csv"), "w") as f:
+            f.write("seed,iteration,wall_s\n0,1,1.0\n")
+
+    monkeypatch.setattr(driver, "run_training", fake)
+    monkeypatch.setattr(driver, "check_seeds", lambda s: s)
+    pair.train_pair(0, str(tmp_path / "full"), budget="full", handover=False,
+                    progress=False)
+    assert calls == [("balance", 5000, False), ("swingup", 18000, False),
+                     ("swingup", 24000, True)]
+    assert pair.CYCLES["swingup"]["full"] == (24000,)
+    calls.clear()  # the short budget, and configs of others, run once
+    pair.train_pair(0, str(tmp_path / "short"), budget="short", handover=False,
+                    progress=False)
+    pair.train_pair(0, str(tmp_path / "given"), budget="full", handover=False,
+                    progress=False, configs=pair.pair_configs("full"))
+    assert calls == [("balance", 3000, False), ("swingup", 5000, False),
+                     ("balance", 5000, False), ("swingup", 18000, False)]

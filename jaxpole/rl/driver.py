@@ -315,7 +315,11 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
     done = max(int(jax.device_get(s.iteration)) for s in states)
     first_chunk = done // config.chunk_iterations
     best = [None] * len(seeds)  # (score, iteration, actor) per seed
-    t0, score_s = time.perf_counter(), 0.0  # score_s: validation's share of wall_s
+    # wall_s and validation_s count training time, continued across a resume
+    before = rows[-1] if rows else {}
+    t_loop = time.perf_counter()
+    t0 = t_loop - float(before.get("wall_s", 0.0))
+    score_s = float(before.get("validation_s", 0.0) or 0.0)  # validation's share
     # one program per seed, run side by side: on a CPU each run uses about one
     # core and vmapping seeds into one program does not spread them over more
     workers = ThreadPoolExecutor(max_workers=min(len(seeds), os.cpu_count() or 1))
@@ -343,8 +347,9 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
                                  validation_s=round(scored, 3), **summ))
             if progress:
                 ran = it - first_chunk * config.chunk_iterations
-                sps = ran * config.num_envs * len(seeds) / max(wall, 1e-9)
-                left = wall / ran * (config.iterations - it)
+                this = time.perf_counter() - t_loop  # this session's share
+                sps = ran * config.num_envs * len(seeds) / max(this, 1e-9)
+                left = this / ran * (config.iterations - it)
                 log(_progress_line(config, it, summaries[0], sps, wall, left))
             if (checkpoint_every and (c + 1) % checkpoint_every == 0) or (
                     c + 1 == config.num_chunks):

@@ -2,9 +2,10 @@
 
 `RECIPE` holds each agent's `TrainConfig` fields (Table 2 plus the stabilisers whose
 effect is recorded in ``jaxpole/policies/README.md``), `ITERATIONS` the run length
-per budget; `pair_configs(budget)` builds the two configs. `train_pair(seed,
-out_dir)` trains the balancer, then the swing-up agent with that balancer frozen in
-the loop (`EnvConfig.handover`), and returns where the two **last** actors are::
+per budget and `CYCLES` the lengths it is then continued to; `pair_configs(budget)`
+builds the two configs. `train_pair(seed, out_dir)` trains the balancer, then the
+swing-up agent with that balancer frozen in the loop (`EnvConfig.handover`), and
+returns where the two **last** actors are::
 
     info = train_pair(0, "runs/pair0", budget="short")
     ctrl = make_composite(controller_from_files(info["swingup"]),
@@ -62,6 +63,15 @@ ITERATIONS = {
     "swingup": {"short": 5000, "full": 18000},
     "balance": {"short": 3000, "full": 5000},
 }
+# A second cycle: after its first ITERATIONS, the full swing-up run is continued
+# (the driver's exact resume) to these lengths; the actor's rate returns to full
+# and each cycle ends in the cool-down over the last `actor_cooldown` of its
+# length (a warm restart; policies README: the five seeds' last actors 93.0-98.8 %
+# at 18000, 94.6-99.7 % at 24000, 4 of 5 at 95 %).
+CYCLES = {
+    "swingup": {"short": (), "full": (24000,)},
+    "balance": {"short": (), "full": ()},
+}
 
 
 def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
@@ -88,13 +98,16 @@ def _read_curves(path: str) -> dict[str, list[float]]:
 def train_pair(seed: int, out_dir: str, *, budget: str = "short",
                progress: bool = True, overwrite: bool = False,
                configs: dict[str, TrainConfig] | None = None,
-               handover: bool = True, validation=None) -> dict:
+               handover: bool = True, validation=None, cycles: bool = True) -> dict:
     """Train the balance agent, then the swing-up agent with that balancer frozen in
     the loop, both with ``seed``, under ``out_dir/balance`` and
     ``out_dir/swingup`` (`jaxpole.rl.driver.run_training`: config log, curves,
     checkpoints, the exported last actor). ``configs`` replaces
     ``pair_configs(budget)`` (e.g. `paper_config`'s pair); ``handover=False``
-    trains the swing-up agent alone, as the paper did. ``validation`` (a
+    trains the swing-up agent alone, as the paper did; with ``cycles`` each run of
+    the recipe (``configs`` None) is then continued to its `CYCLES` lengths (the
+    driver's exact resume: the actor's rate returns to full, and each cycle ends in
+    the cool-down). ``validation`` (a
     `jaxpole.rl.driver.Validation`) scores the swing-up run's greedy composite
     after every chunk into its curves (it changes nothing of the training).
 
@@ -105,6 +118,7 @@ def train_pair(seed: int, out_dir: str, *, budget: str = "short",
     """
     from jaxpole.rl.driver import check_seeds, prepare_out_dir, run_training
 
+    recipe_cycles = cycles and configs is None  # others' configs run once
     configs = pair_configs(budget) if configs is None else configs
     check_seeds([seed])
     for task in TASKS:
@@ -120,6 +134,10 @@ def train_pair(seed: int, out_dir: str, *, budget: str = "short",
         run_training(config, [seed], task_dir, progress=progress, command=command,
                      overwrite=overwrite,
                      validation=validation if task == "swingup" else None)
+        for length in (CYCLES[task][budget] if recipe_cycles else ()):
+            run_training(config.replace(iterations=length), [seed], task_dir,
+                         resume=True, progress=progress, command=command,
+                         validation=validation if task == "swingup" else None)
         out["wall_s"][task] = time.perf_counter() - start
         out["curves"][task] = _read_curves(os.path.join(task_dir, "curves.csv"))
         out[task] = os.path.join(task_dir, f"policy_seed{seed}", task)
