@@ -226,7 +226,7 @@ def test_several_seeds_run_side_by_side_each_as_if_alone_and_resume(finished,
     full, _ = finished
     out = str(tmp_path / "two")
     ts, rows = run_training(T.replace(iterations=50), [3, 0], out, **QUIET)
-    assert isinstance(ts, tuple) and [int(s.iteration) for s in ts] == [50, 50]
+    assert ts.iteration.tolist() == [50, 50]  # stacked, as a checkpoint holds it
     assert [r["seed"] for r in rows] == [3, 0]
     run_training(T, [3, 0], out, resume=True, **QUIET)  # 50 -> 100, both seeds
     assert _same(_weights(out, seed=0), _weights(full))  # = seed 0 trained alone

@@ -34,14 +34,10 @@ MAX_TO_KEEP = 3
 
 
 def _to_saveable(ts):
-    if isinstance(ts, tuple):  # one state per seed
-        return tuple(_to_saveable(r) for r in ts)
     return ts.replace(key=jax.random.key_data(ts.key))
 
 
 def _from_saveable(ts):
-    if isinstance(ts, tuple):
-        return tuple(_from_saveable(r) for r in ts)
     return ts.replace(key=jax.random.wrap_key_data(ts.key))
 
 
@@ -75,15 +71,8 @@ def _prune(directory: str) -> None:
         shutil.rmtree(os.path.join(directory, str(s)))
 
 
-def _iteration(ts) -> int:
-    """The iteration of a `TrainState`, or the furthest of a tuple of them (one per
-    seed), or of one batched over seeds."""
-    runs = ts if isinstance(ts, tuple) else (ts,)
-    return max(int(np.max(jax.device_get(r.iteration))) for r in runs)
-
-
 def _save(mgr, ts, record: dict) -> int:
-    step = _iteration(ts)
+    step = int(np.max(jax.device_get(ts.iteration)))
     if os.path.isdir(os.path.join(str(mgr.directory), str(step))):
         shutil.rmtree(os.path.join(str(mgr.directory), str(step)))  # stray or stale
     saved = mgr.save(step, force=True, args=ocp.args.Composite(
@@ -96,8 +85,7 @@ def _save(mgr, ts, record: dict) -> int:
 
 
 def save_checkpoint(directory: str, ts, record: dict) -> int:
-    """Save ``ts`` (possibly batched over seeds, or a tuple of states, one per seed)
-    at its iteration with ``record``;
+    """Save ``ts`` (possibly batched over seeds) at its iteration with ``record``;
     returns the step once it is complete on disk."""
     with _manager(directory) as mgr:
         step = _save(mgr, ts, record)

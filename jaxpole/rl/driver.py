@@ -255,10 +255,11 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
                  progress: bool = True, command: str | None = None,
                  validation: Validation | None = None, log=_stderr):
     """Train ``seeds`` (side by side when more than one) into ``out_dir``; see the
-    module docstring. Returns ``(train_state, rows)``: the `TrainState`, or for
-    several seeds a tuple of them in the order given (also what a checkpoint
-    holds), and the curves, one dict per seed and chunk. Raises ``ValueError`` on
-    bad input (before compiling) and ``FloatingPointError`` at a non-finite loss."""
+    module docstring. Returns ``(train_state, rows)``: the `TrainState` (for
+    several seeds, theirs stacked along a leading axis in the order given, as a
+    checkpoint holds them) and the curves, one dict per seed and chunk. Raises
+    ``ValueError`` on bad input (before compiling) and ``FloatingPointError`` at a
+    non-finite loss."""
     from jaxpole.rl.train import check_finite, make_train, summarize_chunk
 
     if not isinstance(config, TrainConfig):
@@ -278,7 +279,6 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
         from jaxpole.rl.validation import make_validation
 
         score = make_validation(config, validation.plants, validation.sensing)
-    many = len(seeds) > 1
     keys = [jax.random.key(s) for s in seeds]
     if progress:
         log(f"[{config.task}] compiling ... (one program per shape; cached in "
@@ -300,7 +300,7 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
         ts, saved, step = ck.restore_latest(ckpt_dir, _packed(states), log)
         _check_resumable(saved, config, seeds, step, f"checkpoint step {step}")
         ck.discard_after(ckpt_dir, step)
-        states = [_schedule_to(s, config) for s in (list(ts) if many else [ts])]
+        states = [_schedule_to(s, config) for s in _unpacked(ts, len(seeds))]
         resumed_from = step
         if os.path.isfile(curves_path):
             with open(curves_path) as f:
@@ -371,8 +371,18 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
 
 def _packed(states: list):
     """What a checkpoint holds and `run_training` returns: the one seed's
-    `TrainState`, or a tuple of them (one per seed, in the order given)."""
-    return states[0] if len(states) == 1 else tuple(states)
+    `TrainState`, or the seeds' states stacked along a leading axis (in the order
+    given; the layout of a vmapped run)."""
+    if len(states) == 1:
+        return states[0]
+    return jax.tree_util.tree_map(lambda *xs: jax.numpy.stack(xs), *states)
+
+
+def _unpacked(ts, n: int) -> list:
+    """The inverse of `_packed` for ``n`` seeds."""
+    if n == 1:
+        return [ts]
+    return [jax.tree_util.tree_map(lambda x, i=i: x[i], ts) for i in range(n)]
 
 
 def _write_curves(path, rows):
