@@ -182,7 +182,7 @@ def bench_seeds_side_by_side(iterations: int = 200) -> list[dict]:
     vchunk = jax.jit(jax.vmap(tr.chunk))
     a, b = (jax.block_until_ready(chunk(jax.jit(tr.init)(jax.random.key(k)))[0])
             for k in (0, 1))
-    both = jax.tree_util.tree_map(lambda x, y: jax.numpy.stack([x, y]), a, b)
+    both = driver._packed([a, b])  # stacked along a leading axis, as vmap wants
     jax.block_until_ready(vchunk(both))
 
     def timed(f):

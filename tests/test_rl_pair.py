@@ -89,6 +89,8 @@ def test_the_full_swingup_run_is_continued_to_its_second_cycle(tmp_path, monkeyp
     assert calls == [("balance", 5000, False), ("swingup", 18000, False),
                      ("swingup", 24000, True)]
     assert pair.CYCLES["swingup"]["full"] == (24000,)
+    assert [pair.trained_iterations(t, b) for t in ("swingup", "balance")
+            for b in ("full", "short")] == [24000, 5000, 5000, 3000]
     calls.clear()  # the short budget, and configs of others, run once
     pair.train_pair(0, str(tmp_path / "short"), budget="short", handover=False,
                     progress=False)

@@ -23,7 +23,7 @@ import jax
 
 from jaxpole.rl.config import TrainConfig, paper_config
 from jaxpole.rl.envs import EPISODE_STEPS
-from jaxpole.rl.pair import pair_configs, train_pair
+from jaxpole.rl.pair import pair_configs, train_pair, trained_iterations
 from jaxpole.rl.policy import controller_from_files, load_policy, make_composite
 
 TASKS = ("swingup", "balance")
@@ -42,7 +42,10 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
     if cfg.train:
         rl_dir = os.path.join(out_dir, "rl")
         shutil.rmtree(rl_dir, ignore_errors=True)  # a study run starts afresh
-        configs = pair_configs(cfg.rl_budget)
+        # the lengths trained, the recipe's second cycle included (for the log and
+        # the report; train_pair builds its own)
+        configs = {task: c.replace(iterations=trained_iterations(task, cfg.rl_budget))
+                   for task, c in pair_configs(cfg.rl_budget).items()}
         for task, c in configs.items():
             log(
                 f"[study] {task} agent: {c.iterations} iterations x {c.num_envs} "

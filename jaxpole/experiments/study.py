@@ -68,7 +68,7 @@ class StudyConfig:
       train: train the two DDPG agents (True) or load the shipped pair (False).
       rl_budget: `jaxpole.rl.train_pair` budget: "short" (the default budget's: a
         third of the recipe's length, below its success) or "full" (the recipe,
-        about 9.5 min on 2 cores; the full budget's).
+        about 14.5 min on 2 cores; the full budget's).
       paper_ddpg: also train the paper's DDPG as written (Table 2,
         `jaxpole.rl.paper_config`) at the paper's episode counts and score it beside
         the other pair (`rl_stage.train_paper_pair`; the full budget does).

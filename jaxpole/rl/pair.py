@@ -84,6 +84,12 @@ def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
             for task in RECIPE}
 
 
+def trained_iterations(task: str, budget: str = "full") -> int:
+    """The iterations the recipe's ``task`` agent is trained for in ``budget``, its
+    `CYCLES` included (the config's ``iterations`` is the first cycle's)."""
+    return (ITERATIONS[task][budget], *CYCLES[task][budget])[-1]
+
+
 def _read_curves(path: str) -> dict[str, list[float]]:
     import csv
 
@@ -98,14 +104,14 @@ def _read_curves(path: str) -> dict[str, list[float]]:
 def train_pair(seed: int, out_dir: str, *, budget: str = "short",
                progress: bool = True, overwrite: bool = False,
                configs: dict[str, TrainConfig] | None = None,
-               handover: bool = True, validation=None, cycles: bool = True) -> dict:
+               handover: bool = True, validation=None) -> dict:
     """Train the balance agent, then the swing-up agent with that balancer frozen in
     the loop, both with ``seed``, under ``out_dir/balance`` and
     ``out_dir/swingup`` (`jaxpole.rl.driver.run_training`: config log, curves,
     checkpoints, the exported last actor). ``configs`` replaces
     ``pair_configs(budget)`` (e.g. `paper_config`'s pair); ``handover=False``
-    trains the swing-up agent alone, as the paper did; with ``cycles`` each run of
-    the recipe (``configs`` None) is then continued to its `CYCLES` lengths (the
+    trains the swing-up agent alone, as the paper did. Each run of the recipe
+    (``configs`` None) is then continued to its `CYCLES` lengths (the
     driver's exact resume: the actor's rate returns to full, and each cycle ends in
     the cool-down). ``validation`` (a
     `jaxpole.rl.driver.Validation`) scores the swing-up run's greedy composite
@@ -118,7 +124,7 @@ def train_pair(seed: int, out_dir: str, *, budget: str = "short",
     """
     from jaxpole.rl.driver import check_seeds, prepare_out_dir, run_training
 
-    recipe_cycles = cycles and configs is None  # others' configs run once
+    recipe = configs is None  # others' configs run once
     configs = pair_configs(budget) if configs is None else configs
     check_seeds([seed])
     for task in TASKS:
@@ -134,7 +140,7 @@ def train_pair(seed: int, out_dir: str, *, budget: str = "short",
         run_training(config, [seed], task_dir, progress=progress, command=command,
                      overwrite=overwrite,
                      validation=validation if task == "swingup" else None)
-        for length in (CYCLES[task][budget] if recipe_cycles else ()):
+        for length in (CYCLES[task][budget] if recipe else ()):
             run_training(config.replace(iterations=length), [seed], task_dir,
                          resume=True, progress=progress, command=command,
                          validation=validation if task == "swingup" else None)
