@@ -148,6 +148,8 @@ def test_report_names_every_departure_from_table2_and_nothing_else():
     assert "env.obs_history 1 -> 4" in swingup
     assert "actor_cooldown 0 -> 0.1667" in swingup  # floats to 4 significant digits
     assert "obs_history" not in balance
+    short = _departures("short")[0]  # the study's default: 1024 environments
+    assert "num_envs 256 -> 1024" in short and "actor_cooldown 0 -> 0.25" in short
     assert "noise 'ou' -> 'gaussian'" in balance and "noise 'ou'" not in swingup
     assert handover.startswith("- training: ") and "frozen balancer" in handover
 

@@ -90,11 +90,20 @@ def test_the_full_swingup_run_is_continued_to_its_second_cycle(tmp_path, monkeyp
                      ("swingup", 24000, True)]
     assert pair.CYCLES["swingup"]["full"] == (24000,)
     assert [pair.trained_iterations(t, b) for t in ("swingup", "balance")
-            for b in ("full", "short")] == [24000, 5000, 5000, 3000]
+            for b in ("full", "short")] == [24000, 6000, 5000, 5000]
     calls.clear()  # the short budget, and configs of others, run once
     pair.train_pair(0, str(tmp_path / "short"), budget="short", handover=False,
                     progress=False)
     pair.train_pair(0, str(tmp_path / "given"), budget="full", handover=False,
                     progress=False, configs=pair.pair_configs("full"))
-    assert calls == [("balance", 3000, False), ("swingup", 5000, False),
+    assert calls == [("balance", 5000, False), ("swingup", 6000, False),
                      ("balance", 5000, False), ("swingup", 18000, False)]
+
+
+def test_the_short_budget_is_the_recipe_in_many_environments():
+    short, full = pair.pair_configs("short"), pair.pair_configs("full")
+    assert short["balance"] == full["balance"]  # one balancer for both budgets
+    a, b = short["swingup"].to_dict(), full["swingup"].to_dict()
+    assert {k for k in a if a[k] != b[k]} == {"iterations", "num_envs",
+                                              "actor_cooldown"}
+    assert short["swingup"].num_envs == 1024 and full["swingup"].num_envs == 32

@@ -10,8 +10,9 @@ import numpy as np
 from jaxpole.experiments import figures, scenario
 
 
-def _departures() -> list[str]:
-    """Where the recipe differs from Table 2 (`paper_config`), as Markdown bullets:
+def _departures(budget: str = "full") -> list[str]:
+    """Where the recipe's ``budget`` (`jaxpole.rl.pair.pair_configs`) differs from
+    Table 2 (`paper_config`), as Markdown bullets:
     one per agent (``field paper -> recipe``, the loop lengths aside), and one for
     the hand-over to the frozen balancer during swing-up training."""
     from jaxpole.rl.config import paper_config
@@ -24,7 +25,7 @@ def _departures() -> list[str]:
 
     loop = {"iterations", "chunk_iterations"}
     lines = []
-    for task, cfg in pair_configs("short").items():
+    for task, cfg in pair_configs(budget).items():
         paper, mine = flat(paper_config(task)), flat(cfg)
         show = lambda v: f"{v:.4g}" if isinstance(v, float) else repr(v)  # noqa: E731
         diff = [f"{k} {show(paper[k])} -> {show(mine[k])}" for k in sorted(mine)
@@ -109,7 +110,7 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
         ]
     lines += ["Where the recipe departs from the paper (Table 2 as written, "
               "`jaxpole.rl.paper_config`; field paper -> recipe):", "",
-              *_departures(), ""]
+              *_departures(rl.get("budget", "full")), ""]
     if paper:
         from jaxpole.experiments.rl_stage import PAPER_EPISODES
 

@@ -54,6 +54,7 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         info = train_pair(cfg.seed, rl_dir, budget=cfg.rl_budget, progress=True,
                           overwrite=True)
         out["training"] = _training(info, configs)
+        out["budget"] = cfg.rl_budget
         controller = _composite(info)
         out["policy"] = rl_dir
         # the shipped pair (the recipe's full length, seed 0) is scored beside it

@@ -60,9 +60,17 @@ RECIPE = {
     ),
 }
 ITERATIONS = {
-    "swingup": {"short": 5000, "full": 18000},
-    "balance": {"short": 3000, "full": 5000},
+    "swingup": {"short": 6000, "full": 18000},
+    "balance": {"short": 5000, "full": 5000},
 }
+# The short budget (the study's default) trains the swing-up agent in 1024
+# environments instead of 32: an iteration costs about the same (the 8 updates
+# dominate), and the swing-up actor learns in a third of the iterations (policies
+# README: five seeds behind the recipe's balancers, 6000 iterations, the last 1500
+# cooling down: 95.3 / 97.5 / 97.4 / 58.7 / 99.3 %, 4 of 5 at 95 %). Its balancer
+# is the full budget's.
+SHORT = {"swingup": dict(num_envs=1024, actor_cooldown=0.25), "balance": {}}
+
 # A second cycle: after its first ITERATIONS, the full swing-up run is continued
 # (the driver's exact resume) to these lengths; the actor's rate returns to full
 # and each cycle ends in the cool-down over the last `actor_cooldown` of its
@@ -79,8 +87,9 @@ def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
     swing-up config without its hand-over, which `train_pair` adds)."""
     if budget not in BUDGETS:
         raise ValueError(f"budget must be one of {BUDGETS}, got {budget!r}")
-    return {task: TrainConfig.from_dict(dict(RECIPE[task],
-                                             iterations=ITERATIONS[task][budget]))
+    return {task: TrainConfig.from_dict(dict(
+        RECIPE[task], iterations=ITERATIONS[task][budget],
+        **(SHORT[task] if budget == "short" else {})))
             for task in RECIPE}
 
 
