@@ -114,8 +114,9 @@ def register(subparsers) -> None:
     p.add_argument(
         "--rl-budget",
         choices=["short", "full"],
-        help="DDPG training length (default: the budget's; full = the recipe's, "
-        "short = a third of it)",
+        help="DDPG training (default: the budget's; full = the recipe of the "
+        "shipped pair, ~14.5 min; short = its swing-up agent in 1024 environments, "
+        "~5.5 min)",
     )
     p.add_argument(
         "--paper-ddpg",
