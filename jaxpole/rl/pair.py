@@ -2,8 +2,9 @@
 
 `RECIPE` holds each agent's `TrainConfig` fields (Table 2 plus the stabilisers whose
 effect is recorded in ``jaxpole/policies/README.md``), `ITERATIONS` the run length
-per budget and `CYCLES` the lengths it is then continued to; `pair_configs(budget)`
-builds the two configs. `train_pair(seed, out_dir)` trains the balancer, then the
+per budget, `SHORT` what the short budget (the study's default) changes and
+`CYCLES` the lengths a run is then continued to; `pair_configs(budget)` builds the
+two configs. `train_pair(seed, out_dir)` trains the balancer, then the
 swing-up agent with that balancer frozen in the loop (`EnvConfig.handover`), and
 returns where the two **last** actors are::
 
