@@ -148,10 +148,11 @@ def test_report_names_every_departure_from_table2_and_nothing_else():
     assert "env.obs_history 1 -> 4" in swingup
     assert "actor_cooldown 0 -> 0.1667" in swingup  # floats to 4 significant digits
     assert "obs_history" not in balance
-    short = _departures("short")[0]  # the study's default: 1024 environments
+    short, _, beside = _departures("short")  # the study's default: 1024 envs
     assert "num_envs 256 -> 1024" in short and "actor_cooldown 0 -> 0.25" in short
     assert "noise 'ou' -> 'gaussian'" in balance and "noise 'ou'" not in swingup
     assert handover.startswith("- training: ") and "frozen balancer" in handover
+    assert "side by side" in beside and "starting 1000 balancer iterations" in beside
 
 
 # -- the paper's DDPG (Table 2 as written) beside the recipe ------------------------
@@ -185,7 +186,7 @@ def _fake_pair_training(monkeypatch):
         real.bind(seed, out_dir, **kw)  # called as the real one can be
         calls["train"].append(dict(seed=seed, out_dir=out_dir, **kw))
         return {**{t: os.path.join(SHIPPED, t) for t in rl_stage.TASKS},
-                "wall_s": {"swingup": 12.0, "balance": 3.0},
+                "wall_s": {"swingup": 12.0, "balance": 3.0}, "total_s": 13.0,
                 "curves": {t: {"env_steps": [1.0, 2.0], "mean_return": [-9.0, -8.0]}
                            for t in rl_stage.TASKS}}
 

@@ -37,7 +37,7 @@ def test_config_validation_messages(field, value, match):
 @pytest.mark.parametrize("field,value,match", [
     ("obs_history", 0, "EnvConfig.obs_history"),
     ("noise_variance", -0.1, "EnvConfig.noise_variance"),
-    ("handover", "/nonexistent/balance", "no exported actor there"),
+    ("handover", 3, "EnvConfig.handover"),
     ("start", {"phi": [0, 1]}, "names must be among"),
     ("start", {"theta": [1, 0]}, "lo <= hi"),
     ("start", {"theta": [0, float("inf")]}, "finite"),
@@ -46,6 +46,21 @@ def test_config_validation_messages(field, value, match):
 def test_env_config_validation_messages(field, value, match):
     with pytest.raises(ValueError, match=match):
         EnvConfig(**{field: value})
+
+
+def test_a_missing_handover_actor_is_refused_where_the_run_starts(tmp_path):
+    from jaxpole.rl.config import check_handover
+    from jaxpole.rl.driver import run_training
+    from jaxpole.rl.envs import make_env
+
+    cfg = EnvConfig(handover="/nonexistent/balance")  # may name one to come
+    with pytest.raises(ValueError, match="no exported actor there"):
+        check_handover(cfg.handover)
+    with pytest.raises(ValueError, match="EnvConfig.handover .* no exported actor"):
+        make_env("swingup", cfg)
+    with pytest.raises(ValueError, match="no exported actor there"):
+        run_training(TrainConfig(env=cfg), [0], str(tmp_path / "run"))
+    assert not (tmp_path / "run").exists()  # refused before anything is written
 
 
 def test_unknown_fields_are_refused_with_the_known_ones_listed(tmp_path):

@@ -47,3 +47,33 @@ def test_the_validation_set_is_fixed_by_its_own_seed():
                validation_set("swingup", 4, seed=7))
     assert np.array_equal(a[0].cart_mass, b[0].cart_mass)
     assert not np.array_equal(a[0].cart_mass, c[0].cart_mass)
+
+
+def test_the_balancer_of_the_moment_comes_from_the_runs_env_params():
+    # a swing-up run behind a balancer still training (`train_pair`): the score
+    # with env_params holding weights W equals the score behind W's export, and an
+    # untrained balancer's weights change it
+    from jaxpole.env.wrappers import HandoverParams
+    from jaxpole.rl.envs import EXPORT_FORCE_LIMIT
+    from jaxpole.rl.networks import Actor
+    from jaxpole.rl.policy import make_policy_controller
+
+    balance = os.path.join(SHIPPED, "balance")
+    su, meta, _ = load_actor_checked(os.path.join(SHIPPED, "swingup"))
+    bal, bmeta, _ = load_actor_checked(balance)
+    cfg = TrainConfig.from_dict(dict(
+        task="swingup", hidden=meta["hidden"], layer_norm=meta["layer_norm"],
+        env=dict(obs_history=meta["obs_history"], handover=balance)))
+    from_files = jax.jit(make_validation(cfg, plants=12))
+    untrained = Actor(hidden=tuple(bmeta["hidden"]), layer_norm=bmeta["layer_norm"],
+                      obs_scale=tuple(bmeta["obs_scale"])).init(
+        jax.random.key(1), np.zeros(5, np.float32))
+    live = make_policy_controller(untrained, hidden=bmeta["hidden"],
+                                  layer_norm=bmeta["layer_norm"],
+                                  force_limit=EXPORT_FORCE_LIMIT)
+    score = jax.jit(make_validation(cfg.replace(env=dict(handover="/not/yet/there")),
+                                    plants=12, balancer=live))
+    trained = float(from_files(su))
+    assert float(score(su, HandoverParams(env=None, weights=bal))) == trained
+    assert float(score(su)) < trained  # the untrained balancer it was built with
+    assert trained > 0.5

@@ -14,9 +14,10 @@ def _departures(budget: str = "full") -> list[str]:
     """Where the recipe's ``budget`` (`jaxpole.rl.pair.pair_configs`) differs from
     Table 2 (`paper_config`), as Markdown bullets:
     one per agent (``field paper -> recipe``, the loop lengths aside), and one for
-    the hand-over to the frozen balancer during swing-up training."""
+    the hand-over to the balancer during swing-up training (`jaxpole.rl.pair.LAG`:
+    frozen, or still training beside it)."""
     from jaxpole.rl.config import paper_config
-    from jaxpole.rl.pair import pair_configs
+    from jaxpole.rl.pair import LAG, pair_configs
 
     def flat(c):
         d = c.to_dict()
@@ -31,9 +32,17 @@ def _departures(budget: str = "full") -> list[str]:
         diff = [f"{k} {show(paper[k])} -> {show(mine[k])}" for k in sorted(mine)
                 if k not in loop and mine[k] != paper[k]]
         lines.append(f"- {task} agent: " + ("; ".join(diff) if diff else "none") + ".")
-    lines.append("- training: the swing-up agent is trained with the frozen balancer "
-                 "acting at |theta| < 0.17 rad (the paper trained the two agents "
-                 "apart).")
+    if LAG[budget] is None:
+        lines.append("- training: the swing-up agent is trained with the frozen "
+                     "balancer acting at |theta| < 0.17 rad (the paper trained the "
+                     "two agents apart).")
+    else:
+        chunks = pair_configs(budget)["balance"].chunk_iterations * LAG[budget]
+        lines.append("- training: the swing-up agent is trained with the balancer "
+                     "acting at |theta| < 0.17 rad (the paper trained the two agents "
+                     "apart), side by side with the balancer's training, starting "
+                     f"{chunks} balancer iterations after it and handing over to the "
+                     "balancer as it is at each of its chunks.")
     return lines
 
 
@@ -100,6 +109,10 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
             for name, t in training
         ]
         lines.append("")
+    if rl.get("total_s") is not None:
+        lines += [f"Both agents of this run: {rl['total_s']:.0f} s of wall time in "
+                  "all, compile included (their runs overlap where they train side "
+                  "by side).", ""]
     if rl.get("training"):
         lines += [
             "Both agents are the last actors of their runs (no selection; the "

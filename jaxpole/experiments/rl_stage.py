@@ -55,6 +55,7 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
                           overwrite=True)
         out["training"] = _training(info, configs)
         out["budget"] = cfg.rl_budget
+        out["total_s"] = info["total_s"]  # both agents, side by side or not
         controller = _composite(info)
         out["policy"] = rl_dir
         # the shipped pair (the recipe's full length, seed 0) is scored beside it

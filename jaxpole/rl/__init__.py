@@ -1,5 +1,6 @@
 """Massively parallel DDPG for the paper's two agents (Sec. 4): the agent
-(`make_agent`), the training run (`make_train`), the host driver (`run_training`),
+(`make_agent`), the training run (`make_train`), the host driver (`run_training`;
+`TrainingRun` and `run_side_by_side` for runs that train beside each other),
 checkpoints, the exported policies and the shipped recipe (`train_pair`)."""
 
 from jaxpole.rl.agent import Hyper, critic_target, make_agent, td_loss
@@ -10,7 +11,7 @@ from jaxpole.rl.checkpoint import (
     save_checkpoint,
 )
 from jaxpole.rl.config import EnvConfig, TrainConfig, paper_config
-from jaxpole.rl.driver import run_training
+from jaxpole.rl.driver import TrainingRun, run_side_by_side, run_training
 from jaxpole.rl.envs import make_env
 from jaxpole.rl.evaluation import evaluate_pair, lab_realism
 from jaxpole.rl.nstep import n_step_transition
@@ -29,6 +30,7 @@ __all__ = [
     "ReplayBuffer",
     "TrainConfig",
     "TrainState",
+    "TrainingRun",
     "Transition",
     "check_finite",
     "controller_from_files",
@@ -48,6 +50,7 @@ __all__ = [
     "pair_configs",
     "paper_config",
     "restore_latest",
+    "run_side_by_side",
     "run_training",
     "save_checkpoint",
     "td_loss",

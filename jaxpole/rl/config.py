@@ -57,6 +57,18 @@ def _is_real(v) -> bool:
     )
 
 
+def check_handover(handover: str) -> None:
+    """Raise ``ValueError`` unless an exported actor (``.npz`` and ``.json``) is at
+    the path prefix ``handover``. Checked where a run starts and where the actor is
+    read (`jaxpole.rl.envs.make_env`), not when an `EnvConfig` is built: a config
+    may name a balancer that is still training (`jaxpole.rl.pair.train_pair`)."""
+    for ext in (".npz", ".json"):
+        if not os.path.isfile(handover + ext):
+            _bad("EnvConfig", "handover", handover,
+                 f"no exported actor there ({handover + ext!r} not found); export "
+                 "one with `jaxpole train`")
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """The training environment (`jaxpole.rl.envs.make_env` builds it).
@@ -69,7 +81,8 @@ class EnvConfig:
       handover: path prefix of an exported balancing actor that drives the
         environment at ``|theta| < 0.17`` rad, as in the composite (the `Handover`
         wrapper): the swing-up agent then learns to deliver the pole where that
-        balancer can hold it. None: the paper's separate training.
+        balancer can hold it (`check_handover` checks the files when the run
+        starts). None: the paper's separate training.
       start: initial-state ranges replacing Sec. 5.3.1's, ``{name: [lo, hi]}`` with
         names among ``x`` [m], ``x_dot`` [m/s], ``theta`` [rad, 0 upright],
         ``theta_dot`` [rad/s]; None: the paper's.
@@ -97,11 +110,6 @@ class EnvConfig:
             if not isinstance(self.handover, str):
                 _bad("EnvConfig", "handover", self.handover,
                      "must be None or the path prefix of an exported actor")
-            for ext in (".npz", ".json"):
-                if not os.path.isfile(self.handover + ext):
-                    _bad("EnvConfig", "handover", self.handover,
-                         f"no exported actor there ({self.handover + ext!r} not "
-                         "found); export one with `jaxpole train`")
         if self.start is not None:
             if not isinstance(self.start, tuple):
                 _bad("EnvConfig", "start", self.start,

@@ -30,9 +30,16 @@ same seed, same bits as an uninterrupted run on the same machine and device coun
 Optional ``validation=Validation(plants, sensing, keep_best)``: after every chunk the
 greedy actor is scored (`jaxpole.rl.validation`) into the curves (column
 ``validation_success``; ``validation_s``: the seconds of ``wall_s`` spent scoring,
-so ``wall_s - validation_s`` is the training's own time); with ``keep_best``
+so ``wall_s - validation_s`` is the training's own time; both count from the
+run's first chunk); with ``keep_best``
 the best-scored actor is exported beside the last as ``<task>_best`` (a tie keeps
 the later actor). The shipped recipe does not need it.
+
+`run_training` is `TrainingRun` stepped to its end. `run_side_by_side` steps several
+runs in lockstep, a thread each (on a CPU each run's program keeps about one core
+busy, so two runs on two cores take about the time of one), with a hook between
+steps where one run's weights can be passed to another: `jaxpole.rl.pair.train_pair`
+hands the balancer that is still training over to the swing-up run this way.
 
 Compilation: JAX's persistent compilation cache is switched on under the user's
 cache directory (`enable_compilation_cache`), so a second run of the same shapes
@@ -56,7 +63,8 @@ import jax
 import numpy as np
 
 from jaxpole.rl import checkpoint as ck
-from jaxpole.rl.config import TrainConfig
+from jaxpole.rl.config import TrainConfig, check_handover
+from jaxpole.rl.train import check_finite, summarize_chunk
 
 MAX_SEED = 2**32 - 1
 RUN_FILES = ("config.json", "curves.csv", "curves.png")
@@ -240,14 +248,198 @@ def _progress_line(config, iteration, summary, steps_per_s, wall_s,
 def policy_meta(config: TrainConfig, seed: int, command=None) -> dict:
     """What `jaxpole.rl.policy.load_actor_checked` needs to run an exported actor,
     and the run that produced it."""
+    from jaxpole.rl.envs import EXPORT_FORCE_LIMIT
     from jaxpole.rl.networks import DEFAULT_OBS_SCALE
 
     return dict(
         task=config.task, hidden=list(config.hidden), layer_norm=config.layer_norm,
         obs_scale=list(DEFAULT_OBS_SCALE), obs_history=config.env.obs_history,
-        force_limit=6.0, period=0.02, seed=seed, command=command,
+        force_limit=EXPORT_FORCE_LIMIT, period=0.02, seed=seed, command=command,
         config=config.to_dict(),
     )
+
+
+class TrainingRun:
+    """One run of `run_training`, a chunk at a time, for drivers that interleave
+    runs (`run_side_by_side`, `jaxpole.rl.pair.train_pair`)::
+
+        with TrainingRun(config, [0], "runs/su0") as run:   # checks, compiles
+            while not run.done:
+                run.step()                                 # one chunk, recorded
+            ts, rows = run.finish()                        # exports, plots
+
+    The constructor does everything `run_training` does before its first chunk
+    (and raises what it raises); ``env`` / ``env_params`` replace the environment
+    `make_env` would build from ``config.env`` (`jaxpole.rl.train.make_train`'s),
+    ``balancer`` the validation's hand-over controller (`make_validation`'s).
+    ``states`` are the seeds' `TrainState` s between steps; a driver may replace
+    them there (e.g. a hand-over balancer's weights in ``env_params``).
+    """
+
+    def __init__(self, config: TrainConfig, seeds, out_dir: str, *,
+                 resume: bool = False, overwrite: bool = False,
+                 checkpoint_every: int = 1, progress: bool = True,
+                 command: str | None = None, validation: Validation | None = None,
+                 log=_stderr, env=None, env_params=None, balancer=None):
+        from jaxpole.rl.train import make_train
+
+        if not isinstance(config, TrainConfig):
+            raise TypeError(
+                f"config must be a TrainConfig, got {type(config).__name__}")
+        seeds = check_seeds(seeds)
+        if env is None and config.env.handover is not None:
+            check_handover(config.env.handover)
+        if (not isinstance(checkpoint_every, int) or isinstance(checkpoint_every, bool)
+                or checkpoint_every < 0):
+            raise ValueError(f"--checkpoint-every = {checkpoint_every!r} is invalid: "
+                             "must be an int >= 0 (0: only at the end)")
+        prepare_out_dir(out_dir, resume=resume, overwrite=overwrite)
+        if resume:
+            _precheck_resume(out_dir, config, seeds)
+        enable_compilation_cache()
+        self.config, self.seeds, self.out_dir = config, seeds, out_dir
+        self.checkpoint_every, self.progress, self.command = (
+            checkpoint_every, progress, command)
+        self.validation, self.log = validation, log
+        trainer = make_train(config, env, env_params)
+        score = None
+        if validation is not None:
+            from jaxpole.rl.validation import make_validation
+
+            score = make_validation(config, validation.plants, validation.sensing,
+                                    balancer=balancer)
+        keys = [jax.random.key(s) for s in seeds]
+        if progress:
+            log(f"[{config.task}] compiling ... (one program per shape; cached in "
+                f"{jax.config.jax_compilation_cache_dir or 'memory'})")
+        t_compile = time.perf_counter()
+        # the env params (a hand-over balancer's weights included) are an argument,
+        # not constants: runs behind other balancers of one architecture share the
+        # programs
+        init = jax.jit(trainer.init)
+        states = [init(k, None, trainer.env_params) for k in keys]
+        self._chunk = jax.jit(trainer.chunk).lower(states[0]).compile()
+        self._score = None if score is None else jax.jit(score)
+        compile_s = self.compile_s = time.perf_counter() - t_compile
+        if progress:
+            log(f"[{config.task}] compiled in {compile_s:.1f} s")
+        self._ckpt_dir = os.path.join(out_dir, "checkpoints")
+        self._curves = os.path.join(out_dir, "curves.csv")
+        rows, resumed_from = [], None
+        if resume:
+            ts, saved, step = ck.restore_latest(self._ckpt_dir, _packed(states), log)
+            _check_resumable(saved, config, seeds, step, f"checkpoint step {step}")
+            ck.discard_after(self._ckpt_dir, step)
+            states = [_schedule_to(s, config) for s in _unpacked(ts, len(seeds))]
+            resumed_from = step
+            if os.path.isfile(self._curves):
+                with open(self._curves) as f:
+                    rows = [r for r in csv.DictReader(f)
+                            if int(float(r["iteration"])) <= step]
+            log(f"[{config.task}] resumed from checkpoint step {step}")
+        self._record = dict(config=config.to_dict(), seeds=seeds)
+        with open(os.path.join(out_dir, "config.json"), "w") as f:
+            json.dump(dict(self._record, command=command, resumed_from=resumed_from,
+                           jax_version=jax.__version__, devices=str(jax.devices()),
+                           compile_s=round(compile_s, 2)), f, indent=2,
+                      sort_keys=True)
+        self.states, self.rows = states, rows
+        done = max(int(jax.device_get(s.iteration)) for s in states)
+        self._first_chunk = self._next_chunk = done // config.chunk_iterations
+        self._best = [None] * len(seeds)  # (score, iteration, actor) per seed
+        # wall_s and validation_s count training time (from the first step),
+        # continued across a resume
+        before = rows[-1] if rows else {}
+        self._wall_before = float(before.get("wall_s", 0.0))
+        self._score_s = float(before.get("validation_s", 0.0) or 0.0)
+        self._t_loop = None
+        # one program per seed, run side by side: on a CPU each run uses about one
+        # core and vmapping seeds into one program does not spread them over more
+        self._workers = ThreadPoolExecutor(
+            max_workers=min(len(seeds), os.cpu_count() or 1))
+        self._saver = ck.Checkpointer(self._ckpt_dir)
+
+    @property
+    def done(self) -> bool:
+        return self._next_chunk >= self.config.num_chunks
+
+    def step(self) -> None:
+        """Train the next chunk of every seed and record it: the finiteness check,
+        the validation, a row per seed in ``curves.csv``, a progress line and (every
+        ``checkpoint_every`` chunks, and at the last) a checkpoint."""
+        config, validation = self.config, self.validation
+        if self._t_loop is None:
+            self._t_loop = time.perf_counter()
+        t0 = self._t_loop - self._wall_before
+        out = list(self._workers.map(
+            lambda s: jax.block_until_ready(self._chunk(s)), self.states))
+        self.states = [o[0] for o in out]
+        for s in self.states:
+            check_finite(s)
+        wall, scored = time.perf_counter() - t0, self._score_s  # up to this chunk
+        c = self._next_chunk
+        it = (c + 1) * config.chunk_iterations
+        summaries = [summarize_chunk(o[1]) for o in out]
+        if self._score is not None and it >= validation.start:
+            t_score = time.perf_counter()
+            scores = list(self._workers.map(
+                lambda s: float(self._score(s.agent.actor, s.env_params)),
+                self.states))
+            self._score_s += time.perf_counter() - t_score
+            for i, sc in enumerate(scores):
+                summaries[i]["validation_success"] = sc
+                best = self._best[i]
+                if validation.keep_best and (best is None or sc >= best[0]):
+                    self._best[i] = (sc, it, jax.device_get(self.states[i].agent.actor))
+        for s, summ in zip(self.seeds, summaries, strict=True):
+            self.rows.append(dict(seed=s, iteration=it, env_steps=it * config.num_envs,
+                                  wall_s=round(wall, 3), validation_s=round(scored, 3),
+                                  **summ))
+        if self.progress:
+            ran = it - self._first_chunk * config.chunk_iterations
+            this = time.perf_counter() - self._t_loop  # this session's share
+            sps = ran * config.num_envs * len(self.seeds) / max(this, 1e-9)
+            left = this / ran * (config.iterations - it)
+            self.log(_progress_line(config, it, summaries[0], sps, wall, left))
+        self._next_chunk = c + 1
+        every = self.checkpoint_every
+        if (every and (c + 1) % every == 0) or self.done:
+            self._saver.save(_packed(self.states), self._record)
+        _write_curves(self._curves, self.rows)
+
+    def finish(self):
+        """Export each seed's last actor (and the best-validated one, with
+        ``keep_best``) and plot the curves; returns ``(train_state, rows)`` as
+        `run_training`."""
+        self.close()
+        config, validation = self.config, self.validation
+        for i, s in enumerate(self.seeds):
+            prefix = os.path.join(self.out_dir, f"policy_seed{s}", config.task)
+            meta = policy_meta(config, s, self.command)
+            export_meta = dict(meta, iteration=int(config.iterations))
+            ck.export_policy(prefix, self.states[i].agent.actor, export_meta)
+            if self._best[i] is not None:
+                sc, it, actor = self._best[i]
+                ck.export_policy(prefix + "_best", actor, dict(
+                    export_meta, iteration=it, selected=dict(
+                        validation_success=sc, validation_plants=validation.plants,
+                        validation_sensing=validation.sensing)))
+        _plot_curves(os.path.join(self.out_dir, "curves.png"), self.rows, config.task)
+        return _packed(self.states), self.rows
+
+    def close(self) -> None:
+        """Wait for the last checkpoint and stop the workers (idempotent)."""
+        if self._saver is not None:
+            saver, self._saver = self._saver, None
+            saver.__exit__(None, None, None)
+            self._workers.shutdown()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
 
 
 def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = False,
@@ -260,113 +452,35 @@ def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = Fal
     checkpoint holds them) and the curves, one dict per seed and chunk. Raises
     ``ValueError`` on bad input (before compiling) and ``FloatingPointError`` at a
     non-finite loss."""
-    from jaxpole.rl.train import check_finite, make_train, summarize_chunk
+    with TrainingRun(config, seeds, out_dir, resume=resume, overwrite=overwrite,
+                     checkpoint_every=checkpoint_every, progress=progress,
+                     command=command, validation=validation, log=log) as run:
+        while not run.done:
+            run.step()
+        return run.finish()
 
-    if not isinstance(config, TrainConfig):
-        raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
-    seeds = check_seeds(seeds)
-    if (not isinstance(checkpoint_every, int) or isinstance(checkpoint_every, bool)
-            or checkpoint_every < 0):
-        raise ValueError(f"--checkpoint-every = {checkpoint_every!r} is invalid: "
-                         "must be an int >= 0 (0: only at the end)")
-    prepare_out_dir(out_dir, resume=resume, overwrite=overwrite)
-    if resume:
-        _precheck_resume(out_dir, config, seeds)
-    enable_compilation_cache()
-    trainer = make_train(config)
-    score = None
-    if validation is not None:
-        from jaxpole.rl.validation import make_validation
 
-        score = make_validation(config, validation.plants, validation.sensing)
-    keys = [jax.random.key(s) for s in seeds]
-    if progress:
-        log(f"[{config.task}] compiling ... (one program per shape; cached in "
-            f"{jax.config.jax_compilation_cache_dir or 'memory'})")
-    t_compile = time.perf_counter()
-    # the env params (a hand-over balancer's weights included) are an argument, not
-    # constants: runs behind other balancers of one architecture share the programs
-    init = jax.jit(trainer.init)
-    states = [init(k, None, trainer.env_params) for k in keys]
-    chunk = jax.jit(trainer.chunk).lower(states[0]).compile()
-    score_fn = None if score is None else jax.jit(score)
-    compile_s = time.perf_counter() - t_compile
-    if progress:
-        log(f"[{config.task}] compiled in {compile_s:.1f} s")
-    ckpt_dir = os.path.join(out_dir, "checkpoints")
-    curves_path = os.path.join(out_dir, "curves.csv")
-    rows, resumed_from = [], None
-    if resume:
-        ts, saved, step = ck.restore_latest(ckpt_dir, _packed(states), log)
-        _check_resumable(saved, config, seeds, step, f"checkpoint step {step}")
-        ck.discard_after(ckpt_dir, step)
-        states = [_schedule_to(s, config) for s in _unpacked(ts, len(seeds))]
-        resumed_from = step
-        if os.path.isfile(curves_path):
-            with open(curves_path) as f:
-                rows = [r for r in csv.DictReader(f)
-                        if int(float(r["iteration"])) <= step]
-        log(f"[{config.task}] resumed from checkpoint step {step}")
-    record = dict(config=config.to_dict(), seeds=seeds)
-    with open(os.path.join(out_dir, "config.json"), "w") as f:
-        json.dump(dict(record, command=command, resumed_from=resumed_from,
-                       jax_version=jax.__version__, devices=str(jax.devices()),
-                       compile_s=round(compile_s, 2)), f, indent=2, sort_keys=True)
-    done = max(int(jax.device_get(s.iteration)) for s in states)
-    first_chunk = done // config.chunk_iterations
-    best = [None] * len(seeds)  # (score, iteration, actor) per seed
-    # wall_s and validation_s count training time, continued across a resume
-    before = rows[-1] if rows else {}
-    t_loop = time.perf_counter()
-    t0 = t_loop - float(before.get("wall_s", 0.0))
-    score_s = float(before.get("validation_s", 0.0) or 0.0)  # validation's share
-    # one program per seed, run side by side: on a CPU each run uses about one
-    # core and vmapping seeds into one program does not spread them over more
-    workers = ThreadPoolExecutor(max_workers=min(len(seeds), os.cpu_count() or 1))
-    with ck.Checkpointer(ckpt_dir) as saver, workers:
-        for c in range(first_chunk, config.num_chunks):
-            out = list(workers.map(lambda s: jax.block_until_ready(chunk(s)), states))
-            states = [o[0] for o in out]
-            for s in states:
-                check_finite(s)
-            wall, scored = time.perf_counter() - t0, score_s  # both up to this chunk
-            it = (c + 1) * config.chunk_iterations
-            summaries = [summarize_chunk(o[1]) for o in out]
-            if score_fn is not None and it >= validation.start:
-                t_score = time.perf_counter()
-                scores = list(workers.map(
-                    lambda s: float(score_fn(s.agent.actor)), states))
-                score_s += time.perf_counter() - t_score
-                for i, sc in enumerate(scores):
-                    summaries[i]["validation_success"] = sc
-                    if validation.keep_best and (best[i] is None or sc >= best[i][0]):
-                        best[i] = (sc, it, jax.device_get(states[i].agent.actor))
-            for s, summ in zip(seeds, summaries, strict=True):
-                rows.append(dict(seed=s, iteration=it, env_steps=it * config.num_envs,
-                                 wall_s=round(wall, 3),
-                                 validation_s=round(scored, 3), **summ))
-            if progress:
-                ran = it - first_chunk * config.chunk_iterations
-                this = time.perf_counter() - t_loop  # this session's share
-                sps = ran * config.num_envs * len(seeds) / max(this, 1e-9)
-                left = this / ran * (config.iterations - it)
-                log(_progress_line(config, it, summaries[0], sps, wall, left))
-            if (checkpoint_every and (c + 1) % checkpoint_every == 0) or (
-                    c + 1 == config.num_chunks):
-                saver.save(_packed(states), record)
-            _write_curves(curves_path, rows)
-    for i, s in enumerate(seeds):
-        prefix = os.path.join(out_dir, f"policy_seed{s}", config.task)
-        meta = policy_meta(config, s, command)
-        export_meta = dict(meta, iteration=int(config.iterations))
-        ck.export_policy(prefix, states[i].agent.actor, export_meta)
-        if best[i] is not None:
-            ck.export_policy(prefix + "_best", best[i][2], dict(
-                export_meta, iteration=best[i][1], selected=dict(
-                    validation_success=best[i][0], validation_plants=validation.plants,
-                    validation_sensing=validation.sensing)))
-    _plot_curves(os.path.join(out_dir, "curves.png"), rows, config.task)
-    return _packed(states), rows
+def run_side_by_side(runs: list[TrainingRun], *, lags=None, before_step=None) -> None:
+    """Step several `TrainingRun` s to their ends side by side, a thread each (on a
+    CPU each run's program keeps about one core busy). Step ``t`` trains chunk
+    ``t - lags[i]`` of run ``i`` where that is in range (``lags`` default all 0);
+    ``before_step(t)`` is called first, on this thread, when no run is
+    training: the place to pass one run's weights to another. Deterministic: what
+    each run sees depends on ``t`` alone, not on which thread finishes first."""
+    lags = [0] * len(runs) if lags is None else list(lags)
+    if len(lags) != len(runs) or any(
+            not isinstance(g, int) or isinstance(g, bool) or g < 0 for g in lags):
+        raise ValueError(f"lags = {lags!r} is invalid: one int >= 0 per run")
+    t = 0
+    with ThreadPoolExecutor(max_workers=len(runs)) as pool:
+        while not all(r.done for r in runs):
+            if before_step is not None:
+                before_step(t)
+            jobs = [pool.submit(r.step) for r, g in zip(runs, lags, strict=True)
+                    if g <= t and not r.done]
+            for job in jobs:
+                job.result()
+            t += 1
 
 
 def _packed(states: list):

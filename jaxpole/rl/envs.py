@@ -26,7 +26,7 @@ import jax.numpy as jnp
 
 from jaxpole import env as E
 from jaxpole.rl.config import EnvConfig
-from jaxpole.rl.networks import Actor, actor_force
+from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, actor_force
 
 HANDOVER_THRESHOLD = 0.17  # [rad] the composite's switch (Sec. 4.2.2)
 # the training episodes' time limit in control steps (`make_env`'s core: 10 s of
@@ -54,13 +54,28 @@ class ActorForce:
                            self.force_limit)
 
 
+EXPORT_FORCE_LIMIT = 6.0  # [N] the force bound an exported actor is saved with
+
+
+def actor_force_of(config) -> ActorForce:
+    """The `ActorForce` of the actors ``config`` (a `TrainConfig`) trains, as
+    `load_balancer` builds it for their export: to hand over to a balancer while
+    it is still training (`jaxpole.rl.pair.train_pair`)."""
+    k = config.env.obs_history
+    net = Actor(hidden=tuple(config.hidden), layer_norm=config.layer_norm,
+                obs_scale=tuple(DEFAULT_OBS_SCALE) * k)
+    return ActorForce(net=net, width=E.OBS_SIZE * k, force_limit=EXPORT_FORCE_LIMIT)
+
+
 def load_balancer(path_prefix: str):
     """``(apply_fn, weights, history)`` of an exported actor (`jaxpole.rl.policy`):
     ``apply_fn`` an `ActorForce` (``apply_fn(weights, obs) -> force [N]``),
     ``weights`` its flax variables (float32 arrays), ``history`` the number of
     newest frames it reads. Raises as `load_actor_checked`."""
+    from jaxpole.rl.config import check_handover
     from jaxpole.rl.policy import load_actor_checked
 
+    check_handover(path_prefix)
     weights, meta, net = load_actor_checked(path_prefix)
     history = int(meta.get("obs_history", 1))
     apply_fn = ActorForce(net=net, width=E.OBS_SIZE * history,
@@ -68,10 +83,12 @@ def load_balancer(path_prefix: str):
     return apply_fn, weights, history
 
 
-def make_env(task: str, env_config: EnvConfig | None = None):
+def make_env(task: str, env_config: EnvConfig | None = None, balancer=None):
     """``(env, params)`` of ``env_config`` (default `EnvConfig()`) for ``task``
     (module docstring); with a handover ``params`` is `HandoverParams` holding the
-    balancer's weights."""
+    balancer's weights. ``balancer`` ``(apply_fn, weights, history)`` replaces the
+    actor `load_balancer` would read from ``env_config.handover`` (which then
+    need not exist yet)."""
     env_config = EnvConfig() if env_config is None else env_config
     env = E.CartPole(task)
     if env_config.noise_variance > 0:
@@ -79,7 +96,8 @@ def make_env(task: str, env_config: EnvConfig | None = None):
     if env_config.obs_history > 1:
         env = E.ObservationHistory(env, env_config.obs_history)
     if env_config.handover is not None:
-        apply_fn, weights, k = load_balancer(env_config.handover)
+        apply_fn, weights, k = (load_balancer(env_config.handover)
+                                if balancer is None else balancer)
         if k > env_config.obs_history:
             raise ValueError(
                 f"EnvConfig.handover: the actor at {env_config.handover!r} reads "

@@ -81,6 +81,12 @@ CYCLES = {
     "swingup": {"short": (), "full": (24000,)},
     "balance": {"short": (), "full": ()},
 }
+# When the swing-up run starts, in chunks of the balancer's run (`train_pair`): the
+# short budget trains the two side by side, the swing-up agent 2 chunks (1000
+# iterations) behind and handing over to the balancer as it is at each of its
+# chunks (policies README: both agents in 3.2 min instead of 5.5, <seeds>); the full
+# budget after the balancer's end (None), behind the final balancer throughout.
+LAG = {"short": 2, "full": None}
 
 
 def pair_configs(budget: str = "full") -> dict[str, TrainConfig]:
@@ -114,67 +120,128 @@ def _read_curves(path: str) -> dict[str, list[float]]:
 def train_pair(seed: int, out_dir: str, *, budget: str = "short",
                progress: bool = True, overwrite: bool = False,
                configs: dict[str, TrainConfig] | None = None,
-               handover: bool = True, validation=None) -> dict:
-    """Train the balance agent, then the swing-up agent with that balancer frozen in
-    the loop, both with ``seed``, under ``out_dir/balance`` and
-    ``out_dir/swingup`` (`jaxpole.rl.driver.run_training`: config log, curves,
-    checkpoints, the exported last actor). ``configs`` replaces
-    ``pair_configs(budget)`` (e.g. `paper_config`'s pair); ``handover=False``
-    trains the swing-up agent alone, as the paper did. Each run of the recipe
-    (``configs`` None) is then continued to its `CYCLES` lengths (the
-    driver's exact resume: the actor's rate returns to full, and each cycle ends in
-    the cool-down). ``validation`` (a
-    `jaxpole.rl.driver.Validation`) scores the swing-up run's greedy composite
-    after every chunk into its curves (it changes nothing of the training).
+               handover: bool = True, validation=None, lag="budget") -> dict:
+    """Train the balance agent and the swing-up agent with that balancer in the
+    loop, both with ``seed``, under ``out_dir/balance`` and ``out_dir/swingup``
+    (`jaxpole.rl.driver.TrainingRun`: config log, curves, checkpoints, the
+    exported last actor), the two runs side by side (`run_side_by_side`, a core
+    each). The swing-up run starts ``lag`` chunks after the balancer's (default
+    ``LAG[budget]``) and each of its chunks hands over to the balancer's actor as
+    it is at that chunk's start; ``lag=None`` starts it at the balancer's end (the
+    frozen final balancer throughout, the same bits as training the two one after
+    the other). ``configs`` replaces ``pair_configs(budget)`` (e.g.
+    `paper_config`'s pair); ``handover=False`` trains the swing-up agent alone, as
+    the paper did, beside the balancer (``lag`` is then 0). Each run of the recipe
+    (``configs`` None) is then continued to its `CYCLES` lengths (the driver's
+    exact resume: the actor's rate returns to full, and each cycle ends in the
+    cool-down). ``validation`` (a `jaxpole.rl.driver.Validation`) scores the
+    swing-up run's greedy composite (behind the balancer of that moment) after
+    every chunk into its curves (it changes nothing of the training).
 
     Returns ``{"swingup": prefix, "balance": prefix, "wall_s": {task: s},
-    "curves": {task: {column: [values per chunk]}}}``, each prefix an exported actor
-    for `jaxpole.rl.policy.controller_from_files`. Raises ``ValueError`` on a bad
-    seed or budget or an ``out_dir`` that holds a run (unless ``overwrite``).
+    "total_s": s, "lag": chunks, "curves": {task: {column: [values per chunk]}}}``:
+    each prefix an exported actor for `jaxpole.rl.policy.controller_from_files`,
+    ``wall_s`` each run's own time (its compile and its training, validation
+    included), ``total_s`` the pair's from the call to its end. Raises
+    ``ValueError`` on a bad seed, budget or lag or an ``out_dir`` that holds a run
+    (unless ``overwrite``).
     """
-    from jaxpole.rl.driver import check_seeds, prepare_out_dir, run_training
+    from jaxpole.rl.driver import (
+        TrainingRun,
+        check_seeds,
+        prepare_out_dir,
+        run_side_by_side,
+        run_training,
+    )
+    from jaxpole.rl.envs import EXPORT_FORCE_LIMIT, actor_force_of, make_env
+    from jaxpole.rl.policy import make_policy_controller
 
+    if budget not in BUDGETS:
+        raise ValueError(f"budget must be one of {BUDGETS}, got {budget!r}")
+    lag = LAG[budget] if lag == "budget" else lag
+    if lag is not None and (not isinstance(lag, int) or isinstance(lag, bool)
+                            or lag < 0):
+        raise ValueError(f"lag = {lag!r} is invalid: an int >= 0 (chunks) or None "
+                         "(after the balancer's end)")
     recipe = configs is None  # others' configs run once
     configs = pair_configs(budget) if configs is None else configs
     check_seeds([seed])
+    dirs = {task: os.path.join(out_dir, task) for task in TASKS}
     for task in TASKS:
-        prepare_out_dir(os.path.join(out_dir, task), resume=False, overwrite=overwrite)
+        prepare_out_dir(dirs[task], resume=False, overwrite=overwrite)
+    prefix = {task: os.path.join(dirs[task], f"policy_seed{seed}", task)
+              for task in TASKS}
     command = f"jaxpole.rl.train_pair({seed}, budget={budget!r})"
-    out: dict = {"wall_s": {}, "curves": {}}
+    common = dict(progress=progress, command=command, overwrite=overwrite)
+    start = time.perf_counter()
+    bc, sc = configs["balance"], configs["swingup"]
+    runs = {"balance": TrainingRun(bc, [seed], dirs["balance"], **common)}
+    link = {}
+    if handover:
+        # the balancer is handed over to while it trains: the swing-up run's env
+        # and validation get its architecture and (at each step) its weights
+        sc = sc.replace(env=dict(handover=prefix["balance"]))
+        weights = runs["balance"].states[0].agent.actor
+        k = bc.env.obs_history
+        env, params = make_env(sc.task, sc.env,
+                               balancer=(actor_force_of(bc), weights, k))
+        link = dict(env=env, env_params=params, balancer=make_policy_controller(
+            weights, hidden=bc.hidden, layer_norm=bc.layer_norm,
+            force_limit=EXPORT_FORCE_LIMIT, history=k, name="ddpg_balance"))
+    runs["swingup"] = TrainingRun(sc, [seed], dirs["swingup"], validation=validation,
+                                  **common, **link)
+    lag = 0 if not handover else (runs["balance"].config.num_chunks if lag is None
+                                  else lag)
+
+    def hand_over(t):  # the balancer as it is now, to the swing-up's next chunk
+        b, su = runs["balance"].states[0], runs["swingup"]
+        su.states = [s.replace(env_params=s.env_params.replace(weights=b.agent.actor))
+                     for s in su.states]
+
+    try:
+        run_side_by_side([runs["balance"], runs["swingup"]], lags=[0, lag],
+                         before_step=hand_over if handover else None)
+        for task in TASKS:
+            runs[task].finish()
+    finally:
+        for run in runs.values():
+            run.close()
     for task in TASKS:
-        config = configs[task]
-        if task == "swingup" and handover:
-            config = config.replace(env=dict(handover=out["balance"]))
-        task_dir = os.path.join(out_dir, task)
-        start = time.perf_counter()
-        run_training(config, [seed], task_dir, progress=progress, command=command,
-                     overwrite=overwrite,
-                     validation=validation if task == "swingup" else None)
         for length in (CYCLES[task][budget] if recipe else ()):
-            run_training(config.replace(iterations=length), [seed], task_dir,
-                         resume=True, progress=progress, command=command,
+            run_training((sc if task == "swingup" else bc).replace(iterations=length),
+                         [seed], dirs[task], resume=True, progress=progress,
+                         command=command,
                          validation=validation if task == "swingup" else None)
-        out["wall_s"][task] = time.perf_counter() - start
-        out["curves"][task] = _read_curves(os.path.join(task_dir, "curves.csv"))
-        out[task] = os.path.join(task_dir, f"policy_seed{seed}", task)
+    out: dict = {"total_s": time.perf_counter() - start, "lag": lag,
+                 "wall_s": {}, "curves": {}}
+    for task in TASKS:
+        out["curves"][task] = _read_curves(os.path.join(dirs[task], "curves.csv"))
+        out["wall_s"][task] = runs[task].compile_s + out["curves"][task]["wall_s"][-1]
+        out[task] = prefix[task]
     return out
-
-
-MAX_SCORING_PLANTS = 100_000
 
 
 def time_to_95(info: dict, target: float = 0.95) -> float | None:
     """Training seconds of both agents (compile and validation excluded) until the
     swing-up run's validation first reaches ``target``, from `train_pair`'s
-    ``info`` of a run with ``validation``; None if it never did."""
+    ``info`` of a run with ``validation``: the balancer's training time up to the
+    swing-up run's start (its first ``info["lag"]`` chunks; all of it without
+    ``lag``) plus the swing-up run's own; None if it never did."""
     balance = info["curves"]["balance"]
     su = info["curves"]["swingup"]
-    base = balance["wall_s"][-1] - balance.get("validation_s", [0.0])[-1]
+    before = min(info.get("lag", len(balance["wall_s"])), len(balance["wall_s"]))
+    base = 0.0
+    if before:
+        base = (balance["wall_s"][before - 1]
+                - balance.get("validation_s", [0.0] * before)[before - 1])
     for wall, val, score in zip(su["wall_s"], su.get("validation_s", []),
                                 su.get("validation_success", []), strict=False):
         if score >= target:
             return round(base + wall - val, 1)
     return None
+
+
+MAX_SCORING_PLANTS = 100_000
 
 
 def main(argv=None) -> int:

@@ -69,10 +69,15 @@ def validation_set(task: str, plants: int, seed: int = VALIDATION_SEED):
 
 
 def make_validation(config, plants: int = 512, sensing: str = "none",
-                    seed: int = VALIDATION_SEED):
-    """``score(actor_params) -> success rate`` in [0, 1] of an actor of ``config``
-    (a `TrainConfig`: task, architecture, history, hand-over) on ``plants``
-    validation plants (traceable, jittable and vmappable over actors)."""
+                    seed: int = VALIDATION_SEED, balancer=None):
+    """``score(actor_params, env_params=None) -> success rate`` in [0, 1] of an
+    actor of ``config`` (a `TrainConfig`: task, architecture, history, hand-over)
+    on ``plants`` validation plants (traceable, jittable and vmappable over
+    actors). Behind a hand-over the composite's balancer is ``balancer`` (a
+    policy `Controller`), default the exported actor at ``config.env.handover``;
+    ``env_params`` with ``weights`` (a `jaxpole.env.HandoverParams`, e.g. the
+    run's ``state.env_params``) replaces its weights by those, the balancer the
+    run trains behind at that moment."""
     if sensing not in VALIDATION_SENSING:
         raise ValueError(f"validation sensing must be one of {VALIDATION_SENSING}, "
                          f"got {sensing!r}")
@@ -82,17 +87,21 @@ def make_validation(config, plants: int = 512, sensing: str = "none",
     n_steps = int(round(SECONDS[config.task] / DT))
     realism = {"none": None, "lab": lab_realism(),
                "paper_ekf": paper_sensor_noise()}[sensing]
-    balancer = (None if config.env.handover is None
-                else controller_from_files(config.env.handover))
+    if balancer is None and config.env.handover is not None:
+        balancer = controller_from_files(config.env.handover)
 
-    def score(actor_params) -> jax.Array:
+    def score(actor_params, env_params=None) -> jax.Array:
+        behind = balancer
+        weights = getattr(env_params, "weights", None)
+        if behind is not None and weights is not None:
+            behind = behind.replace(data=behind.data.replace(actor=weights))
         ctrl = make_policy_controller(
             actor_params, hidden=config.hidden, layer_norm=config.layer_norm,
             obs_scale=DEFAULT_OBS_SCALE, force_limit=table3.force_limit[0],
             history=config.env.obs_history,
         )
-        if balancer is not None:
-            ctrl = make_composite(ctrl, balancer, HANDOVER_THRESHOLD)
+        if behind is not None:
+            ctrl = make_composite(ctrl, behind, HANDOVER_THRESHOLD)
         if sensing == "paper_ekf":
             ctrl = make_filtered(ctrl, nominal(), realism)
         rollouts = simulate_batch(
