@@ -199,8 +199,15 @@ def test_the_full_swingup_run_is_continued_to_its_second_cycle(tmp_path, monkeyp
 
 def test_the_short_budget_is_the_recipe_in_many_environments():
     short, full = pair.pair_configs("short"), pair.pair_configs("full")
-    assert short["balance"] == full["balance"]  # one balancer for both budgets
     a, b = short["swingup"].to_dict(), full["swingup"].to_dict()
     assert {k for k in a if a[k] != b[k]} == {"iterations", "num_envs",
                                               "actor_cooldown"}
     assert short["swingup"].num_envs == 1024 and full["swingup"].num_envs == 32
+    # the balancer: the same run but for its wider cart start
+    a, b = short["balance"].to_dict(), full["balance"].to_dict()
+    assert {k for k in a if a[k] != b[k]} == {"env"}
+    assert dict(a["env"], start=None) == dict(b["env"], start=None)
+    assert short["balance"].env.start_ranges == {"x": (-0.15, 0.15),
+                                                 "x_dot": (-0.5, 0.5)}
+    assert full["balance"].env.start_ranges["x"] == (-0.1, 0.1)
+    assert pair.LAG == {"short": 2, "full": None}

@@ -3,10 +3,11 @@
 `RECIPE` holds each agent's `TrainConfig` fields (Table 2 plus the stabilisers whose
 effect is recorded in ``jaxpole/policies/README.md``), `ITERATIONS` the run length
 per budget, `SHORT` what the short budget (the study's default) changes and
-`CYCLES` the lengths a run is then continued to; `pair_configs(budget)` builds the
-two configs. `train_pair(seed, out_dir)` trains the balancer, then the
-swing-up agent with that balancer frozen in the loop (`EnvConfig.handover`), and
-returns where the two **last** actors are::
+`CYCLES` the lengths a run is then continued to, `LAG` when the swing-up run starts;
+`pair_configs(budget)` builds the two configs. `train_pair(seed, out_dir)` trains
+the balancer and, side by side with it (short) or after it (full), the swing-up
+agent with that balancer in the loop (`EnvConfig.handover`), and returns where the
+two **last** actors are::
 
     info = train_pair(0, "runs/pair0", budget="short")
     ctrl = make_composite(controller_from_files(info["swingup"]),
@@ -66,11 +67,17 @@ ITERATIONS = {
 }
 # The short budget (the study's default) trains the swing-up agent in 1024
 # environments instead of 32: an iteration costs about the same (the 8 updates
-# dominate), and the swing-up actor learns in a third of the iterations (policies
-# README: five seeds behind the recipe's balancers, 6000 iterations, the last 1500
-# cooling down: 95.3 / 97.5 / 97.4 / 58.7 / 99.3 %, 4 of 5 at 95 %). Its balancer
-# is the full budget's.
-SHORT = {"swingup": dict(num_envs=1024, actor_cooldown=0.25), "balance": {}}
+# dominate), and the swing-up actor learns in a third of the iterations. Its
+# balancer starts from x0 in (-0.15, 0.15) m instead of (-0.1, 0.1): trained beside
+# it (`LAG`), the swing-up agent delivers the pole nearer the rail's ends, where
+# the narrower balancer hit the rail (policies README: five seeds, 96.9 / 98.9 /
+# 99.2 / 98.7 / 93.4 %, 4 of 5 at 95 %; with the narrower balancer seed 3 scored
+# 65.1 %).
+SHORT = {
+    "swingup": dict(num_envs=1024, actor_cooldown=0.25),
+    "balance": dict(env=dict(RECIPE["balance"]["env"],
+                             start=dict(x=[-0.15, 0.15], x_dot=[-0.5, 0.5]))),
+}
 
 # A second cycle: after its first ITERATIONS, the full swing-up run is continued
 # (the driver's exact resume) to these lengths; the actor's rate returns to full
@@ -84,8 +91,9 @@ CYCLES = {
 # When the swing-up run starts, in chunks of the balancer's run (`train_pair`): the
 # short budget trains the two side by side, the swing-up agent 2 chunks (1000
 # iterations) behind and handing over to the balancer as it is at each of its
-# chunks (policies README: both agents in 3.2 min instead of 5.5, <seeds>); the full
-# budget after the balancer's end (None), behind the final balancer throughout.
+# chunks (policies README: both agents in 3.3 min instead of 5.5, compile
+# included); the full budget after the balancer's end (None), behind the final
+# balancer throughout.
 LAG = {"short": 2, "full": None}
 
 
@@ -281,7 +289,8 @@ def main(argv=None) -> int:
     for task in TASKS:
         for ext in (".npz", ".json"):
             shutil.copyfile(info[task] + ext, os.path.join(pol, task + ext))
-    summary = {"seed": a.seed, "budget": a.budget, "wall_s": info["wall_s"]}
+    summary = {"seed": a.seed, "budget": a.budget, "wall_s": info["wall_s"],
+               "total_s": info["total_s"], "lag": info["lag"]}
     if validation is not None:
         summary["time_to_95_s"] = time_to_95(info)
     if a.n:
