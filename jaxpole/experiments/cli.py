@@ -116,7 +116,7 @@ def register(subparsers) -> None:
         choices=["short", "full"],
         help="DDPG training (default: the budget's; full = the recipe of the "
         "shipped pair, ~14.5 min; short = its swing-up agent in 1024 environments, "
-        "~5.5 min)",
+        "trained beside the balancer, ~3.5 min)",
     )
     p.add_argument(
         "--paper-ddpg",

@@ -6,7 +6,7 @@ stabilisers: twin critics, target smoothing, delayed policy updates; n-step retu
 layer norm, an asymmetric critic) and the exploration noise. `EnvConfig`
 (``TrainConfig.env``) describes the environment the run trains in, which
 `jaxpole.rl.envs.make_env` composes from the environment core and its wrappers
-(observation history, sensor noise, the hand-over to a frozen balancer, start
+(observation history, sensor noise, the hand-over to a balancer, start
 ranges). Defaults are Table 2 as written (`paper_config`): buffer 1e6, batch 128,
 gamma 0.95, tau 1e-3, rates 1e-4 / 1e-3, OU noise decaying per episode. The shipped
 recipe is `jaxpole.rl.pair.RECIPE`.
