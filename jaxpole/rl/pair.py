@@ -183,23 +183,9 @@ def train_pair(seed: int, out_dir: str, *, budget: str = "short",
     common = dict(progress=progress, command=command, overwrite=overwrite)
     start = time.perf_counter()
     bc, sc = configs["balance"], configs["swingup"]
-    runs = {"balance": TrainingRun(bc, [seed], dirs["balance"], **common)}
-    link = {}
     if handover:
-        # the balancer is handed over to while it trains: the swing-up run's env
-        # and validation get its architecture and (at each step) its weights
         sc = sc.replace(env=dict(handover=prefix["balance"]))
-        weights = runs["balance"].states[0].agent.actor
-        k = bc.env.obs_history
-        env, params = make_env(sc.task, sc.env,
-                               balancer=(actor_force_of(bc), weights, k))
-        link = dict(env=env, env_params=params, balancer=make_policy_controller(
-            weights, hidden=bc.hidden, layer_norm=bc.layer_norm,
-            force_limit=EXPORT_FORCE_LIMIT, history=k, name="ddpg_balance"))
-    runs["swingup"] = TrainingRun(sc, [seed], dirs["swingup"], validation=validation,
-                                  **common, **link)
-    lag = 0 if not handover else (runs["balance"].config.num_chunks if lag is None
-                                  else lag)
+    runs: dict = {}
 
     def hand_over(t):  # the balancer as it is now, to the swing-up's next chunk
         b, su = runs["balance"].states[0], runs["swingup"]
@@ -207,6 +193,22 @@ def train_pair(seed: int, out_dir: str, *, budget: str = "short",
                      for s in su.states]
 
     try:
+        runs["balance"] = TrainingRun(bc, [seed], dirs["balance"], **common)
+        link = {}
+        if handover:
+            # the balancer is handed over to while it trains: the swing-up run's
+            # env and validation get its architecture and (at each step) its weights
+            weights = runs["balance"].states[0].agent.actor
+            k = bc.env.obs_history
+            env, params = make_env(sc.task, sc.env,
+                                   balancer=(actor_force_of(bc), weights, k))
+            link = dict(env=env, env_params=params, balancer=make_policy_controller(
+                weights, hidden=bc.hidden, layer_norm=bc.layer_norm,
+                force_limit=EXPORT_FORCE_LIMIT, history=k, name="ddpg_balance"))
+        runs["swingup"] = TrainingRun(sc, [seed], dirs["swingup"],
+                                      validation=validation, **common, **link)
+        lag = 0 if not handover else (runs["balance"].config.num_chunks
+                                      if lag is None else lag)
         run_side_by_side([runs["balance"], runs["swingup"]], lags=[0, lag],
                          before_step=hand_over if handover else None)
         for task in TASKS:
