@@ -40,6 +40,9 @@ ROWS = {
     "hanging_start": {"env": {"start": None}},
     "actor_lr_1e-4": {"actor_lr": 1e-4},
     "tau_1e-3": {"tau": 1e-3},
+    "ou_sigma_0.3": {"noise_sigma": 0.3},
+    "batch_128": {"batch_size": 128},
+    "warmup_10000": {"warmup_steps": 10000},
 }
 
 
