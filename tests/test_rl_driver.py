@@ -234,3 +234,16 @@ def test_several_seeds_run_side_by_side_each_as_if_alone_and_resume(finished,
     with open(os.path.join(out, "curves.csv")) as f:
         assert [(int(r["seed"]), int(r["iteration"])) for r in csv.DictReader(f)] == [
             (3, 50), (0, 50), (3, 100), (0, 100)]
+
+
+def test_a_training_run_stepped_by_hand_is_run_training(finished, tmp_path):
+    # the pieces run_training is made of give its bits; a finished run refuses
+    # another step
+    with driver.TrainingRun(T, [0], str(tmp_path / "byhand"), **QUIET) as run:
+        while not run.done:
+            run.step()
+        _, rows = run.finish()
+        with pytest.raises(RuntimeError, match="has done its 100 iterations"):
+            run.step()
+    assert [r["iteration"] for r in rows] == [50, 100]
+    assert _same(_weights(str(tmp_path / "byhand")), _weights(finished[0]))

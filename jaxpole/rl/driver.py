@@ -368,6 +368,9 @@ class TrainingRun:
         the validation, a row per seed in ``curves.csv``, a progress line and (every
         ``checkpoint_every`` chunks, and at the last) a checkpoint."""
         config, validation = self.config, self.validation
+        if self.done:
+            raise RuntimeError(f"the run in {self.out_dir!r} has done its "
+                               f"{config.iterations} iterations")
         if self._t_loop is None:
             self._t_loop = time.perf_counter()
         t0 = self._t_loop - self._wall_before
