@@ -26,7 +26,8 @@ def _departures(budget: str = "full") -> list[str]:
 
     loop = {"iterations", "chunk_iterations"}
     lines = []
-    for task, cfg in pair_configs(budget).items():
+    configs = pair_configs(budget)
+    for task, cfg in configs.items():
         paper, mine = flat(paper_config(task)), flat(cfg)
         show = lambda v: f"{v:.4g}" if isinstance(v, float) else repr(v)  # noqa: E731
         diff = [f"{k} {show(paper[k])} -> {show(mine[k])}" for k in sorted(mine)
@@ -37,7 +38,7 @@ def _departures(budget: str = "full") -> list[str]:
                      "balancer acting at |theta| < 0.17 rad (the paper trained the "
                      "two agents apart).")
     else:
-        chunks = pair_configs(budget)["balance"].chunk_iterations * LAG[budget]
+        chunks = configs["balance"].chunk_iterations * LAG[budget]
         lines.append("- training: the swing-up agent is trained with the balancer "
                      "acting at |theta| < 0.17 rad (the paper trained the two agents "
                      "apart), side by side with the balancer's training, starting "
