@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -94,6 +95,15 @@ def save_checkpoint(directory: str, ts, record: dict) -> int:
     return step
 
 
+# orbax's asynchronous saves share process-wide signals: two in flight at once (two
+# runs side by side, `jaxpole.rl.driver.run_side_by_side`) could wait forever on each
+# other's (seen once: a 300 s timeout in the side-by-side test). So a process has
+# one save in flight at a time: a new one starts after the last one, of any
+# Checkpointer, is on disk.
+_SAVING = threading.Lock()
+_in_flight: list = [None]  # the manager whose save may still be running
+
+
 class Checkpointer:
     """Checkpoints written in the background while training goes on::
 
@@ -102,7 +112,8 @@ class Checkpointer:
                 ts, m = chunk(ts)
                 ckpt.save(ts, record)   # returns at once; the next save waits
 
-    Leaving the block waits for the last save.
+    Leaving the block waits for the last save. Saves of several Checkpointers in one
+    process (runs side by side, in threads) run one after the other.
     """
 
     def __init__(self, directory: str):
@@ -110,16 +121,24 @@ class Checkpointer:
         self._mgr = _manager(directory, asynchronous=True)
 
     def save(self, ts, record: dict) -> int:
-        self._mgr.wait_until_finished()
-        _prune(self._dir)
-        return _save(self._mgr, ts, record)
+        with _SAVING:
+            if _in_flight[0] is not None:
+                _in_flight[0].wait_until_finished()
+            self._mgr.wait_until_finished()
+            _prune(self._dir)
+            step = _save(self._mgr, ts, record)
+            _in_flight[0] = self._mgr
+        return step
 
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
-        self._mgr.wait_until_finished()
-        self._mgr.close()
+        with _SAVING:
+            self._mgr.wait_until_finished()
+            self._mgr.close()
+            if _in_flight[0] is self._mgr:
+                _in_flight[0] = None
         _prune(self._dir)
         return False
 
