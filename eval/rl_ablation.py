@@ -17,7 +17,7 @@ the EKF. ``recipe`` is the unchanged budget.
 
     .venv/bin/python eval/rl_ablation.py --rows recipe one_critic --seeds 0 1 2 \
         --out runs/ablation --json eval/results/rl_ablation.json
-    .venv/bin/python eval/rl_ablation.py --agent balance --rows recipe gamma_0.95
+    .venv/bin/python eval/rl_ablation.py --agent balance --rows recipe one_critic
 
 Prints one JSON line per run and, at the end, a Markdown table of the rows' success
 rates per seed and their mean. ``--list`` names the agent's rows and their changes.
@@ -61,7 +61,6 @@ BALANCE_ROWS = {
     "no_target_smoothing": {"target_noise": 0.0},
     "policy_delay_1": {"policy_delay": 1},
     "no_cooldown": {"actor_cooldown": 0.0},
-    "gamma_0.95": {"gamma": 0.95},
     "no_layer_norm": {"layer_norm": False},
     "sensor_noise": {"env": {"noise_variance": 0.01}},
     "no_noise_ladder": {"per_env_noise": False},

@@ -203,9 +203,10 @@ def test_the_short_budget_is_the_recipe_in_many_environments():
     assert {k for k in a if a[k] != b[k]} == {"iterations", "num_envs",
                                               "actor_cooldown"}
     assert short["swingup"].num_envs == 1024 and full["swingup"].num_envs == 32
-    # the balancer: the same run but for its wider cart start
+    # the balancer: the same run but for its wider cart start and Table 2's gamma
     a, b = short["balance"].to_dict(), full["balance"].to_dict()
-    assert {k for k in a if a[k] != b[k]} == {"env"}
+    assert {k for k in a if a[k] != b[k]} == {"env", "gamma"}
+    assert short["balance"].gamma == 0.95 and full["balance"].gamma == 0.98
     assert dict(a["env"], start=None) == dict(b["env"], start=None)
     assert short["balance"].env.start_ranges == {"x": (-0.15, 0.15),
                                                  "x_dot": (-0.5, 0.5)}

@@ -70,12 +70,15 @@ ITERATIONS = {
 # dominate), and the swing-up actor learns in a third of the iterations. Its
 # balancer starts from x0 in (-0.15, 0.15) m instead of (-0.1, 0.1): trained beside
 # it (`LAG`), the swing-up agent delivers the pole nearer the rail's ends, where
-# the narrower balancer hit the rail (policies README: five seeds, 96.9 / 98.9 /
-# 99.2 / 98.7 / 93.4 %, 4 of 5 at 95 %; with the narrower balancer seed 3 scored
-# 65.1 %).
+# the narrower balancer hit the rail (with the narrower balancer seed 3 scored
+# 65.1 %), and it discounts with Table 2's gamma 0.95 instead of 0.98 (policies
+# README: five seeds 98.8 / 98.9 / 97.5 / 87.9 / 95.5 %, 4 of 5 at 95 %, and
+# 97.8 / 96.2 / 91.8 / 88.9 / 91.5 % behind the EKF; with 0.98 96.9 / 98.9 /
+# 99.2 / 98.7 / 93.4 % and, behind the EKF, 1 of 5 at 95 %).
 SHORT = {
     "swingup": dict(num_envs=1024, actor_cooldown=0.25),
-    "balance": dict(env=dict(RECIPE["balance"]["env"],
+    "balance": dict(gamma=0.95,
+                    env=dict(RECIPE["balance"]["env"],
                              start=dict(x=[-0.15, 0.15], x_dot=[-0.5, 0.5]))),
 }
 
