@@ -31,46 +31,39 @@ import os
 import statistics
 import sys
 
-# row -> the swing-up config's change (recipe -> Table 2)
-ROWS = {
-    "recipe": {},
+# row -> the config change (recipe -> Table 2) of a departure both agents make
+# (`jaxpole.rl.pair._COMMON` and the recipe's shared choices)
+COMMON_ROWS = {
     "one_critic": {"twin_critic": False},
     "one_step_returns": {"n_step": 1},
     "no_target_smoothing": {"target_noise": 0.0},
     "policy_delay_1": {"policy_delay": 1},
-    "no_privileged_critic": {"privileged_critic": False},
-    "one_frame": {"env": {"obs_history": 1}},
     "no_cooldown": {"actor_cooldown": 0.0},
-    "gamma_0.95": {"gamma": 0.95},
     "no_layer_norm": {"layer_norm": False},
     "sensor_noise": {"env": {"noise_variance": 0.01}},
     "no_noise_ladder": {"per_env_noise": False},
-    "hanging_start": {"env": {"start": None}},
     "actor_lr_1e-4": {"actor_lr": 1e-4},
     "tau_1e-3": {"tau": 1e-3},
-    "ou_sigma_0.3": {"noise_sigma": 0.3},
     "batch_128": {"batch_size": 128},
     "warmup_10000": {"warmup_steps": 10000},
     "one_update": {"updates_per_step": 1, "policy_delay": 1},
 }
-# row -> the balancer's config change (recipe -> Table 2)
+# row -> the swing-up config's change: the common rows and its own departures
+ROWS = {
+    "recipe": {},
+    **COMMON_ROWS,
+    "no_privileged_critic": {"privileged_critic": False},
+    "one_frame": {"env": {"obs_history": 1}},
+    "gamma_0.95": {"gamma": 0.95},
+    "hanging_start": {"env": {"start": None}},
+    "ou_sigma_0.3": {"noise_sigma": 0.3},
+}
+# row -> the balancer's config change: the common rows and its own departures
 BALANCE_ROWS = {
     "recipe": {},
-    "one_critic": {"twin_critic": False},
-    "one_step_returns": {"n_step": 1},
-    "no_target_smoothing": {"target_noise": 0.0},
-    "policy_delay_1": {"policy_delay": 1},
-    "no_cooldown": {"actor_cooldown": 0.0},
-    "no_layer_norm": {"layer_norm": False},
-    "sensor_noise": {"env": {"noise_variance": 0.01}},
-    "no_noise_ladder": {"per_env_noise": False},
+    **COMMON_ROWS,
     "section_5.3.1_start": {"env": {"start": None}},
-    "actor_lr_1e-4": {"actor_lr": 1e-4},
-    "tau_1e-3": {"tau": 1e-3},
     "ou_noise": {"noise": "ou"},
-    "batch_128": {"batch_size": 128},
-    "warmup_10000": {"warmup_steps": 10000},
-    "one_update": {"updates_per_step": 1, "policy_delay": 1},
     "envs_256": {"num_envs": 256},
 }
 AGENTS = {"swingup": ROWS, "balance": BALANCE_ROWS}
