@@ -15,18 +15,12 @@ ablation = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(ablation)
 
 
-def _flat(config):
-    d = config.to_dict()
-    return {**{k: v for k, v in d.items() if k != "env"},
-            **{f"env.{k}": v for k, v in d["env"].items()}}
-
-
 @pytest.mark.parametrize("agent,row", [(a, r) for a, rows in ablation.AGENTS.items()
                                        for r in rows if r != "recipe"])
 def test_each_row_is_one_departure_set_back_to_table2(agent, row):
     recipe = pair_configs("short")[agent]
-    changed = _flat(recipe.replace(**ablation.AGENTS[agent][row]))
-    paper, before = _flat(paper_config(agent)), _flat(recipe)
+    changed = recipe.replace(**ablation.AGENTS[agent][row]).flat_dict()
+    paper, before = paper_config(agent).flat_dict(), recipe.flat_dict()
     moved = {k for k in changed if changed[k] != before[k]}
     assert len(moved) == (2 if row in ablation.COUPLED else 1)  # one field
     for field in moved:
@@ -38,14 +32,14 @@ def test_every_departure_of_each_agent_has_a_row():
     budget differs from Table 2 (the loop lengths aside, and the swing-up agent's
     1024 environments, ablated at 32 in the policies README)."""
     for agent, rows in ablation.AGENTS.items():
-        recipe = _flat(pair_configs("short")[agent])
-        paper = _flat(paper_config(agent))
+        config = pair_configs("short")[agent]
+        recipe, paper = config.flat_dict(), paper_config(agent).flat_dict()
         departures = {k for k in recipe if recipe[k] != paper[k]} - {
             "iterations", "chunk_iterations"}
         covered = set()
         for change in rows.values():
-            covered |= {k for k, v in _flat(pair_configs("short")[agent].replace(
-                **change)).items() if v != recipe[k]}
+            covered |= {k for k, v in config.replace(**change).flat_dict().items()
+                        if v != recipe[k]}
         missing = departures - covered - ({"num_envs"} if agent == "swingup" else set())
         assert not missing, (agent, missing)
 

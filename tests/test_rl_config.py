@@ -101,3 +101,12 @@ def test_the_config_is_small():
 
     assert len(dataclasses.fields(TrainConfig)) <= 25
     assert len(dataclasses.fields(EnvConfig)) <= 6
+
+
+def test_flat_dict_names_env_fields_as_set_does():
+    c = paper_config("balance").replace(gamma=0.9, env=dict(obs_history=2))
+    flat = c.flat_dict()
+    assert flat["gamma"] == 0.9 and flat["env.obs_history"] == 2
+    assert "env" not in flat
+    assert set(flat) == ({k for k in c.to_dict() if k != "env"}
+                         | {f"env.{k}" for k in c.env.to_dict()})

@@ -19,16 +19,11 @@ def _departures(budget: str = "full") -> list[str]:
     from jaxpole.rl.config import paper_config
     from jaxpole.rl.pair import LAG, pair_configs
 
-    def flat(c):
-        d = c.to_dict()
-        return {**{k: v for k, v in d.items() if k != "env"},
-                **{f"env.{k}": v for k, v in d["env"].items()}}
-
     loop = {"iterations", "chunk_iterations"}
     lines = []
     configs = pair_configs(budget)
     for task, cfg in configs.items():
-        paper, mine = flat(paper_config(task)), flat(cfg)
+        paper, mine = paper_config(task).flat_dict(), cfg.flat_dict()
         show = lambda v: f"{v:.4g}" if isinstance(v, float) else repr(v)  # noqa: E731
         diff = [f"{k} {show(paper[k])} -> {show(mine[k])}" for k in sorted(mine)
                 if k not in loop and mine[k] != paper[k]]

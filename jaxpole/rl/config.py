@@ -265,6 +265,13 @@ class TrainConfig:
         d["env"] = self.env.to_dict()
         return d
 
+    def flat_dict(self) -> dict[str, Any]:
+        """`to_dict` with the env's fields as ``env.FIELD`` (the names ``--set``
+        takes): one level, for comparing two configs field by field."""
+        d = self.to_dict()
+        env = d.pop("env")
+        return {**d, **{f"env.{k}": v for k, v in env.items()}}
+
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
