@@ -246,6 +246,42 @@ def test_study_trains_the_paper_pair_apart_and_scores_it_like_the_other(
     assert list(_rl_controllers(out)) == ["rl_composite"]
 
 
+def test_study_scores_the_shipped_pair_on_the_trained_pairs_trials(
+        monkeypatch, tmp_path):
+    from jaxpole.experiments import rl_stage
+
+    calls = _fake_pair_training(monkeypatch)
+    cfg = StudyConfig(trials=2, population=2, train=True, seed=0)
+    out = rl_stage.run(cfg, str(tmp_path), jax.random.key(3), log=lambda s: None)
+    (train,) = calls["train"]
+    assert train["budget"] == cfg.rl_budget and train["seed"] == 0
+    (_, k_shipped), (_, k_trained) = calls["score"]
+    assert np.array_equal(jax.random.key_data(k_shipped),
+                          jax.random.key_data(k_trained))
+    # the fake's "trained" actors are the shipped files
+    same = out["same_as_shipped"]
+    assert same["swingup"] and same["balance"]
+    assert "train_pair(0" in same["shipped_command"]
+
+
+def test_same_as_shipped_tells_one_changed_weight(tmp_path):
+    from jaxpole.experiments.rl_stage import TASKS, same_as_shipped
+    from jaxpole.rl.policy import SHIPPED
+
+    info = {}
+    for task in TASKS:
+        with np.load(os.path.join(SHIPPED, task + ".npz")) as f:
+            arrays = {k: f[k] for k in f.files}
+        if task == "balance":
+            k = sorted(arrays)[0]
+            arrays[k] = arrays[k].copy()
+            arrays[k].flat[0] = np.nextafter(arrays[k].flat[0], np.inf)  # one ulp
+        np.savez(tmp_path / f"{task}.npz", **arrays)
+        info[task] = str(tmp_path / task)
+    same = same_as_shipped(info)
+    assert same["swingup"] is True and same["balance"] is False
+
+
 def _cell(rate):
     return {name: {"success_rate": rate}
             for name in (*scenario.sensing_conditions(), scenario.FILTERED)}
@@ -273,12 +309,22 @@ def test_report_shows_the_paper_pair_beside_the_trained_and_shipped():
     assert f"| {PAPER_ROW} | 0 % | 0 % | 0 % | 12 % | 12 % | 12 % |" in text
     assert "| trained in this run | 50 % | 50 % | 50 % | 25 % |" in text
     assert "| shipped pair" in text
+    assert "bit for bit" not in text and "differs from the shipped" not in text
+    rl["same_as_shipped"] = {"swingup": True, "balance": True,
+                             "shipped_command": "jaxpole.rl.train_pair(0)"}
+    fig = {"10": "a/fig10.png", "10_paper": "a/p.png"}
+    text = "\n".join(_rl_lines(rl, fig))
+    assert "is the shipped pair bit for bit" in text
+    assert "| shipped pair (last actors of `jaxpole.rl.train_pair(0)`) |" in text
+    rl["same_as_shipped"]["balance"] = False
+    text = "\n".join(_rl_lines(rl, fig))
+    assert "This run's balance actor differs from the shipped one" in text
     assert "1000 swing-up and 500 balancing episodes: 2000 and 1000 iterations x " \
         "256 environments, 1,024 and 512 episodes of 10 s" in text
     assert "no hand-over" in text and "![Fig. 10, Table 2 as written](p.png)" in text
     assert "\n- swingup agent: " in text and "\n- balance agent: " in text
     # without it: no row, no sentence
-    del rl["paper"]
+    del rl["paper"], rl["same_as_shipped"]
     text = "\n".join(_rl_lines(rl, {"10": "a/fig10.png"}))
     assert PAPER_ROW not in text and "Table 2 as written |" not in text
 

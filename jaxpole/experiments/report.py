@@ -140,9 +140,12 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
             "",
         ]
     rows = [("trained in this run" if rl["trained"] else "shipped pair", rl["scores"])]
+    same = rl.get("same_as_shipped") or {}
     if rl.get("shipped_scores"):
-        rows.append(("shipped pair (the recipe at its full length, seed 0, last "
-                     "actors)", rl["shipped_scores"]))
+        made_by = same.get("shipped_command")
+        rows.append(("shipped pair (last actors" + (f" of `{made_by}`" if made_by
+                                                     else "") + ")",
+                     rl["shipped_scores"]))
     if paper:
         rows.append((PAPER_ROW, paper["scores"]))
     lines += [
@@ -152,6 +155,14 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
     ]
     lines += [f"| {label} | {_conds(sc['week1'])} | {_conds(sc['week2'])} |"
               for label, sc in rows]
+    if same:
+        differ = [task for task in ("swingup", "balance") if not same[task]]
+        lines += ["", "The pair trained in this run is the shipped pair bit for bit "
+                  "(both actors' weights equal)." if not differ else
+                  f"This run's {' and '.join(differ)} actor differs from the shipped "
+                  "one: the shipped pair was trained by "
+                  f"`{same.get('shipped_command')}`, so another seed, budget or "
+                  "kind of machine gives other bits."]
     return lines
 
 

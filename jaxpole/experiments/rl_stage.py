@@ -24,7 +24,12 @@ import jax
 from jaxpole.rl.config import TrainConfig, paper_config
 from jaxpole.rl.envs import EPISODE_STEPS
 from jaxpole.rl.pair import pair_configs, train_pair, trained_iterations
-from jaxpole.rl.policy import controller_from_files, load_policy, make_composite
+from jaxpole.rl.policy import (
+    SHIPPED,
+    controller_from_files,
+    load_policy,
+    make_composite,
+)
 
 TASKS = ("swingup", "balance")
 # Sec. 4.4: "swing-up and balancing DDPG agents for 1000 episodes, 500 episodes each"
@@ -58,9 +63,10 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         out["total_s"] = info["total_s"]  # both agents, side by side or not
         controller = _composite(info)
         out["policy"] = rl_dir
-        # the shipped pair (the recipe's full length, seed 0) is scored beside it
+        # the shipped pair is scored beside it, on the same trials
         shipped = load_policy()
-        out["shipped_scores"] = score_everywhere(shipped, cfg, key)
+        out["shipped_scores"] = score_everywhere(shipped, cfg, k_score)
+        out["same_as_shipped"] = same_as_shipped(info)
     else:
         controller = load_policy()
         out["policy"] = "shipped (jaxpole/policies)"
@@ -74,6 +80,27 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         out["paper"], out["paper_controller"] = train_paper_pair(
             cfg, out_dir, k_score, log
         )
+    return out
+
+
+def same_as_shipped(info: dict, shipped_dir: str = SHIPPED) -> dict:
+    """Whether each actor `train_pair` exported (``info[task]``, a file prefix) has
+    the shipped actor's weights bit for bit: ``{"swingup": bool, "balance": bool,
+    "shipped_command": the command that trained the shipped pair}``. Equal bits
+    need the shipped pair's recipe, seed and budget on the same kind of machine
+    (same seed, same bits: DESIGN.md)."""
+    import json
+
+    import numpy as np
+
+    out: dict = {}
+    for task in TASKS:
+        with np.load(info[task] + ".npz") as a, \
+                np.load(os.path.join(shipped_dir, task + ".npz")) as b:
+            out[task] = (sorted(a.files) == sorted(b.files)
+                         and all(np.array_equal(a[k], b[k]) for k in a.files))
+    with open(os.path.join(shipped_dir, "swingup.json")) as f:
+        out["shipped_command"] = json.load(f).get("command")
     return out
 
 
