@@ -9,25 +9,28 @@ number of environments.
 * **compile**: the recipe's balance chunk built and compiled in a fresh process with
   an empty persistent cache (cold), then in a second fresh process (warm: loaded
   from the cache, `jaxpole.rl.driver.enable_compilation_cache`); tracing included.
-* **time to 95 %** (per config and seed): the balancer trains for its budget, then
-  the swing-up agent with it in the loop, chunk by chunk; after each swing-up chunk
-  the composite of the two *last* actors is scored under lab sensing on ``--plants``
-  Table-3 plants (`jaxpole.rl.validation`, key 2024, not the scoring key 123). The
-  figure is the training wall time of both agents up to the first chunk at >= 95 %
-  (compile and scoring excluded, both reported), or "not reached" within
-  ``--cap-minutes`` of swing-up training. The median over seeds and how many
-  reached it are reported.
+* **time to 95 %** (per config and seed): the pair trained as
+  `jaxpole.rl.train_pair` trains it (the recipe: its budget's schedule, the two
+  agents side by side in the short budget; `paper_config`: the balancer, then the
+  swing-up agent with it in the loop, at the recipe's lengths), the swing-up run's
+  greedy composite scored under lab sensing on ``--plants`` Table-3 plants after
+  every chunk (`jaxpole.rl.driver.Validation`, key 2024, not the scoring key 123).
+  The figure is `jaxpole.rl.pair.time_to_95`: the training seconds of both agents
+  up to the first chunk at >= 95 % (compile and validation excluded), or "not
+  reached" within the budget. The median over seeds and how many reached it are
+  reported, with each run's wall time (compile and validation included).
 * ``--recipe-runs DIR ...``: the recipe's times are read from runs of
-  ``python -m jaxpole.rl.pair SEED DIR --validate 256`` (the same validation, key
-  2024, 256 plants, lab sensing; ``time_to_95_s`` in ``DIR/policy/evaluation.json``)
-  instead of training the recipe again.
+  ``python -m jaxpole.rl.pair SEED DIR --validate 256`` (the same validation;
+  ``time_to_95_s`` in ``DIR/policy/evaluation.json``) instead of training the
+  recipe again.
 * ``--widths 64x64 128x128``: iterations per second of the recipe's swing-up
   chunk at those hidden widths against Table 2's (128, 200).
 * ``--seeds-side-by-side``: two seeds of the recipe's swing-up chunk one after
   the other, vmapped into one program, and in two threads (the driver's way).
-* **num_envs**: the same for the recipe with ``num_envs`` changed (seed 0 only,
-  the swing-up agent with the shipped balancer in the loop, so the balancer's
-  time is not counted); the baseline is 32 environments.
+* **num_envs**: the recipe's swing-up agent with ``num_envs`` changed (the first
+  seed only, the shipped balancer in the loop, so the balancer's time is not
+  counted), stopped at its first chunk at 95 % or after ``--cap-minutes``; the
+  baseline is the first of ``--envs``.
 
 Contended machines give contended times: the load average is printed.
 """
@@ -46,7 +49,8 @@ from common import device_report, entry, write_json
 
 from jaxpole.rl import driver
 from jaxpole.rl.config import paper_config
-from jaxpole.rl.pair import pair_configs
+from jaxpole.rl.pair import pair_configs, train_pair
+from jaxpole.rl.pair import time_to_95 as pair_time_to_95_s
 from jaxpole.rl.policy import SHIPPED
 from jaxpole.rl.train import check_finite, make_train
 from jaxpole.rl.validation import make_validation
@@ -78,38 +82,24 @@ def bench_compile() -> dict:
             "warm_cpu_s": warm_cpu}
 
 
-def _train(config, seed, log):
-    """Train one agent for its whole budget; ``(actor, wall_s, compile_s)``."""
-    tr = make_train(config)
-    t = time.perf_counter()
-    ts = jax.jit(tr.init)(jax.random.key(seed))
-    chunk = jax.jit(tr.chunk).lower(ts).compile()
-    compile_s = time.perf_counter() - t
-    t = time.perf_counter()
-    for _ in range(config.num_chunks):
-        ts, _ = chunk(ts)
-    jax.block_until_ready(ts)
-    check_finite(ts)
-    wall = time.perf_counter() - t
-    log(f"  {config.task}: {config.iterations} it in {wall:.0f} s "
-        f"(+{compile_s:.0f} s compile)")
-    return ts.agent.actor, wall, compile_s
+def pair_time_to_95(seed: int, plants: int, budget: str, configs=None) -> dict:
+    """`train_pair` with validation on ``plants`` plants: the recipe of ``budget``
+    (``configs`` None) or ``configs`` (the balancer first, then the swing-up agent
+    behind the final balancer); ``{"reached_s": pair.time_to_95 or None,
+    "total_s": the pair's wall time, compile and validation included}``."""
+    with tempfile.TemporaryDirectory() as out:
+        info = train_pair(seed, out, budget=budget, configs=configs, progress=False,
+                          validation=driver.Validation(plants, "lab"),
+                          lag="budget" if configs is None else None)
+    return {"reached_s": pair_time_to_95_s(info), "total_s": info["total_s"]}
 
 
-def time_to_95(configs, seed, plants, cap_s, balance_prefix=None, log=print):
-    """Seconds of training (both agents) until the composite of the last actors
-    reaches 95 % lab success on ``plants`` validation plants, or None."""
-    from jaxpole.rl.checkpoint import export_policy
-
-    out = {"compile_s": 0.0, "score_s": 0.0, "balance_s": 0.0}
-    if balance_prefix is None:
-        actor, wall, comp = _train(configs["balance"], seed, log)
-        out["balance_s"], out["compile_s"] = wall, comp
-        tmp = tempfile.mkdtemp()
-        balance_prefix = os.path.join(tmp, "balance")
-        export_policy(balance_prefix, actor,
-                      driver.policy_meta(configs["balance"], seed))
-    su = configs["swingup"].replace(env={"handover": balance_prefix})
+def swingup_time_to_95(config, seed, plants, cap_s, balance_prefix, log=print):
+    """Seconds of training of the swing-up agent ``config`` (``balance_prefix`` in
+    the loop) until the composite reaches 95 % lab success on ``plants``
+    validation plants (None if not within ``cap_s``), stopping there."""
+    out = {"compile_s": 0.0, "score_s": 0.0}
+    su = config.replace(env={"handover": balance_prefix})
     tr = make_train(su)
     score = jax.jit(make_validation(su, plants, "lab"))
     t = time.perf_counter()
@@ -130,7 +120,7 @@ def time_to_95(configs, seed, plants, cap_s, balance_prefix=None, log=print):
         out["curve"].append((it, round(wall, 1), s))
         log(f"  swingup it {it}: lab success {s:.3f} after {wall:.0f} s")
         if s >= 0.95:
-            out["reached_s"] = out["balance_s"] + wall
+            out["reached_s"] = wall
             out["iterations"] = it
             break
         if wall > cap_s:
@@ -228,12 +218,12 @@ def _from_runs(dirs) -> list[float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--configs", nargs="*", default=["recipe", "paper"],
                     choices=["recipe", "paper"])
     ap.add_argument("--envs", type=int, nargs="*", default=[32, 256, 1024, 4096])
     ap.add_argument("--plants", type=int, default=256)
-    ap.add_argument("--budget", choices=("short", "full"), default="full")
+    ap.add_argument("--budget", choices=("short", "full"), default="short")
     ap.add_argument("--cap-minutes", type=float, default=10.0)
     ap.add_argument("--recipe-runs", nargs="*", default=None, metavar="DIR",
                     help="take the recipe's times to 95 %% from these runs of "
@@ -277,16 +267,16 @@ def main(argv=None) -> int:
     for name in a.configs:
         if name in results:
             continue
-        configs = recipe if name == "recipe" else paper
         reached = []
         for seed in a.seeds:
             print(f"{name} seed {seed}:", flush=True)
-            r = time_to_95(configs, seed, a.plants, 60 * a.cap_minutes)
+            r = pair_time_to_95(seed, a.plants, a.budget,
+                                None if name == "recipe" else paper)
             reached.append(r["reached_s"])
             print(f"{name} seed {seed}: 95 % after "
                   + ("not reached" if r["reached_s"] is None
                      else f"{r['reached_s']:.0f} s")
-                  + f" (compile {r['compile_s']:.0f} s, scoring {r['score_s']:.0f} s)",
+                  + f" (the pair: {r['total_s']:.0f} s with compile and validation)",
                   flush=True)
         done = [x for x in reached if x is not None]
         results[name] = done
@@ -301,8 +291,8 @@ def main(argv=None) -> int:
         cfg = dict(recipe, swingup=recipe["swingup"].replace(
             num_envs=n, buffer_size=max(recipe["swingup"].buffer_size, 4 * n)))
         print(f"num_envs {n}:", flush=True)
-        r = time_to_95(cfg, a.seeds[0], a.plants, 60 * a.cap_minutes,
-                       balance_prefix=os.path.join(SHIPPED, "balance"))
+        r = swingup_time_to_95(cfg["swingup"], a.seeds[0], a.plants,
+                               60 * a.cap_minutes, os.path.join(SHIPPED, "balance"))
         t = r["reached_s"]
         print(f"num_envs {n}: swing-up to 95 % "
               + ("not reached" if t is None else f"{t:.0f} s"), flush=True)
