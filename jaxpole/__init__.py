@@ -24,7 +24,7 @@ from jaxpole.params import (
     table3_ranges,
     xi,
 )
-from jaxpole.plant import Realism, paper_sensor_noise
+from jaxpole.plant import Realism, lab_sensing, paper_sensor_noise
 from jaxpole.simulate import Rollout, simulate, simulate_batch
 
 __version__ = "0.1.0"
@@ -67,6 +67,7 @@ __all__ = sorted(
         "evaluate",
         "integrate",
         "is_valid",
+        "lab_sensing",
         "nominal",
         "plant_from_xi",
         "paper_sensor_noise",

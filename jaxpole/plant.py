@@ -54,6 +54,20 @@ class Realism:
             )
 
 
+# A lab rig's sensors (the complexpendulum rig of shared/data): encoder steps of
+# 5.74e-5 m and 2 pi / 4096 rad with about one count of noise; the velocities come
+# from the rig's filters, noisier. [m, m/s, rad, rad/s]
+LAB_QUANTISATION = (5.7373046875e-05, 0.0, 0.0015339807878856412, 0.0)
+LAB_NOISE_STD = (5e-5, 0.01, 5e-4, 0.05)
+
+
+def lab_sensing() -> Realism:
+    """Encoder quantisation plus small noise (`LAB_QUANTISATION`, `LAB_NOISE_STD`):
+    what a lab rig's sensors give."""
+    return Realism(noise_std=jnp.asarray(LAB_NOISE_STD),
+                   quantisation=jnp.asarray(LAB_QUANTISATION))
+
+
 def paper_sensor_noise(variance: float = 0.01) -> Realism:
     """Zero-mean Gaussian noise of the given variance on every state (Sec. 4.3)."""
     return Realism(noise_std=jnp.full(4, float(np.sqrt(variance))))

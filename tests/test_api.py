@@ -26,6 +26,7 @@ PUBLIC = [
     "identify_inertial",
     "integrate",
     "is_valid",
+    "lab_sensing",
     "load_policy",
     "lqr_gain",
     "make",

@@ -285,3 +285,25 @@ def test_realism_checks_concrete_values_and_lets_placeholders_through():
         Realism(noise_std=jnp.ones(3))
     with pytest.raises(ValueError, match="must be finite and >= 0"):
         Realism(quantisation=[0.0, 0.0, -1.0, 0.0])
+
+
+def test_lab_sensing_steps_are_the_rigs_encoder_counts(shared_data_dir):
+    # every recorded position and angle of the lab rig is a whole number of the
+    # steps lab_sensing quantises to, the angle's being 2 pi / 4096
+    import glob
+    import os
+
+    from jaxpole.plant import LAB_QUANTISATION, lab_sensing
+
+    assert LAB_QUANTISATION[2] == pytest.approx(2 * np.pi / 4096, rel=1e-12)
+    files = glob.glob(os.path.join(shared_data_dir, "complexpendulum", "Beschl*.csv"))
+    assert files
+    for path in files:
+        log = np.genfromtxt(path, delimiter=",", names=True)
+        for col, q in (("X", LAB_QUANTISATION[0]), ("Theta", LAB_QUANTISATION[2])):
+            counts = log[col] / q
+            np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
+    r = lab_sensing()
+    np.testing.assert_array_equal(r.quantisation, np.asarray(LAB_QUANTISATION,
+                                                             np.float32))
+    assert np.all(np.asarray(r.noise_std) > 0)

@@ -17,16 +17,10 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxpole.params import CartPoleParams
-from jaxpole.plant import Realism, paper_sensor_noise
+from jaxpole.plant import Realism, lab_sensing, paper_sensor_noise
 
 WEEK2_COULOMB_FACTOR = 1.25  # F_c 2.04 -> 2.55 N (Table 3 allows up to 2.64)
 WEEK2_VISCOUS_FACTOR = 1.2  # k 4.26 -> 5.11 N s/m (Table 3 allows up to 5.26)
-
-# Encoders of a lab rig (the complexpendulum rig of shared/data: 5.74e-5 m, 2 pi/4096
-# rad) with about one count of noise; velocities from the rig's filters, noisier.
-LAB_QUANTISATION = (5.7373046875e-05, 0.0, 0.0015339807878856412, 0.0)
-LAB_NOISE_STD = (5e-5, 0.01, 5e-4, 0.05)
-
 
 def week1_plant() -> CartPoleParams:
     """The rig in week 1: the paper's nominal plant (Table 3, uniform pole)."""
@@ -39,13 +33,6 @@ def week2_plant() -> CartPoleParams:
     return p.replace(
         coulomb_friction=p.coulomb_friction * WEEK2_COULOMB_FACTOR,
         viscous_friction=p.viscous_friction * WEEK2_VISCOUS_FACTOR,
-    )
-
-
-def lab_sensing() -> Realism:
-    """Encoder quantisation plus small noise: what a lab rig's sensors give."""
-    return Realism(
-        noise_std=jnp.asarray(LAB_NOISE_STD), quantisation=jnp.asarray(LAB_QUANTISATION)
     )
 
 

@@ -16,24 +16,21 @@
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 
 from jaxpole.controllers.base import Controller
 from jaxpole.controllers.observer import make_filtered
 from jaxpole.evaluate import evaluate, summarize
 from jaxpole.params import nominal, sample_params
-from jaxpole.plant import Realism, paper_sensor_noise
+from jaxpole.plant import Realism, lab_sensing, paper_sensor_noise
 from jaxpole.rl.policy import controller_from_files, make_composite
 
 SETTINGS = ("none", "lab", "paper", "paper_ekf")
 
 
 def lab_realism() -> Realism:
-    """The rig's sensing: encoder quantisation plus small noise (std per state)."""
-    return Realism(
-        noise_std=jnp.array([5e-5, 0.01, 5e-4, 0.05]),
-        quantisation=jnp.array([5.7373046875e-05, 0.0, 0.0015339807878856412, 0.0]),
-    )
+    """The rig's sensing: `jaxpole.plant.lab_sensing` (encoder quantisation plus
+    small noise)."""
+    return lab_sensing()
 
 
 def realism_for(setting: str) -> Realism | None:
