@@ -63,6 +63,7 @@ BALANCE_ROWS = {
     "recipe": {},
     **COMMON_ROWS,
     "section_5.3.1_start": {"env": {"start": None}},
+    "exact_observations": {"env": {"sensor_noise_std": None}},
     "ou_noise": {"noise": "ou"},
     "envs_256": {"num_envs": 256},
 }

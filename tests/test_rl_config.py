@@ -38,6 +38,10 @@ def test_config_validation_messages(field, value, match):
     ("obs_history", 0, "EnvConfig.obs_history"),
     ("noise_variance", -0.1, "EnvConfig.noise_variance"),
     ("handover", 3, "EnvConfig.handover"),
+    ("sensor_noise_std", [0.1, 0.1, 0.1], "EnvConfig.sensor_noise_std .* 4 finite"),
+    ("sensor_noise_std", [0.0, 0.01, -1e-3, 0.05], "EnvConfig.sensor_noise_std"),
+    ("sensor_noise_std", [0.0, float("nan"), 0.0, 0.0], "EnvConfig.sensor_noise_std"),
+    ("sensor_noise_std", "lab", "EnvConfig.sensor_noise_std"),
     ("start", {"phi": [0, 1]}, "names must be among"),
     ("start", {"theta": [1, 0]}, "lo <= hi"),
     ("start", {"theta": [0, float("inf")]}, "finite"),
@@ -76,9 +80,10 @@ def test_unknown_fields_are_refused_with_the_known_ones_listed(tmp_path):
 
 def test_round_trip_and_paper_config():
     cfg = TrainConfig(num_envs=8, env=EnvConfig(obs_history=3,
+                                                sensor_noise_std=[0, 0.01, 0, 0.05],
                                                 start={"theta": [-1.0, 1.0]}))
     back = TrainConfig.from_dict(json.loads(cfg.to_json()))
-    assert back == cfg
+    assert back == cfg and back.env.sensor_noise_std == (0, 0.01, 0, 0.05)
     assert cfg.env.start_ranges == {"theta": (-1.0, 1.0)}
     p = paper_config("balance")
     assert (p.task, p.gamma, p.tau, p.batch_size, p.buffer_size) == (
@@ -94,6 +99,8 @@ def test_static_key_ignores_rates_and_length_but_not_shapes():
                                        actor_cooldown=0.25).static_key()
     assert a.static_key() != a.replace(num_envs=64).static_key()
     assert a.static_key() != a.replace(env={"obs_history": 2}).static_key()
+    noisy = a.replace(env={"sensor_noise_std": (0, 0.01, 0, 0.05)})
+    assert a.static_key() != noisy.static_key()  # the wrapper's constants
 
 
 def test_the_config_is_small():

@@ -5,6 +5,7 @@ import os
 
 import pytest
 
+from jaxpole.plant import LAB_NOISE_STD
 from jaxpole.rl import pair
 from jaxpole.rl.config import TrainConfig
 
@@ -203,11 +204,14 @@ def test_the_short_budget_is_the_recipe_in_many_environments():
     assert {k for k in a if a[k] != b[k]} == {"iterations", "num_envs",
                                               "actor_cooldown"}
     assert short["swingup"].num_envs == 1024 and full["swingup"].num_envs == 32
-    # the balancer: the same run but for its wider cart start and Table 2's gamma
+    # the balancer: the same run but for its wider cart start, the lab's sensor
+    # noise and Table 2's gamma
     a, b = short["balance"].to_dict(), full["balance"].to_dict()
     assert {k for k in a if a[k] != b[k]} == {"env", "gamma"}
     assert short["balance"].gamma == 0.95 and full["balance"].gamma == 0.98
-    assert dict(a["env"], start=None) == dict(b["env"], start=None)
+    assert {k for k in a["env"] if a["env"][k] != b["env"][k]} == {
+        "start", "sensor_noise_std"}
+    assert short["balance"].env.sensor_noise_std == LAB_NOISE_STD
     assert short["balance"].env.start_ranges == {"x": (-0.15, 0.15),
                                                  "x_dot": (-0.5, 0.5)}
     assert full["balance"].env.start_ranges["x"] == (-0.1, 0.1)

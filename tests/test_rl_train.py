@@ -123,6 +123,25 @@ def test_history_rows_shift_and_the_privileged_critic_sees_each_envs_plant():
     assert len(set(np.round(np.asarray(want[:, 0]), 5))) == 8  # plants differ
 
 
+def test_sensor_noise_std_is_noise_on_the_measured_state_under_the_papers():
+    from jaxpole.rl.envs import make_env
+
+    std = (0.0, 0.01, 0.0, 0.05)  # the velocities of LAB_NOISE_STD
+    env, p = make_env("balance", EnvConfig(noise_variance=0.0, sensor_noise_std=std))
+    assert isinstance(env, E.ObservationNoise) and env.space == "state"
+    keys = jax.random.split(jax.random.key(0), 4000)
+    obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, p)
+    err = np.asarray(obs) - np.asarray(E.features(jax.vmap(env.true_state)(st)))
+    # noise where the sensors make it: on x_dot and theta_dot, none on x and theta
+    np.testing.assert_allclose(err[:, [1, 4]].std(axis=0), [0.01, 0.05], rtol=0.05)
+    np.testing.assert_array_equal(err[:, [0, 2, 3]], 0.0)
+    # with the paper's feature noise too: the paper's outside, on the features
+    both, _ = make_env("balance", EnvConfig(noise_variance=0.01, sensor_noise_std=std))
+    assert both.space == "observation" and both._env.space == "state"
+    plain, _ = make_env("balance", EnvConfig(noise_variance=0.0))
+    assert isinstance(plain, E.CartPole)
+
+
 def test_the_handover_balancer_drives_the_env_near_the_top(tmp_path):
     from jaxpole.rl.checkpoint import export_policy
     from jaxpole.rl.envs import make_env

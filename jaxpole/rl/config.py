@@ -78,6 +78,12 @@ class EnvConfig:
         (the `ObservationHistory` wrapper); 1: the observation alone.
       noise_variance: variance of the zero-mean Gaussian sensor noise on the five
         observed features (Sec. 4.3: 0.01; 0: exact observations).
+      sensor_noise_std: ``[x, x_dot, theta, theta_dot]`` standard deviations [m,
+        m/s, rad, rad/s] of zero-mean Gaussian noise on the measured state, before
+        the features are formed (the `ObservationNoise` wrapper with
+        ``space="state"``: noise where a rig's sensors make it, as
+        `jaxpole.plant.measure` does). None: none. The recipe's short-budget
+        balancer trains with the lab rig's, `jaxpole.plant.LAB_NOISE_STD`.
       handover: path prefix of an exported balancing actor that drives the
         environment at ``|theta| < 0.17`` rad, as in the composite (the `Handover`
         wrapper): the swing-up agent then learns to deliver the pole where that
@@ -90,10 +96,13 @@ class EnvConfig:
 
     obs_history: int = 1
     noise_variance: float = 0.01
+    sensor_noise_std: Any = None
     handover: str | None = None
     start: Any = None
 
     def __post_init__(self):
+        if isinstance(self.sensor_noise_std, list):
+            object.__setattr__(self, "sensor_noise_std", tuple(self.sensor_noise_std))
         if isinstance(self.start, dict):
             start = {k: tuple(v) if isinstance(v, list) else v
                      for k, v in self.start.items()}
@@ -106,6 +115,12 @@ class EnvConfig:
         v = self.noise_variance
         if not _is_real(v) or v < 0:
             _bad("EnvConfig", "noise_variance", v, "must be a finite number >= 0")
+        std = self.sensor_noise_std
+        if std is not None and not (isinstance(std, tuple) and len(std) == 4
+                                    and all(_is_real(v) and v >= 0 for v in std)):
+            _bad("EnvConfig", "sensor_noise_std", std,
+                 "must be None or 4 finite numbers >= 0 (std of [x, x_dot, theta, "
+                 "theta_dot] in m, m/s, rad, rad/s)")
         if self.handover is not None:
             if not isinstance(self.handover, str):
                 _bad("EnvConfig", "handover", self.handover,
@@ -137,6 +152,8 @@ class EnvConfig:
         d = dataclasses.asdict(self)
         d["start"] = (None if self.start is None
                       else {k: list(v) for k, v in self.start})
+        if self.sensor_noise_std is not None:
+            d["sensor_noise_std"] = list(self.sensor_noise_std)
         return d
 
 

@@ -3,6 +3,8 @@
 `make_env(task, env_config)` returns ``(env, params)``::
 
     env = CartPole(task)                          # Eq. (40)/(41), Table 3 plants
+    env = ObservationNoise(env, sensor_noise_std ** 2,  # if sensor_noise_std: on
+                           space="state")         # the measured state (a rig's)
     env = ObservationNoise(env, noise_variance)   # if noise_variance > 0 (Sec. 4.3)
     env = ObservationHistory(env, obs_history)    # if obs_history > 1
     env = Handover(env, apply_fn, weights,        # if handover (a frozen actor)
@@ -23,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 
 import jax.numpy as jnp
+import numpy as np
 
 from jaxpole import env as E
 from jaxpole.rl.config import EnvConfig
@@ -91,6 +94,9 @@ def make_env(task: str, env_config: EnvConfig | None = None, balancer=None):
     need not exist yet)."""
     env_config = EnvConfig() if env_config is None else env_config
     env = E.CartPole(task)
+    if env_config.sensor_noise_std is not None:
+        env = E.ObservationNoise(env, np.square(env_config.sensor_noise_std),
+                                 space="state")
     if env_config.noise_variance > 0:
         env = E.ObservationNoise(env, env_config.noise_variance)
     if env_config.obs_history > 1:

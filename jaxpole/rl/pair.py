@@ -24,6 +24,7 @@ import json
 import os
 import time
 
+from jaxpole.plant import LAB_NOISE_STD
 from jaxpole.rl.config import TrainConfig
 
 BUDGETS = ("short", "full")
@@ -72,13 +73,17 @@ ITERATIONS = {
 # it (`LAG`), the swing-up agent delivers the pole nearer the rail's ends, where
 # the narrower balancer hit the rail (with the narrower balancer seed 3 scored
 # 65.1 %), and it discounts with Table 2's gamma 0.95 instead of 0.98 (policies
-# README: five seeds 98.8 / 98.9 / 97.5 / 87.9 / 95.5 %, 4 of 5 at 95 %, and
-# 97.8 / 96.2 / 91.8 / 88.9 / 91.5 % behind the EKF; with 0.98 96.9 / 98.9 /
-# 99.2 / 98.7 / 93.4 % and, behind the EKF, 1 of 5 at 95 %).
+# README: with 0.98 the EKF's figures were lower, 1 of 5 seeds at 95 %), and it
+# trains with the lab rig's sensor noise on the measured state
+# (`EnvConfig.sensor_noise_std`, `jaxpole.plant.LAB_NOISE_STD`): a balancer trained
+# on exact observations fell on 12 % of the plants with lab sensing, all of it from
+# the velocities' noise (policies README: five seeds 96.3 / 96.0 / 99.0 / 99.4 /
+# 98.4 % lab, 5 of 5 at 95 %; without it 98.8 / 98.9 / 97.5 / 87.9 / 95.5 %).
 SHORT = {
     "swingup": dict(num_envs=1024, actor_cooldown=0.25),
     "balance": dict(gamma=0.95,
                     env=dict(RECIPE["balance"]["env"],
+                             sensor_noise_std=list(LAB_NOISE_STD),
                              start=dict(x=[-0.15, 0.15], x_dot=[-0.5, 0.5]))),
 }
 
