@@ -319,6 +319,9 @@ def test_report_shows_the_paper_pair_beside_the_trained_and_shipped():
     rl["same_as_shipped"]["balance"] = False
     text = "\n".join(_rl_lines(rl, fig))
     assert "This run's balance actor differs from the shipped one" in text
+    rl["same_as_shipped"]["swingup"] = False
+    text = "\n".join(_rl_lines(rl, fig))
+    assert "This run's swingup and balance actors differ from the shipped ones" in text
     assert "1000 swing-up and 500 balancing episodes: 2000 and 1000 iterations x " \
         "256 environments, 1,024 and 512 episodes of 10 s" in text
     assert "no hand-over" in text and "![Fig. 10, Table 2 as written](p.png)" in text

@@ -159,8 +159,10 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
         differ = [task for task in ("swingup", "balance") if not same[task]]
         lines += ["", "The pair trained in this run is the shipped pair bit for bit "
                   "(both actors' weights equal)." if not differ else
-                  f"This run's {' and '.join(differ)} actor differs from the shipped "
-                  "one: the shipped pair was trained by "
+                  f"This run's {' and '.join(differ)} "
+                  + ("actor differs from the shipped one" if len(differ) == 1
+                     else "actors differ from the shipped ones")
+                  + ": the shipped pair was trained by "
                   f"`{same.get('shipped_command')}`, so another seed, budget or "
                   "kind of machine gives other bits."]
     return lines
