@@ -4,6 +4,7 @@ that decides which runs share a compiled program."""
 
 import json
 
+import numpy as np
 import pytest
 
 from jaxpole.rl.config import EnvConfig, TrainConfig, paper_config
@@ -84,6 +85,10 @@ def test_round_trip_and_paper_config():
                                                 start={"theta": [-1.0, 1.0]}))
     back = TrainConfig.from_dict(json.loads(cfg.to_json()))
     assert back == cfg and back.env.sensor_noise_std == (0, 0.01, 0, 0.05)
+    from_array = EnvConfig(sensor_noise_std=np.array([0, 0.01, 0, 0.05]))
+    assert from_array.sensor_noise_std == (0, 0.01, 0, 0.05)
+    with pytest.raises(ValueError, match="EnvConfig.sensor_noise_std"):
+        EnvConfig(sensor_noise_std=np.zeros((2, 2)))
     assert cfg.env.start_ranges == {"theta": (-1.0, 1.0)}
     p = paper_config("balance")
     assert (p.task, p.gamma, p.tau, p.batch_size, p.buffer_size) == (

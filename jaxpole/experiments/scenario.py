@@ -22,6 +22,7 @@ from jaxpole.plant import Realism, lab_sensing, paper_sensor_noise
 WEEK2_COULOMB_FACTOR = 1.25  # F_c 2.04 -> 2.55 N (Table 3 allows up to 2.64)
 WEEK2_VISCOUS_FACTOR = 1.2  # k 4.26 -> 5.11 N s/m (Table 3 allows up to 5.26)
 
+
 def week1_plant() -> CartPoleParams:
     """The rig in week 1: the paper's nominal plant (Table 3, uniform pole)."""
     return CartPoleParams()

@@ -101,8 +101,11 @@ class EnvConfig:
     start: Any = None
 
     def __post_init__(self):
-        if isinstance(self.sensor_noise_std, list):
-            object.__setattr__(self, "sensor_noise_std", tuple(self.sensor_noise_std))
+        std = self.sensor_noise_std
+        if isinstance(std, list) or hasattr(std, "tolist"):  # JSON, or an array
+            std = std.tolist() if hasattr(std, "tolist") else std
+            object.__setattr__(self, "sensor_noise_std",
+                               tuple(std) if isinstance(std, list) else std)
         if isinstance(self.start, dict):
             start = {k: tuple(v) if isinstance(v, list) else v
                      for k, v in self.start.items()}

@@ -75,10 +75,10 @@ ITERATIONS = {
 # 65.1 %), and it discounts with Table 2's gamma 0.95 instead of 0.98 (policies
 # README: with 0.98 the EKF's figures were lower, 1 of 5 seeds at 95 %), and it
 # trains with the lab rig's sensor noise on the measured state
-# (`EnvConfig.sensor_noise_std`, `jaxpole.plant.LAB_NOISE_STD`): a balancer trained
-# on exact observations fell on 12 % of the plants with lab sensing, all of it from
-# the velocities' noise (policies README: five seeds 96.3 / 96.0 / 99.0 / 99.4 /
-# 98.4 % lab, 5 of 5 at 95 %; without it 98.8 / 98.9 / 97.5 / 87.9 / 95.5 %).
+# (`EnvConfig.sensor_noise_std`, `jaxpole.plant.LAB_NOISE_STD`): seed 3's balancer,
+# trained on exact observations, fell on 12 % of the plants with lab sensing, all
+# of it from the velocities' noise (policies README: five seeds 96.3 / 96.0 / 99.0 /
+# 99.4 / 98.4 % lab, 5 of 5 at 95 %; without it 98.8 / 98.9 / 97.5 / 87.9 / 95.5 %).
 SHORT = {
     "swingup": dict(num_envs=1024, actor_cooldown=0.25),
     "balance": dict(gamma=0.95,
