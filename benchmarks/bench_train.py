@@ -263,7 +263,7 @@ def main(argv=None) -> int:
              for task in recipe}
     results = {}
     if a.recipe_runs:
-        results["recipe"] = _from_runs(a.recipe_runs)
+        results["recipe"] = (_from_runs(a.recipe_runs), len(a.recipe_runs))
     for name in a.configs:
         if name in results:
             continue
@@ -279,13 +279,13 @@ def main(argv=None) -> int:
                   + f" (the pair: {r['total_s']:.0f} s with compile and validation)",
                   flush=True)
         done = [x for x in reached if x is not None]
-        results[name] = done
+        results[name] = (done, len(reached))
         print(f"{name}: {len(done)} of {len(reached)} seeds at 95 %; median "
               + (f"{statistics.median(done):.0f} s" if done else "-"), flush=True)
-    if len(results) == 2 and results["recipe"] and results["paper"]:
-        entries.append(entry("time to 95 % (both agents), recipe [s]",
-                             statistics.median(results["recipe"]), "s",
-                             "paper_config", statistics.median(results["paper"])))
+    for name, (done, runs) in results.items():  # median of the runs that reached it
+        entries.append(entry(
+            f"time to 95 % (both agents), {name} [s] ({len(done)} of {runs} at 95 %)",
+            statistics.median(done) if done else None, "s", None, None))
     base = None
     for n in a.envs:
         cfg = dict(recipe, swingup=recipe["swingup"].replace(
