@@ -102,10 +102,9 @@ class EnvConfig:
 
     def __post_init__(self):
         std = self.sensor_noise_std
-        if isinstance(std, list) or hasattr(std, "tolist"):  # JSON, or an array
-            std = std.tolist() if hasattr(std, "tolist") else std
-            object.__setattr__(self, "sensor_noise_std",
-                               tuple(std) if isinstance(std, list) else std)
+        std = std.tolist() if hasattr(std, "tolist") else std  # an array
+        if isinstance(std, list):  # JSON, or an array's values
+            object.__setattr__(self, "sensor_noise_std", tuple(std))
         if isinstance(self.start, dict):
             start = {k: tuple(v) if isinstance(v, list) else v
                      for k, v in self.start.items()}

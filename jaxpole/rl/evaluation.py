@@ -27,17 +27,15 @@ from jaxpole.rl.policy import controller_from_files, make_composite
 SETTINGS = ("none", "lab", "paper", "paper_ekf")
 
 
-def lab_realism() -> Realism:
-    """The rig's sensing: `jaxpole.plant.lab_sensing` (encoder quantisation plus
-    small noise)."""
-    return lab_sensing()
+# the rig's sensing under the name `jaxpole.rl` exports (one definition, in plant)
+lab_realism = lab_sensing
 
 
 def realism_for(setting: str) -> Realism | None:
     if setting == "none":
         return None
     if setting == "lab":
-        return lab_realism()
+        return lab_sensing()
     if setting in ("paper", "paper_ekf"):
         return paper_sensor_noise(0.01)
     raise ValueError(f"sensing setting must be one of {SETTINGS}, got {setting!r}")

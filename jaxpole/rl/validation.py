@@ -12,7 +12,7 @@ The validation set is V plants drawn from Table 3 with the key `VALIDATION_SEED`
 balancer where it trains with one) through `jaxpole.simulate.simulate_batch` and is
 scored by `jaxpole.evaluate.episode_metrics` (upright within 0.1 rad for the last
 5 s, never at the rail), without sensor noise (``sensing="none"``), with the rig's
-encoders (``"lab"``, `jaxpole.rl.evaluation.lab_realism`), or with the paper's noise
+encoders (``"lab"``, `jaxpole.plant.lab_sensing`), or with the paper's noise
 seen through the extended Kalman filter on the nominal plant (``"paper_ekf"``,
 `jaxpole.controllers.make_filtered`); the noise draws are fixed by the validation
 key:
@@ -34,9 +34,8 @@ import jax.numpy as jnp
 from jaxpole.controllers.observer import make_filtered
 from jaxpole.evaluate import episode_metrics, hanging_states
 from jaxpole.params import nominal, sample_params
-from jaxpole.plant import paper_sensor_noise
+from jaxpole.plant import lab_sensing, paper_sensor_noise
 from jaxpole.rl.envs import HANDOVER_THRESHOLD
-from jaxpole.rl.evaluation import lab_realism
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE
 from jaxpole.rl.policy import (
     controller_from_files,
@@ -85,7 +84,7 @@ def make_validation(config, plants: int = 512, sensing: str = "none",
         raise ValueError(f"validation plants must be an int >= 1, got {plants!r}")
     table3, states0, keys = validation_set(config.task, plants, seed)
     n_steps = int(round(SECONDS[config.task] / DT))
-    realism = {"none": None, "lab": lab_realism(),
+    realism = {"none": None, "lab": lab_sensing(),
                "paper_ekf": paper_sensor_noise()}[sensing]
     if balancer is None and config.env.handover is not None:
         balancer = controller_from_files(config.env.handover)
