@@ -57,6 +57,7 @@ ROWS = {
     "gamma_0.95": {"gamma": 0.95},
     "hanging_start": {"env": {"start": None}},
     "ou_sigma_0.3": {"noise_sigma": 0.3},
+    "no_mirror": {"mirror": False},
 }
 # row -> the balancer's config change: the common rows and its own departures
 BALANCE_ROWS = {

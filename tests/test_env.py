@@ -313,3 +313,46 @@ def test_bad_settings():
         E.CartPole(episode_seconds=0.001)
     with pytest.raises(ValueError, match="substeps"):
         E.CartPole(substeps=0)
+
+
+def test_mirror_features_is_the_plants_symmetry():
+    """`mirror_features` against its definition: the features of the mirrored state
+    [-x, -x_dot, -theta, -theta_dot]; and the claim it rests on: a step of the
+    mirrored state under -F is the mirror of the step (exact stick-slip friction,
+    RK4), with the same reward (Eq. 40/41) and termination."""
+    rng = np.random.default_rng(3)
+    states = rng.uniform([-0.25, -2, -7, -10], [0.25, 2, 7, 10], size=(200, 4))
+    states[:20, 1] = 0.0  # the cart at rest: Coulomb friction's stick branch
+    forces = rng.uniform(-6, 6, size=200)
+    forces[:10] = 0.0
+    flip = np.array([-1.0, -1.0, -1.0, -1.0])
+    for dtype, x64 in ((jnp.float32, False), (jnp.float64, True)):
+        with jax.enable_x64(x64):
+            s = jnp.asarray(states, dtype)
+            m = E.mirror_features(E.features(s))
+            assert m.dtype == dtype
+            np.testing.assert_array_equal(m, E.features(s * flip))  # exact: signs
+    plant = jax.tree_util.tree_map(jnp.float32, CartPoleParams())
+
+    def advance(st, f):
+        return integrate_step(plant, st, f, 0.02, method="rk4", substeps=2,
+                              friction="exact")
+
+    s = jnp.asarray(states, jnp.float32)
+    f = jnp.asarray(forces, jnp.float32)
+    new = jax.vmap(advance)(s, f)
+    new_mirrored = jax.vmap(advance)(s * flip, -f)
+    np.testing.assert_allclose(new_mirrored, new * flip, rtol=1e-5, atol=1e-6)
+    for task in E.TASKS:
+        core = E.CartPole(task)
+        reward = jax.vmap(lambda x, c=core: c.reward(x, plant, c.default_params))
+        (r, term), (rm, tm) = reward(new), reward(new_mirrored)
+        np.testing.assert_allclose(rm, r, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(tm, term)
+    history = jnp.concatenate([E.features(s), E.features(new)], axis=-1)  # 2 frames
+    np.testing.assert_allclose(
+        E.mirror_features(history),
+        jnp.concatenate([E.features(s * flip), E.features(new * flip)], -1),
+        atol=1e-6)
+    with pytest.raises(ValueError, match="whole number of 5-feature frames"):
+        E.mirror_features(jnp.zeros((3, 7)))

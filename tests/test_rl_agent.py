@@ -248,3 +248,37 @@ def test_n_step_target_uses_gamma_power_steps():
     y = 1.0 + jnp.array([0.5, 0.125]) * q_next
     np.testing.assert_allclose(m["critic_loss"], jnp.mean((y - q_now) ** 2),
                                rtol=1e-4)
+
+
+
+def test_mirror_teaches_the_critic_the_unseen_mirror_half():
+    """``mirror=True``: the critic learns from the mirror images too. A one-step
+    problem symmetric under `mirror_features`, reward -4 (a - 0.5 sign x)^2 (x =
+    obs_0), whose data all have x > 0: at the mirror states (x < 0, never drawn)
+    the mirrored critic's best action is -0.5; without the mirror it has the drawn
+    half's sign (it extrapolates)."""
+    from jaxpole.env import mirror_features
+
+    def batch(k):
+        k1, k2 = jax.random.split(k)
+        o = _obs(k1)
+        o = o.at[:, 0].set(0.1 + 0.9 * jnp.abs(o[:, 0]))
+        a = jax.random.uniform(k2, (B,), minval=-1, maxval=1)
+        r = -4 * (a - 0.5 * jnp.sign(o[:, 0])) ** 2 / REWARD_SCALE
+        return Transition(obs=o, action=a, reward=r, next_obs=o,
+                          terminated=jnp.ones(B))
+
+    o = mirror_features(batch(jax.random.key(11)).obs)
+    grid = jnp.linspace(-1, 1, 41)
+    for mirror, want in ((True, -0.5), (False, 0.5)):
+        cfg = TrainConfig(critic_lr=3e-3, actor_lr=3e-4, hidden=(32, 32),
+                          batch_size=B, updates_per_step=2, policy_delay=2,
+                          mirror=mirror)
+        (state, _), agent = _fit(cfg, batch, n=1500)
+        first = jax.tree_util.tree_map(lambda x: x[0], state.critic)
+        q = jax.vmap(lambda a, c=first, ag=agent: ag.critic.apply(
+            c, o, jnp.full(o.shape[:1], a)))(grid)  # (41, B)
+        best = np.asarray(grid[jnp.argmax(q, axis=0)])
+        assert np.mean(np.sign(best) == np.sign(want)) > 0.9, (mirror, best)
+        if mirror:
+            assert np.abs(best - want).mean() < 0.15, best

@@ -21,6 +21,7 @@ from jaxpole.rl.config import EnvConfig, TrainConfig, paper_config
     ("noise", "pink", "TrainConfig.noise"),
     ("task", "walk", "TrainConfig.task"),
     ("twin_critic", 1, "TrainConfig.twin_critic"),
+    ("mirror", "yes", "TrainConfig.mirror = 'yes' is invalid: must be true or false"),
     ("policy_delay", 3, "must divide updates_per_step"),
     ("batch_size", 2_000_000, "must be <= buffer_size"),
     ("iterations", 150, "multiple of chunk_iterations"),
@@ -106,6 +107,7 @@ def test_static_key_ignores_rates_and_length_but_not_shapes():
     assert a.static_key() != a.replace(env={"obs_history": 2}).static_key()
     noisy = a.replace(env={"sensor_noise_std": (0, 0.01, 0, 0.05)})
     assert a.static_key() != noisy.static_key()  # the wrapper's constants
+    assert a.static_key() != a.replace(mirror=True).static_key()
 
 
 def test_the_config_is_small():

@@ -202,8 +202,10 @@ def test_the_short_budget_is_the_recipe_in_many_environments():
     short, full = pair.pair_configs("short"), pair.pair_configs("full")
     a, b = short["swingup"].to_dict(), full["swingup"].to_dict()
     assert {k for k in a if a[k] != b[k]} == {"iterations", "num_envs",
-                                              "actor_cooldown"}
+                                              "actor_cooldown", "mirror"}
     assert short["swingup"].num_envs == 1024 and full["swingup"].num_envs == 32
+    assert short["swingup"].mirror and not full["swingup"].mirror
+    assert not short["balance"].mirror
     # the balancer: the same run but for its wider cart start, the lab's sensor
     # noise and Table 2's gamma
     a, b = short["balance"].to_dict(), full["balance"].to_dict()

@@ -68,3 +68,40 @@ def test_an_invalid_add_changes_nothing_even_when_full_and_vmaps_per_seed():
     np.testing.assert_array_equal(both.data.reward, [[6, 7, 8, 9, 5],
                                                      [6, 7, 3, 4, 5]])
     np.testing.assert_array_equal(both.ptr, [4, 2])
+
+
+
+def test_mirror_half_flips_half_the_transitions_exactly():
+    """`mirror_half`: each transition is either the drawn one or its mirror image
+    (obs and next_obs through `mirror_features`, -action; reward, termination,
+    steps and the plant's features unchanged), about half of them mirrored; jit
+    = eager; one key, one batch."""
+    from jaxpole.env import mirror_features
+    from jaxpole.rl.replay import mirror_half
+
+    rng = np.random.default_rng(0)
+    n = 4000
+    batch = Transition(
+        obs=jnp.asarray(rng.normal(size=(n, 10)), jnp.float32),
+        action=jnp.asarray(rng.uniform(-1, 1, n), jnp.float32),
+        reward=jnp.asarray(rng.normal(size=n), jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(n, 10)), jnp.float32),
+        terminated=jnp.asarray(rng.integers(0, 2, n), jnp.float32),
+        steps=jnp.full((n,), 3.0, jnp.float32),
+        privileged=jnp.asarray(rng.normal(size=(n, 5)), jnp.float32))
+    out = mirror_half(jax.random.key(1), batch, mirror_features)
+    flipped = np.asarray(out.action) != np.asarray(batch.action)
+    np.testing.assert_array_equal(out.action, np.where(flipped, -batch.action,
+                                                       batch.action))
+    for field in ("obs", "next_obs"):
+        got, orig = np.asarray(getattr(out, field)), np.asarray(getattr(batch, field))
+        np.testing.assert_array_equal(got[flipped], mirror_features(orig[flipped]))
+        np.testing.assert_array_equal(got[~flipped], orig[~flipped])
+    for field in ("reward", "terminated", "steps", "privileged"):
+        np.testing.assert_array_equal(getattr(out, field), getattr(batch, field))
+    assert abs(flipped.mean() - 0.5) < 0.03  # binomial(4000, 1/2): 4 sigma = 0.032
+    jitted = jax.jit(mirror_half, static_argnums=2)(jax.random.key(1), batch,
+                                                    mirror_features)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, jitted, out)
+    other = mirror_half(jax.random.key(2), batch, mirror_features)
+    assert not np.array_equal(other.action, out.action)

@@ -48,7 +48,7 @@ def test_same_key_same_bits_and_train_equals_init_plus_chunks(tiny):
     assert _leaves_equal(ts.agent, whole.agent) and _leaves_equal(ts.buffer,
                                                                   whole.buffer)
     assert m["episodes"].shape == (100,)
-    # Table 2's epsilon: 0.995 per decay_every = 500 env steps (8 envs per iteration)
+    # Table 2's epsilon: 0.995 per DECAY_EVERY = 500 env steps (8 envs per iteration)
     np.testing.assert_allclose(np.asarray(m["epsilon"])[[0, 10, 99]],
                                0.995 ** (np.array([0, 10, 99]) * 8 / 500), rtol=1e-5)
     again = chunk(chunk(init(jax.random.key(0)))[0])[0]

@@ -14,6 +14,7 @@ The gymnax face is `jaxpole.env.gymnax` (`make`), the Gymnasium face
 
 from jaxpole.env.core import (
     INITIAL_RANGES,
+    MIRROR_SIGNS,
     OBS_SIZE,
     REWARD_WEIGHTS,
     SUCCESS_ANGLE,
@@ -24,6 +25,7 @@ from jaxpole.env.core import (
     EnvState,
     check_action,
     features,
+    mirror_features,
     plant_features,
     uniform16,
 )
@@ -64,6 +66,7 @@ __all__ = [
     "HandoverState",
     "HistoryState",
     "INITIAL_RANGES",
+    "MIRROR_SIGNS",
     "OBS_SIZE",
     "ObservationHistory",
     "ObservationNoise",
@@ -74,6 +77,7 @@ __all__ = [
     "check_action",
     "make",
     "features",
+    "mirror_features",
     "plant_features",
     "uniform16",
 ]

@@ -119,6 +119,24 @@ def features(state: jax.Array) -> jax.Array:
     )
 
 
+# The cart-pole's mirror symmetry (x, theta, F) -> (-x, -theta, -F): the signs it
+# puts on the features [x, x_dot, sin th, cos th, th_dot] of one frame.
+MIRROR_SIGNS = (-1.0, -1.0, -1.0, 1.0, -1.0)
+
+
+def mirror_features(obs: jax.Array) -> jax.Array:
+    """The mirror image of observations ``obs`` ``(..., 5 k)`` (k frames of
+    `features`): every frame's features times `MIRROR_SIGNS`. Eq. (1)-(2), the
+    friction, the rail, the start ranges and Eq. (40)/(41) are all symmetric under
+    ``(x, theta, F) -> (-x, -theta, -F)``, so the mirrored transition (``-F``, the
+    same reward) is one the plant could have produced."""
+    frames, rest = divmod(obs.shape[-1], OBS_SIZE)
+    if rest:
+        raise ValueError(f"mirror_features: the last axis ({obs.shape[-1]}) is not a "
+                         f"whole number of {OBS_SIZE}-feature frames")
+    return obs * jnp.asarray(MIRROR_SIGNS * frames, obs.dtype)
+
+
 def plant_features(plant: CartPoleParams, ranges: ParamRanges) -> jax.Array:
     """The randomised parameters of ``plant`` mapped linearly onto [-1, 1] over
     ``ranges``: ``2 (v - lo) / (hi - lo) - 1`` per field of ``ranges.bounds`` (sorted

@@ -4,7 +4,12 @@ Critic target Eq. (36), critic loss Eq. (35), deterministic policy gradient Eq. 
 soft target updates Eq. (37) (`optax.incremental_update`); with ``twin_critic`` the
 target takes the minimum of two critics and with ``target_noise`` the target action
 is smoothed (TD3's stabilisers, Fujimoto et al. 2018); ``policy_delay = d`` updates
-the actor and the targets after every d critic updates.
+the actor and the targets after every d critic updates. With ``mirror`` each critic
+batch has half its transitions replaced by their mirror images
+(`jaxpole.rl.replay.mirror_half`, the plant's symmetry `jaxpole.env.mirror_features`):
+the critic learns from twice the data. The actor's batch stays as drawn, so that
+its policy may break the symmetry where it must: at the hanging rest, an actor
+trained on mirrored batches too is pushed towards the symmetric force, 0.
 
 Actions are normalised to [-1, 1] (the actor's tanh); the caller multiplies by the
 force bound. Critic parameters are stacked with a leading axis of size 1 or 2 and
@@ -25,8 +30,10 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
+from jaxpole.env import mirror_features
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, Critic
-from jaxpole.rl.replay import Transition
+from jaxpole.rl.noise import DECAY_EVERY
+from jaxpole.rl.replay import Transition, mirror_half
 
 MAX_GRAD_NORM = 10.0
 REWARD_SCALE = 0.01  # rewards are multiplied by this for the critic
@@ -43,7 +50,7 @@ class Hyper:
     critic_lr: jax.Array
     target_noise: jax.Array
     noise_sigma: jax.Array
-    decay_every: jax.Array  # env steps per epsilon decay tick (`jaxpole.rl.noise`)
+    decay_every: jax.Array  # env steps per epsilon decay tick (`noise.DECAY_EVERY`)
     cooldown_start: jax.Array  # iteration where the actor's rate starts to fall
     cooldown_end: jax.Array  # iteration where it reaches 0 (the run's end)
 
@@ -56,7 +63,7 @@ def hyper_of(config) -> Hyper:
                  actor_lr=f(config.actor_lr), critic_lr=f(config.critic_lr),
                  target_noise=f(config.target_noise),
                  noise_sigma=f(config.noise_sigma),
-                 decay_every=f(config.decay_every),
+                 decay_every=f(DECAY_EVERY),
                  cooldown_start=f(config.iterations
                                   - config.iterations * config.actor_cooldown),
                  cooldown_end=f(config.iterations))
@@ -157,6 +164,9 @@ def make_agent(config, obs_size: int, extra_size: int = 0) -> Agent:
         )
 
     def critic_step(agent: AgentState, batch: Transition, key, hyper: Hyper):
+        if config.mirror:  # the critic's batch only: the actor's stays as drawn
+            key, k_mirror = jax.random.split(key)
+            batch = mirror_half(k_mirror, batch, mirror_features)
         next_a = actor.apply(agent.target_actor, batch.next_obs)
         eps = hyper.target_noise * jax.random.normal(key, next_a.shape)
         eps = jnp.clip(eps, -TARGET_NOISE_CLIP, TARGET_NOISE_CLIP)

@@ -3,16 +3,16 @@
 `TrainConfig` describes one DDPG run: the loop (environments, iterations, updates per
 environment step, replay), the agent (Table 2's rates and networks, and TD3's
 stabilisers: twin critics, target smoothing, delayed policy updates; n-step returns,
-layer norm, an asymmetric critic) and the exploration noise. `EnvConfig`
-(``TrainConfig.env``) describes the environment the run trains in, which
-`jaxpole.rl.envs.make_env` composes from the environment core and its wrappers
-(observation history, sensor noise, the hand-over to a balancer, start
+layer norm, an asymmetric critic, mirrored critic batches) and the exploration
+noise. `EnvConfig` (``TrainConfig.env``) describes the environment the run trains
+in, which `jaxpole.rl.envs.make_env` composes from the environment core and its
+wrappers (observation history, sensor noise, the hand-over to a balancer, start
 ranges). Defaults are Table 2 as written (`paper_config`): buffer 1e6, batch 128,
 gamma 0.95, tau 1e-3, rates 1e-4 / 1e-3, OU noise decaying per episode. The shipped
 recipe is `jaxpole.rl.pair.RECIPE`.
 
 What is fixed, not configurable (no shipped recipe changes it): the epsilon schedule
-of Table 2 (1 -> 0.01, decay 0.005 per tick of ``decay_every`` environment steps;
+of Table 2 (1 -> 0.01, decay 0.005 per tick of 500 environment steps;
 `jaxpole.rl.noise`), the OU constant 0.15, the gradient clip (norm 10),
 the reward scale 0.01 seen by the critic, the target-smoothing clip 0.5, the
 crash penalties of Eq. (40)/(41), the control step 0.02 s and the 10 s episodes.
@@ -20,7 +20,7 @@ crash penalties of Eq. (40)/(41), the control step 0.02 s and the 10 s episodes.
 Static (shape the compiled program): sizes, loop lengths, network widths, the
 noise kind, the booleans and the environment. Traced (leaves of the training
 state, `jaxpole.rl.agent.Hyper`): ``gamma``, ``tau``, ``actor_lr``, ``critic_lr``,
-``target_noise``, ``noise_sigma``, ``decay_every``, the actor's cool-down
+``target_noise``, ``noise_sigma``, the actor's cool-down
 (``actor_cooldown`` with ``iterations``); runs that differ only in those, in
 ``iterations`` or in the seed share one compiled program. `TrainConfig.static_key`
 is the part that shapes the program.
@@ -186,11 +186,11 @@ class TrainConfig:
     policy_delay: int = 1  # actor and targets updated every k critic updates (TD3)
     actor_cooldown: float = 0.0  # last fraction of the run: actor's rate falls to 0
     privileged_critic: bool = False  # the critic also sees the plant (asymmetric)
+    mirror: bool = False  # critic batches half mirrored: (x, theta, F) -> (-x, ...)
     # exploration (Eq. 39)
     noise: str = "ou"
     noise_sigma: float = 0.3  # in normalised action units (x 6 N)
     per_env_noise: bool = False  # a fixed ladder of noise scales 1 ... 0.1 over envs
-    decay_every: int = 500  # env steps (all envs) per epsilon decay tick (Table 2)
     env: EnvConfig = EnvConfig()
 
     def __post_init__(self):
@@ -209,8 +209,7 @@ class TrainConfig:
         if self.noise not in NOISES:
             bad("noise", f"must be one of {NOISES}")
         for name in ("num_envs", "iterations", "chunk_iterations", "updates_per_step",
-                     "buffer_size", "batch_size", "n_step", "policy_delay",
-                     "decay_every"):
+                     "buffer_size", "batch_size", "n_step", "policy_delay"):
             v = getattr(self, name)
             if not _is_int(v) or v <= 0:
                 bad(name, "must be a positive int")
@@ -221,7 +220,7 @@ class TrainConfig:
         if (not isinstance(self.hidden, tuple) or not self.hidden
                 or not all(_is_int(h) and h > 0 for h in self.hidden)):
             bad("hidden", "must be a non-empty list of positive ints")
-        for name in ("twin_critic", "layer_norm", "privileged_critic",
+        for name in ("twin_critic", "layer_norm", "privileged_critic", "mirror",
                      "per_env_noise"):
             if not isinstance(getattr(self, name), bool):
                 bad(name, "must be true or false")
@@ -267,7 +266,7 @@ class TrainConfig:
         """The fields that shape the compiled chunk (everything but the traced
         rates and the run length): equal keys, one program."""
         traced = ("gamma", "tau", "actor_lr", "critic_lr", "target_noise",
-                  "noise_sigma", "decay_every", "iterations", "actor_cooldown")
+                  "noise_sigma", "iterations", "actor_cooldown")
         d = self.to_dict()
         return tuple(sorted((k, json.dumps(v, sort_keys=True))
                             for k, v in d.items() if k not in traced))

@@ -1,9 +1,9 @@
 """Exploration noise of Eq. (39), decaying as in Table 2.
 
 Scale: ``epsilon(k) = max(0.01, (1 - 0.005)^k)`` (Table 2: 1 -> 0.01, decay 0.005),
-where ``k`` counts decay ticks; one tick is ``TrainConfig.decay_every`` (default
-500) environment steps summed over all parallel environments (one 10 s episode: the
-paper's per-episode decay).
+where ``k`` counts decay ticks; one tick is `DECAY_EVERY` (500) environment steps
+summed over all parallel environments (one 10 s episode: the paper's per-episode
+decay).
 
 Processes (`Exploration`, one per kind, for N environments; the paper names
 Ornstein-Uhlenbeck as an example and is silent on its constants):
@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 EPS_START, EPS_END, EPS_DECAY = 1.0, 0.01, 0.005  # Table 2
+DECAY_EVERY = 500  # environment steps (all environments) per decay tick
 OU_THETA = 0.15
 
 

@@ -79,8 +79,13 @@ ITERATIONS = {
 # trained on exact observations, fell on 12 % of the plants with lab sensing, all
 # of it from the velocities' noise (policies README: five seeds 96.3 / 96.0 / 99.0 /
 # 99.4 / 98.4 % lab, 5 of 5 at 95 %; without it 98.8 / 98.9 / 97.5 / 87.9 / 95.5 %).
+# The swing-up agent's critic learns from mirrored batches too (`TrainConfig.mirror`,
+# the plant's symmetry; its actor's batches stay as drawn): policies README, five
+# seeds 98.0 / 99.6 / 99.0 / 100.0 / 98.2 % lab, 96.3-99.7 % from random starts
+# (without it 96.3 / 96.0 / 99.0 / 99.4 / 98.4 %, 94.2-99.7 %), mostly through fewer
+# falls after the hand-over.
 SHORT = {
-    "swingup": dict(num_envs=1024, actor_cooldown=0.25),
+    "swingup": dict(num_envs=1024, actor_cooldown=0.25, mirror=True),
     "balance": dict(gamma=0.95,
                     env=dict(RECIPE["balance"]["env"],
                              sensor_noise_std=list(LAB_NOISE_STD),

@@ -85,3 +85,20 @@ def make_replay(capacity: int):
         return jax.tree_util.tree_map(lambda d: d[idx], buf.data)
 
     return init, add, sample
+
+
+
+def mirror_half(key: jax.Array, batch: Transition, mirror_obs) -> Transition:
+    """Symmetry augmentation of a batch: each transition of ``batch`` (leading
+    axis B) is replaced, with probability 1/2, by its mirror image: ``mirror_obs``
+    of ``obs`` and ``next_obs``, ``-action``, the rest (reward, termination, steps,
+    the plant's features) unchanged. For a plant symmetric under ``mirror_obs``
+    (`jaxpole.env.mirror_features`) the mirrored transitions are as real as the
+    drawn ones: the buffer holds twice the data, at the same batch size and cost."""
+    flip = jax.random.bernoulli(key, 0.5, jnp.shape(batch.action))
+
+    def obs(o):
+        return jnp.where(flip[..., None], mirror_obs(o), o)
+
+    return batch._replace(obs=obs(batch.obs), next_obs=obs(batch.next_obs),
+                          action=jnp.where(flip, -batch.action, batch.action))

@@ -132,7 +132,7 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
 
     def iteration(ts: TrainState, _):
         key, k_noise, k_env, k_upd = jax.random.split(ts.key, 4)
-        # 1. act: Eq. (39), Table 2's decay per decay_every env steps (all envs)
+        # 1. act: Eq. (39), Table 2's decay per noise.DECAY_EVERY env steps
         eps = epsilon(ts.iteration.astype(jnp.float32) * n / ts.hyper.decay_every)
         unit, noise = explore.sample(k_noise, ts.noise, ts.hyper.noise_sigma)
         action = jnp.clip(agent.act(ts.agent.actor, ts.obs) + eps * scales * unit,
