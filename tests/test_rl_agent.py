@@ -250,7 +250,6 @@ def test_n_step_target_uses_gamma_power_steps():
                                rtol=1e-4)
 
 
-
 def test_mirror_teaches_the_critic_the_unseen_mirror_half():
     """``mirror=True``: the critic learns from the mirror images too. A one-step
     problem symmetric under `mirror_features`, reward -4 (a - 0.5 sign x)^2 (x =

@@ -70,7 +70,6 @@ def test_an_invalid_add_changes_nothing_even_when_full_and_vmaps_per_seed():
     np.testing.assert_array_equal(both.ptr, [4, 2])
 
 
-
 def test_mirror_half_flips_half_the_transitions_exactly():
     """`mirror_half`: each transition is either the drawn one or its mirror image
     (obs and next_obs through `mirror_features`, -action; reward, termination,

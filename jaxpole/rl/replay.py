@@ -87,7 +87,6 @@ def make_replay(capacity: int):
     return init, add, sample
 
 
-
 def mirror_half(key: jax.Array, batch: Transition, mirror_obs) -> Transition:
     """Symmetry augmentation of a batch: each transition of ``batch`` (leading
     axis B) is replaced, with probability 1/2, by its mirror image: ``mirror_obs``
