@@ -58,6 +58,7 @@ ROWS = {
     "hanging_start": {"env": {"start": None}},
     "ou_sigma_0.3": {"noise_sigma": 0.3},
     "no_mirror": {"mirror": False},
+    "no_rest_starts": {"env": {"hanging_starts": 0.0}},
 }
 # row -> the balancer's config change: the common rows and its own departures
 BALANCE_ROWS = {

@@ -262,6 +262,54 @@ def test_handover_weights_are_data_one_program_vmap_equals_loop(x64):
             assert bool(vh[i]) == bool(lh)
 
 
+@pytest.mark.parametrize("x64", [False, True])
+def test_hanging_starts_draw_the_hanging_rest_for_their_fraction(x64):
+    with jax.enable_x64(x64):
+        core = E.CartPole("swingup")
+        p = core.default_params
+        env = E.HangingStarts(core, 0.3)
+        keys = jax.random.split(jax.random.key(3), 4000)
+        obs, st = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, p)
+        s = np.asarray(st.state)
+        assert s.dtype == (np.float64 if x64 else np.float32)
+        hanging = np.all(s == np.array([0.0, 0.0, np.pi, 0.0], s.dtype), axis=1)
+        assert abs(hanging.mean() - 0.3) < 4 * np.sqrt(0.3 * 0.7 / 4000)
+        # the hanging ones: the features of the rest; the others: the core's draw
+        # (from the same inner key), the same plants for all
+        np.testing.assert_array_equal(obs, E.features(st.state))
+        k_core = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
+        obs_c, st_c = jax.vmap(core.reset, in_axes=(0, None))(k_core, p)
+        np.testing.assert_allclose(s[~hanging], np.asarray(st_c.state)[~hanging],
+                                   rtol=1e-6, atol=1e-7)  # jit against eager
+        chex.assert_trees_all_close(st.plant, st_c.plant, rtol=1e-6)
+        # an episode that ends starts again from the rest in its fraction: step's
+        # auto-reset goes through the wrapper
+        out = jax.vmap(env.step, in_axes=(0, 0, None, None))(
+            keys, st.replace(time=jnp.full_like(st.time, 499)), 0.0, p)
+        s1 = np.asarray(out[1].state)
+        again = np.all(s1 == np.array([0.0, 0.0, np.pi, 0.0], s1.dtype), axis=1)
+        assert bool(np.all(out[4])) and 0.25 < again.mean() < 0.35
+    # none and all (the core's own starts hang too, the cart off centre and moving)
+    p = core.default_params
+    for f, want in ((0.0, 0.0), (1.0, 1.0)):
+        _, st = jax.vmap(E.HangingStarts(core, f).reset, in_axes=(0, None))(
+            keys[:200], p)
+        s = np.asarray(st.state)
+        assert np.mean(np.all(s == np.array([0, 0, np.pi, 0], s.dtype), 1)) == want
+
+
+def test_hanging_starts_bad_settings():
+    core = E.CartPole("swingup")
+    with pytest.raises(ValueError, match="fraction = 1.5 is invalid"):
+        E.HangingStarts(core, 1.5)
+    with pytest.raises(ValueError, match="fraction = True is invalid"):
+        E.HangingStarts(core, True)
+    with pytest.raises(ValueError, match="swing-up core CartPole"):
+        E.HangingStarts(E.CartPole("balance"), 0.2)
+    with pytest.raises(ValueError, match="directly"):
+        E.HangingStarts(E.ObservationHistory(core, 2), 0.2)
+
+
 COMPOSED = {
     "noise": lambda c: E.ObservationNoise(c),
     "state_noise": lambda c: E.ObservationNoise(c, space="state"),

@@ -48,10 +48,22 @@ def test_config_validation_messages(field, value, match):
     ("start", {"theta": [1, 0]}, "lo <= hi"),
     ("start", {"theta": [0, float("inf")]}, "finite"),
     ("start", "up", "EnvConfig.start"),
+    ("hanging_starts", -0.1, "EnvConfig.hanging_starts = -0.1 is invalid: must be a "
+                             "fraction in \\[0, 1\\]"),
+    ("hanging_starts", 1.5, "EnvConfig.hanging_starts"),
+    ("hanging_starts", float("nan"), "EnvConfig.hanging_starts"),
+    ("hanging_starts", "0.2", "EnvConfig.hanging_starts"),
 ])
 def test_env_config_validation_messages(field, value, match):
     with pytest.raises(ValueError, match=match):
         EnvConfig(**{field: value})
+
+
+def test_hanging_starts_only_for_the_swing_up_task():
+    assert TrainConfig(task="swingup", env=dict(hanging_starts=0.2))
+    with pytest.raises(ValueError, match="TrainConfig.env.hanging_starts = 0.2 is "
+                                         "invalid: must be 0 for the balance task"):
+        TrainConfig(task="balance", env=dict(hanging_starts=0.2))
 
 
 def test_a_missing_handover_actor_is_refused_where_the_run_starts(tmp_path):

@@ -202,9 +202,12 @@ def test_the_short_budget_is_the_recipe_in_many_environments():
     short, full = pair.pair_configs("short"), pair.pair_configs("full")
     a, b = short["swingup"].to_dict(), full["swingup"].to_dict()
     assert {k for k in a if a[k] != b[k]} == {"iterations", "num_envs",
-                                              "actor_cooldown", "mirror"}
+                                              "actor_cooldown", "mirror", "env"}
+    assert {k for k in a["env"] if a["env"][k] != b["env"][k]} == {"hanging_starts"}
     assert short["swingup"].num_envs == 1024 and full["swingup"].num_envs == 32
     assert short["swingup"].mirror and not full["swingup"].mirror
+    assert short["swingup"].env.hanging_starts == 0.2
+    assert full["swingup"].env.hanging_starts == 0.0
     assert not short["balance"].mirror
     # the balancer: the same run but for its wider cart start, the lab's sensor
     # noise and Table 2's gamma

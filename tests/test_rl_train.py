@@ -142,6 +142,17 @@ def test_sensor_noise_std_is_noise_on_the_measured_state_under_the_papers():
     assert isinstance(plain, E.CartPole)
 
 
+def test_hanging_starts_wrap_the_core_under_the_noise():
+    from jaxpole.rl.envs import make_env
+
+    env, _ = make_env("swingup", EnvConfig(noise_variance=0.0, hanging_starts=0.25,
+                                           sensor_noise_std=(0.0, 0.01, 0.0, 0.05)))
+    assert isinstance(env, E.ObservationNoise)
+    assert isinstance(env._env, E.HangingStarts) and env._env.fraction == 0.25
+    plain, _ = make_env("swingup", EnvConfig(noise_variance=0.0))
+    assert isinstance(plain, E.CartPole)
+
+
 def test_the_handover_balancer_drives_the_env_near_the_top(tmp_path):
     from jaxpole.rl.checkpoint import export_policy
     from jaxpole.rl.envs import make_env

@@ -8,6 +8,8 @@ the observation in `step_env` / `reset_env`; `Environment.step` then resets on
 same way. Compose by nesting, e.g.
 ``ObservationHistory(FilteredObservation(CartPole("balance")), 3)``.
 
+* `HangingStarts`: a fraction of the episodes start from the hanging rest (the
+  paper's trials' start), the others as the core draws them.
 * `ObservationNoise`: zero-mean Gaussian sensor noise (Sec. 4.3), on the five
   features (``space="observation"``) or on ``[x, x_dot, theta, theta_dot]`` before
   sin/cos (``space="state"``, what a controller fed by `jaxpole.plant.measure` sees).
@@ -110,6 +112,43 @@ def _check_features(name, env):
             f"{name} observes the plant's state: it must wrap an environment whose "
             f"observation is the {OBS_SIZE} exact features (CartPole), got "
             f"observation_size {env.observation_size}")
+
+
+class HangingStarts(Wrapper):
+    """A ``fraction`` of the episodes start from the pole hanging at rest, the cart
+    centred and still: ``[x, x_dot, theta, theta_dot] = [0, 0, pi, 0]``, the start of
+    the paper's trials (the plant is still drawn as the core draws it). The swing-up
+    core only, and directly: the observation is the features of that state.
+
+    Why: the hanging rest is its own mirror image, and under Coulomb friction a push
+    weaker than the friction leaves the cart where it is. Exploring starts never draw
+    it, so a critic never learns that a weak push there is a standstill
+    (``jaxpole/policies/README.md``).
+    """
+
+    def __init__(self, env: Environment, fraction: float):
+        super().__init__(env)
+        if isinstance(env, Wrapper) or getattr(env, "task", None) != "swingup":
+            raise ValueError(
+                f"HangingStarts must wrap the swing-up core CartPole('swingup') "
+                f"directly (it replaces the core's start state), got {env!r}")
+        if (isinstance(fraction, bool) or not isinstance(fraction, int | float)
+                or not 0.0 <= fraction <= 1.0):
+            raise ValueError(f"HangingStarts: fraction = {fraction!r} is invalid: "
+                             "must be a number in [0, 1]")
+        self.fraction = float(fraction)
+
+    def reset_env(self, key, params):
+        k_env, k_rest = jax.random.split(key)
+        obs, state = self._env.reset_env(k_env, params)
+        dtype = state.state.dtype
+        hanging = jnp.asarray([0.0, 0.0, np.pi, 0.0], dtype)
+        s0 = jnp.where(jax.random.uniform(k_rest, (), dtype) < self.fraction,
+                       hanging, state.state)
+        return features(s0).astype(obs.dtype), state.replace(state=s0)
+
+    def __repr__(self):
+        return f"HangingStarts({self._env!r}, fraction={self.fraction})"
 
 
 class ObservationNoise(Wrapper):

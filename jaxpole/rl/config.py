@@ -92,6 +92,8 @@ class EnvConfig:
       start: initial-state ranges replacing Sec. 5.3.1's, ``{name: [lo, hi]}`` with
         names among ``x`` [m], ``x_dot`` [m/s], ``theta`` [rad, 0 upright],
         ``theta_dot`` [rad/s]; None: the paper's.
+      hanging_starts: the fraction of the episodes that start from the pole hanging
+        at rest instead (the `HangingStarts` wrapper; swing-up only). 0: none.
     """
 
     obs_history: int = 1
@@ -99,6 +101,7 @@ class EnvConfig:
     sensor_noise_std: Any = None
     handover: str | None = None
     start: Any = None
+    hanging_starts: float = 0.0
 
     def __post_init__(self):
         std = self.sensor_noise_std
@@ -123,6 +126,9 @@ class EnvConfig:
             _bad("EnvConfig", "sensor_noise_std", std,
                  "must be None or 4 finite numbers >= 0 (std of [x, x_dot, theta, "
                  "theta_dot] in m, m/s, rad, rad/s)")
+        h = self.hanging_starts
+        if not _is_real(h) or not 0 <= h <= 1:
+            _bad("EnvConfig", "hanging_starts", h, "must be a fraction in [0, 1]")
         if self.handover is not None:
             if not isinstance(self.handover, str):
                 _bad("EnvConfig", "handover", self.handover,
@@ -252,6 +258,9 @@ class TrainConfig:
                 f"{self.chunk_iterations}")
         if not isinstance(self.env, EnvConfig):
             bad("env", "must be an EnvConfig or a dict of its fields")
+        if self.env.hanging_starts and self.task != "swingup":
+            _bad("TrainConfig", "env.hanging_starts", self.env.hanging_starts,
+                 "must be 0 for the balance task (its episodes start near upright)")
         return self
 
     @property

@@ -3,6 +3,7 @@
 `make_env(task, env_config)` returns ``(env, params)``::
 
     env = CartPole(task)                          # Eq. (40)/(41), Table 3 plants
+    env = HangingStarts(env, hanging_starts)      # if hanging_starts > 0
     env = ObservationNoise(env, sensor_noise_std ** 2,  # if sensor_noise_std: on
                            space="state")         # the measured state (a rig's)
     env = ObservationNoise(env, noise_variance)   # if noise_variance > 0 (Sec. 4.3)
@@ -94,6 +95,8 @@ def make_env(task: str, env_config: EnvConfig | None = None, balancer=None):
     need not exist yet)."""
     env_config = EnvConfig() if env_config is None else env_config
     env = E.CartPole(task)
+    if env_config.hanging_starts:
+        env = E.HangingStarts(env, env_config.hanging_starts)
     if env_config.sensor_noise_std is not None:
         env = E.ObservationNoise(env, np.square(env_config.sensor_noise_std),
                                  space="state")

@@ -83,9 +83,15 @@ ITERATIONS = {
 # the plant's symmetry; its actor's batches stay as drawn): policies README, five
 # seeds 98.0 / 99.6 / 99.0 / 100.0 / 98.2 % lab, 96.3-99.7 % from random starts
 # (without it 96.3 / 96.0 / 99.0 / 99.4 / 98.4 %, 94.2-99.7 %), mostly through fewer
-# falls after the hand-over.
+# falls after the hand-over. A fifth of its episodes start from the pole hanging at
+# rest (`EnvConfig.hanging_starts`, the `HangingStarts` wrapper): the mirrored critic
+# had left the actor's force there free, and 3 of 14 such actors pushed less than
+# the Coulomb friction, so that without sensor noise the cart never moved (policies
+# README: those three configs retrained with the hanging starts score 91.2-100 %
+# without noise instead of 0-62.6 %).
 SHORT = {
-    "swingup": dict(num_envs=1024, actor_cooldown=0.25, mirror=True),
+    "swingup": dict(num_envs=1024, actor_cooldown=0.25, mirror=True,
+                    env=dict(RECIPE["swingup"]["env"], hanging_starts=0.2)),
     "balance": dict(gamma=0.95,
                     env=dict(RECIPE["balance"]["env"],
                              sensor_noise_std=list(LAB_NOISE_STD),
