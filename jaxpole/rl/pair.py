@@ -13,7 +13,8 @@ two **last** actors are::
     ctrl = make_composite(controller_from_files(info["swingup"]),
                           controller_from_files(info["balance"]))
 
-``python -m jaxpole.rl.pair SEED OUT [--budget full] [--n 1000]`` does the same,
+``python -m jaxpole.rl.pair SEED OUT [--budget full] [--n 1000]`` (default the short
+budget, the shipped pair's and the study's) does the same,
 copies both actors to ``OUT/policy/`` and scores them (`evaluate_pair`) into
 ``OUT/policy/evaluation.json``. Every argument is checked before training.
 """
@@ -283,7 +284,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m jaxpole.rl.pair")
     ap.add_argument("seed", type=int)
     ap.add_argument("out")
-    ap.add_argument("--budget", choices=BUDGETS, default="full")
+    ap.add_argument("--budget", choices=BUDGETS, default="short")
     ap.add_argument("--n", type=int, default=1000,
                     help="plants to score on (0: skip scoring)")
     ap.add_argument("--validate", type=int, default=0, metavar="PLANTS",
