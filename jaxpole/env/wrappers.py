@@ -31,6 +31,7 @@ the inner fields through (``params.base``, ``params.replace(x0=...)``).
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from collections.abc import Callable
 
 import jax
@@ -116,9 +117,10 @@ def _check_features(name, env):
 
 class HangingStarts(Wrapper):
     """A ``fraction`` of the episodes start from the pole hanging at rest, the cart
-    centred and still: ``[x, x_dot, theta, theta_dot] = [0, 0, pi, 0]``, the start of
-    the paper's trials (the plant is still drawn as the core draws it). The swing-up
-    core only, and directly: the observation is the features of that state.
+    centred and still: ``[x, x_dot, theta, theta_dot] = [0, 0, pi, 0]``, the centre of
+    Sec. 5.3.1's trial starts; the other episodes, and every episode's plant, as the
+    core draws them. On the swing-up core only, and directly: the observation is the
+    features of that state.
 
     Why: the hanging rest is its own mirror image, and under Coulomb friction a push
     weaker than the friction leaves the cart where it is. Exploring starts never draw
@@ -132,7 +134,7 @@ class HangingStarts(Wrapper):
             raise ValueError(
                 f"HangingStarts must wrap the swing-up core CartPole('swingup') "
                 f"directly (it replaces the core's start state), got {env!r}")
-        if (isinstance(fraction, bool) or not isinstance(fraction, int | float)
+        if (isinstance(fraction, bool) or not isinstance(fraction, numbers.Real)
                 or not 0.0 <= fraction <= 1.0):
             raise ValueError(f"HangingStarts: fraction = {fraction!r} is invalid: "
                              "must be a number in [0, 1]")
