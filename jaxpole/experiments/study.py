@@ -66,11 +66,11 @@ class StudyConfig:
       population: Table 3 plants in the robustness comparison.
       f_max_sweep: forces F_max [N] of the model-based sweep.
       train: train the two DDPG agents (True) or load the shipped pair (False).
-      rl_budget: `jaxpole.rl.train_pair` budget: "short" (the default budget's:
-        the balancer and, side by side with it, the swing-up agent in 1024
-        environments for 6000 iterations, about 3.5 min on 2 cores) or "full"
-        (the recipe that made the shipped pair, 32 environments and two cycles,
-        about 14.5 min; the full budget's).
+      rl_budget: `jaxpole.rl.train_pair` budget: "short" (the default budget's,
+        and the shipped pair's with seed 0: the balancer and, side by side with
+        it, the swing-up agent in 1024 environments for 6000 iterations, about 4
+        min on 2 cores) or "full" (32 environments and two cycles, about 14.5 min;
+        the full budget's).
       paper_ddpg: also train the paper's DDPG as written (Table 2,
         `jaxpole.rl.paper_config`) at the paper's episode counts and score it beside
         the other pair (`rl_stage.train_paper_pair`; the full budget does).
