@@ -9,7 +9,7 @@ same way. Compose by nesting, e.g.
 ``ObservationHistory(FilteredObservation(CartPole("balance")), 3)``.
 
 * `HangingStarts`: a fraction of the episodes start from the hanging rest (the
-  paper's trials' start), the others as the core draws them.
+  centre of Sec. 5.3.1's trial starts), the others as the core draws them.
 * `ObservationNoise`: zero-mean Gaussian sensor noise (Sec. 4.3), on the five
   features (``space="observation"``) or on ``[x, x_dot, theta, theta_dot]`` before
   sin/cos (``space="state"``, what a controller fed by `jaxpole.plant.measure` sees).

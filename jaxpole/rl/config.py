@@ -7,9 +7,9 @@ layer norm, an asymmetric critic, mirrored critic batches) and the exploration
 noise. `EnvConfig` (``TrainConfig.env``) describes the environment the run trains
 in, which `jaxpole.rl.envs.make_env` composes from the environment core and its
 wrappers (observation history, sensor noise, the hand-over to a balancer, start
-ranges). Defaults are Table 2 as written (`paper_config`): buffer 1e6, batch 128,
-gamma 0.95, tau 1e-3, rates 1e-4 / 1e-3, OU noise decaying per episode. The shipped
-recipe is `jaxpole.rl.pair.RECIPE`.
+ranges, starts from the hanging rest). Defaults are Table 2 as written
+(`paper_config`): buffer 1e6, batch 128, gamma 0.95, tau 1e-3, rates 1e-4 / 1e-3,
+OU noise decaying per episode. The shipped recipe is `jaxpole.rl.pair.RECIPE`.
 
 What is fixed, not configurable (no shipped recipe changes it): the epsilon schedule
 of Table 2 (1 -> 0.01, decay 0.005 per tick of 500 environment steps;
