@@ -314,6 +314,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         _check_seeds(args)
+        from jaxpole.cache import enable_compilation_cache
+
+        enable_compilation_cache()
         return int(args.func(args) or 0)
     except Exception as err:  # noqa: BLE001 - sorted into user errors and bugs
         message = describe_user_error(err, args)

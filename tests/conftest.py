@@ -3,6 +3,9 @@
 import os
 
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+# hermetic: no persistent compilation cache, in this process or in the CLI
+# sub-processes the tests start (the CLI switches it on by default: jaxpole.cache)
+os.environ["JAXPOLE_CACHE_DIR"] = "off"
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

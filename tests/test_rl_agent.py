@@ -17,11 +17,9 @@ from jaxpole.rl.agent import (
     td_loss,
 )
 from jaxpole.rl.config import TrainConfig
-from jaxpole.rl.driver import enable_compilation_cache
 from jaxpole.rl.networks import Actor, Critic
 from jaxpole.rl.replay import Transition
 
-enable_compilation_cache()  # programs of equal shapes load from disk on reruns
 
 B = 64
 

@@ -11,10 +11,8 @@ import pytest
 
 from jaxpole.rl import checkpoint as ck
 from jaxpole.rl.config import TrainConfig
-from jaxpole.rl.driver import enable_compilation_cache
 from jaxpole.rl.train import make_train
 
-enable_compilation_cache()  # programs of equal shapes load from disk on reruns
 
 TINY = TrainConfig(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
                    buffer_size=4096, batch_size=32, updates_per_step=4,

@@ -13,10 +13,8 @@ import pytest
 from jaxpole import env as E
 from jaxpole.rl.agent import hyper_of
 from jaxpole.rl.config import EnvConfig, TrainConfig
-from jaxpole.rl.driver import enable_compilation_cache
 from jaxpole.rl.train import check_finite, make_train
 
-enable_compilation_cache()  # programs of equal shapes load from disk on reruns
 
 # the tiny run of issue 19 (also in test_rl_driver/test_rl_checkpoint: one program,
 # compiled once, loaded from the persistent cache by the others)

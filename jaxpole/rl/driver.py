@@ -41,8 +41,8 @@ busy, so two runs on two cores take about the time of one), with a hook between
 steps where one run's weights can be passed to another: `jaxpole.rl.pair.train_pair`
 hands the balancer that is still training over to the swing-up run this way.
 
-Compilation: JAX's persistent compilation cache is switched on under the user's
-cache directory (`enable_compilation_cache`), so a second run of the same shapes
+Compilation: the command line switches on JAX's persistent compilation cache
+(`jaxpole.cache`; the library never does), so a second run of the same shapes
 loads its programs instead of compiling them; the env params (plant and start
 ranges, a hand-over balancer's weights) are data in the `TrainState`, so a swing-up
 run behind another balancer of the same architecture loads them too.
@@ -62,6 +62,7 @@ from concurrent.futures import ThreadPoolExecutor
 import jax
 import numpy as np
 
+from jaxpole.cache import cache_dir, enable_compilation_cache  # noqa: F401 (re-export)
 from jaxpole.rl import checkpoint as ck
 from jaxpole.rl.config import TrainConfig, check_handover
 from jaxpole.rl.train import check_finite, summarize_chunk
@@ -82,31 +83,6 @@ class Validation:
     sensing: str = "none"
     keep_best: bool = False
     start: int = 0
-
-
-def cache_dir() -> str:
-    """Where the persistent compilation cache lives: ``$JAXPOLE_CACHE_DIR``, else
-    ``$XDG_CACHE_HOME/jaxpole/jax``, else ``~/.cache/jaxpole/jax``."""
-    if os.environ.get("JAXPOLE_CACHE_DIR"):
-        return os.environ["JAXPOLE_CACHE_DIR"]
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(
-        os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "jaxpole", "jax")
-
-
-def enable_compilation_cache() -> str | None:
-    """Switch on JAX's persistent compilation cache (unless the user set one);
-    returns its directory, or None when it cannot be created."""
-    if jax.config.jax_compilation_cache_dir:
-        return jax.config.jax_compilation_cache_dir
-    path = cache_dir()
-    try:
-        os.makedirs(path, exist_ok=True)
-    except OSError:
-        return None
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    return path
 
 
 def _stderr(message: str) -> None:
@@ -296,7 +272,6 @@ class TrainingRun:
         prepare_out_dir(out_dir, resume=resume, overwrite=overwrite)
         if resume:
             _precheck_resume(out_dir, config, seeds)
-        enable_compilation_cache()
         self.config, self.seeds, self.out_dir = config, seeds, out_dir
         self.checkpoint_every, self.progress, self.command = (
             checkpoint_every, progress, command)

@@ -298,8 +298,10 @@ def main(argv=None) -> int:
     if not 0 <= a.validate <= MAX_SCORING_PLANTS:
         ap.error(f"--validate {a.validate} is invalid: must be in "
                  f"[0, {MAX_SCORING_PLANTS}]")
+    from jaxpole.cache import enable_compilation_cache
     from jaxpole.rl.driver import Validation
 
+    enable_compilation_cache()
     validation = Validation(a.validate, "lab") if a.validate else None
     try:
         info = train_pair(a.seed, a.out, budget=a.budget, overwrite=a.overwrite,

@@ -1,0 +1,50 @@
+"""JAX's persistent compilation cache: the command line's opt-in, never the library's.
+
+`enable_compilation_cache` points JAX at a directory where compiled programs are kept
+across processes, so a second run of the same shapes loads its programs instead of
+compiling them. The ``jaxpole`` command line and ``python -m jaxpole.rl.pair`` switch it
+on at start; library calls (and so the tests) never write it unless their caller does.
+
+Where it lives: ``$JAXPOLE_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxpole/jax``, else
+``~/.cache/jaxpole/jax``. ``JAXPOLE_CACHE_DIR=off`` (or ``0``, ``none``) switches it
+off.
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+
+OFF = ("off", "0", "none", "false", "no")
+MIN_COMPILE_SECONDS = 0.5  # programs compiled faster than this are not stored
+
+
+def cache_dir() -> str | None:
+    """The cache directory (module docstring), or None when switched off."""
+    env = os.environ.get("JAXPOLE_CACHE_DIR")
+    if env is not None and env.strip().lower() in OFF:
+        return None
+    if env:
+        return env
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(
+        os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jaxpole", "jax")
+
+
+def enable_compilation_cache() -> str | None:
+    """Switch on JAX's persistent compilation cache at `cache_dir` (unless the user
+    set one through JAX's own config, which is kept); returns its directory, or None
+    when switched off or when it cannot be created."""
+    if jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    path = cache_dir()
+    if path is None:
+        return None
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
+    return path
