@@ -23,14 +23,14 @@ def test_nominal_values_and_derived_xi():
     assert (p.cart_mass, p.pole_mass, p.pole_com) == (1.06, 0.12, 0.22)
     # uniform pole of length 2l = 0.44 m: J = m (2l)^2 / 12 = 0.12 * 0.1936 / 12
     assert p.pole_inertia == pytest.approx(0.12 * 0.44**2 / 12)
-    # DESIGN.md: xi = [1.18, 0.0264, 0.007744] for the nominal plant
+    # docs/design.md: xi = [1.18, 0.0264, 0.007744] for the nominal plant
     np.testing.assert_allclose(xi(p), [1.18, 0.0264, 0.007744], rtol=1e-6)
 
 
 def test_plant_from_xi_has_that_xi_and_the_same_motion_for_any_split():
     from jaxpole.dynamics import derivative
 
-    ident = [1.1796, 0.0261, 0.0075]  # DESIGN.md's identified xi
+    ident = [1.1796, 0.0261, 0.0075]  # docs/design.md's identified xi
     p = plant_from_xi(ident, 2.0417, 4.2638)
     np.testing.assert_allclose(xi(p), ident, rtol=1e-6)
     assert (p.coulomb_friction, p.viscous_friction) == (2.0417, 4.2638)
