@@ -1,32 +1,17 @@
 """Equations of motion of the cart-pole (Eq. 4) with cart friction (Eq. 5); energies.
 
-State ``[x, x_dot, theta, theta_dot]``: cart position [m] and velocity [m/s], pole angle
-[rad] (0 upright, pi hanging) and angular velocity [rad/s]. Force ``F`` [N] acts on the
-cart. Eq. (4), with the friction force ``F_f`` of Eq. (5) opposing the cart's motion:
+State ``[x, x_dot, theta, theta_dot]`` [m, m/s, rad, rad/s], theta = 0 upright;
+force ``F`` [N] on the cart, ``F_f`` the friction of Eq. (5):
 
     [[M+m,        ml cos(th)], [[x_dd ],    [[F - F_f + ml th_d^2 sin(th)],
      [ml cos(th), J+ml^2    ]]  [th_dd]] =   [mgl sin(th)                ]]
 
-Friction modes (a static string argument ``friction``):
-
-* ``"none"``: ``F_f = 0`` (frictionless; energy and momentum are conserved at F = 0).
-* ``"smooth"``: ``F_f = k x_d + F_c tanh(x_d / v_s)``; differentiable everywhere, for
-  gradients through the simulator. ``v_s`` (``smoothing`` [m/s], default 0.01) sets how
-  sharp the Coulomb term is; the smaller, the stiffer the ODE (explicit RK4 is stable
-  for roughly ``dt < 2.8 v_s (M+m) / F_c``, about 0.016 s at the defaults: sub-step).
-* ``"exact"``: stick-slip of Eq. (5). A cart at rest (``x_d == 0``) stays at rest while
-  the friction needed to hold it, ``|F_hold| <= F_c``; otherwise it slides with
-  ``F_f = k x_d + F_c sign(x_d)`` (or ``F_c sign(F_hold)`` as it breaks away). Because
-  the pole is coupled to the cart,
-  ``F_hold = F + ml th_d^2 sin(th) - ml cos(th) th_dd0`` with
-  ``th_dd0 = mgl sin(th)/(J+ml^2)`` the pole's acceleration on a fixed cart; with the
-  pole at rest and hanging this is just ``F``. The integrators (``jaxpole.integrate``)
-  complete the model: they freeze the Coulomb direction over each sub-step (so every
-  Runge-Kutta stage sees the same smooth ODE), and a sub-step in which the cart's
-  velocity would change sign ends with the cart at rest where it stopped, so friction
-  alone never reverses it. Gradients of this mode are those of
-  a piecewise-smooth function (zero through the stick test).
-"""
+Friction (static ``friction``): ``"none"``; ``"smooth"``, ``k x_d + F_c tanh(x_d /
+v_s)``, differentiable (``smoothing`` = v_s, 0.01 m/s; RK4 needs about ``dt < 2.8 v_s
+(M+m) / F_c``); ``"exact"``, stick-slip: a cart at rest stays at rest while the force
+needed to hold it is at most F_c, else ``k x_d + F_c sign(x_d)``. `jaxpole.integrate`
+freezes the Coulomb direction over a sub-step and stops a cart whose velocity would
+change sign, so friction never reverses it."""
 
 from __future__ import annotations
 

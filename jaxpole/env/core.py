@@ -2,42 +2,13 @@
 
     core = CartPole(task="swingup")              # or "balance"; static settings
     params = core.default_params                 # EnvParams, traced leaves
-    obs, state = core.reset(key, params)         # ONE environment
+    obs, state = core.reset(key, params)         # ONE environment; vmap for a batch
     obs, state, reward, terminated, truncated, info = core.step(key, state, a, params)
 
-Written for one environment; batch with ``jax.vmap`` at the call site. Variants
-(sensor noise, the filter, an observation history, the hand-over to a balancer) are
-wrappers over this core (`jaxpole.env.wrappers`), each with its own state.
-
-* Observation: the exact features ``[x, x_dot, sin th, cos th, th_dot]`` (5,).
-* Action: the force [N], shape ``()`` (or ``(1,)``), clipped to the episode plant's
-  ``force_limit`` (6 N) and held for ``dt`` (0.02 s); `jaxpole.integrate.step` (RK4,
-  exact stick-slip friction) advances the plant in ``substeps`` equal sub-steps.
-* Reward on the state after the step, angle wrapped to [-pi, pi):
-  swing-up Eq. (40) ``-0.1 (10 th^2 + x^2 + 0.05 th_d^2) - 1000 eta_1``,
-  ``eta_1 = |x| > L`` (terminates); balance Eq. (41)
-  ``-0.1 (5 th^2 + x^2 + 0.05 th_d^2) - 200 eta_2``, ``eta_2 = |th| > theta_limit``
-  (0.35 rad) or ``|x| > L`` (the paper is silent on the rail there), terminating.
-* Episodes end at termination (no bootstrapping) or after ``max_steps_in_episode``
-  (truncation: bootstrap from ``info["final_obs"]``). `Environment.step` resets on
-  either; `Environment.step_env` / ``reset_env`` are the non-resetting versions.
-* Each reset draws a plant uniformly from ``params.ranges`` (Table 3) and an initial
-  state uniformly from ``x0, v0, theta0, theta_dot0`` (Sec. 5.3.1), all from the
-  one reset key by `uniform16` (16-bit uniforms, no key splits, no threefry).
-* ``info`` of `step`: ``final_obs`` (the observation of the last state of the
-  episode, before the reset), ``episode_return`` (return so far, this step included),
-  ``episode_length`` (steps so far), ``success`` (truncated and, for swing-up,
-  ``|theta| < 0.1`` rad at the end), ``nonfinite`` (the step produced a non-finite
-  state, e.g. from a NaN action: the state is kept, the episode terminates, no
-  penalty), ``plant_features`` ((F,) the transition's plant on [-1, 1] over the ranges,
-  for an asymmetric critic), ``force`` (the applied, clipped force [N]),
-  ``final_state`` ((4,) the true state after the step, before any reset) and
-  ``substates`` ((substeps, 4) the true state after each sub-step, the last equal to
-  ``final_state``: the sensor samples of `jaxpole.env.FilteredObservation`).
-* Bad input: a wrong action shape (anything but ``()`` or ``(1,)``) or dtype (bool,
-  complex, non-numeric) raises before tracing. A NaN action gives a non-finite step:
-  terminated with ``info["nonfinite"]``, never a NaN state. ``+-inf`` is clipped.
-"""
+Each reset draws a Table 3 plant and a Sec. 5.3.1 start from ``params``; `step` resets
+on termination (no bootstrapping) or truncation (bootstrap from ``info["final_obs"]``),
+``step_env`` / ``reset_env`` do not. Variants (sensor noise, the filter, an observation
+history, the hand-over) are wrappers with their own state (`jaxpole.env.wrappers`)."""
 
 from __future__ import annotations
 
@@ -190,17 +161,13 @@ def uniform16(key: jax.Array, n: int, dtype=float) -> tuple[jax.Array, ...]:
     """``n`` uniform scalars on ``[0, 1)`` (``dtype``), 16 bits each, from ``key``.
 
     The reset's randomness, drawn at every step of a batch (auto-reset under vmap
-    computes the reset whether or not the episode ended), so it is made cheap: the
-    key's own 64 bits (`jax.random.key_data`, words 0 and 1) are expanded in counter
-    mode by MurmurHash3's finaliser, ``w_i = fmix(k0 ^ fmix(k1 + (i + 1) G))``, and
-    each 32-bit word gives two 16-bit uniforms. All elementwise integer work that XLA
-    fuses with the rest of the step, where threefry (`jax.random.uniform`) runs as
-    its own kernels: measured 5.8 -> 7.8 M env steps/s for the core at B = 4096
-    (`benchmarks/bench_env.py`). A resolution of 2^-16 of a range is far finer than
-    any randomised quantity needs. Same key, same numbers; keys from
-    `jax.random.split` (or sequential seeds) give independent-looking draws
-    (`tests/test_env.py` checks moments and correlations).
-    """
+    computes the reset whether or not the episode ended), so it is cheap: the key's 64
+    bits (`jax.random.key_data`) are expanded in counter mode by MurmurHash3's
+    finaliser, ``w_i = fmix(k0 ^ fmix(k1 + (i + 1) G))``, each 32-bit word giving two
+    16-bit uniforms; elementwise integer work that XLA fuses with the step (threefry
+    runs as its own kernels; `benchmarks/bench_env.py`). Same key, same numbers; split
+    keys give independent-looking draws (`tests/test_env.py` checks moments and
+    correlations)."""
     if jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
         data = jax.random.key_data(key).reshape(-1)
     else:  # a raw uint32 key (jax.random.PRNGKey)
@@ -271,15 +238,19 @@ class Environment:
 
 
 class CartPole(Environment):
-    """The swing-up (Eq. 40) or balancing (Eq. 41) task of the paper; see the module
-    docstring for observation, action, reward, termination and ``info``.
+    """The swing-up (Eq. 40) or balancing (Eq. 41) ``task``; static ``episode_seconds``
+    (10), ``dt`` (0.02 s) and ``substeps`` (2 RK4 sub-steps).
 
-    Args (all static):
-      task: ``"swingup"`` or ``"balance"``.
-      episode_seconds: time limit [s] (10).
-      dt: control step h [s] (0.02).
-      substeps: RK4 sub-steps per control step (2: 0.01 s, the sensor period).
-    """
+    Observation ``[x, x_dot, sin th, cos th, th_dot]`` (5,). Action: the force [N],
+    ``()`` or ``(1,)``, clipped to the plant's ``force_limit``, held for ``dt`` (exact
+    friction). Reward (angle wrapped): Eq. (40) ``-0.1 (10 th^2 + x^2 + 0.05 th_d^2) -
+    1000 [|x| > L]``; Eq. (41) ``-0.1 (5 th^2 + x^2 + 0.05 th_d^2) - 200 [|th| >
+    theta_limit or |x| > L]``; either indicator terminates. ``info``: ``final_obs``,
+    ``episode_return``, ``episode_length``, ``success`` (truncated, and for swing-up
+    ``|th| < 0.1`` at the end), ``nonfinite`` (a non-finite state: kept, terminated, no
+    penalty), ``plant_features`` (the plant on [-1, 1]), ``force`` (applied [N]),
+    ``final_state`` (4,) and ``substates`` (substeps, 4), before any reset. A wrong
+    action shape or dtype raises before tracing; ``+-inf`` is clipped."""
 
     def __init__(self, task: str = "swingup", *, episode_seconds: float = 10.0,
                  dt: float = 0.02, substeps: int = 2):

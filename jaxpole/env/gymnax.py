@@ -1,4 +1,4 @@
-"""The cart-pole tasks as gymnax environments (gymnax >= 1.1, optional extra
+"""The cart-pole tasks as gymnax environments (gymnax >= 1.1, extra
 ``jaxpole[gymnax]``).
 
     import jaxpole.env as E
@@ -6,20 +6,12 @@
     obs, state = env.reset(key, params)
     obs, state, reward, terminated, truncated, info = env.step(key, state, a, params)
 
-`GymnaxCartPole` is a ``gymnax.environments.environment.Environment`` over any
-`jaxpole.env` environment (the core or a wrapper chain): gymnax's own `step` (auto-
-reset, ``info["final_observation"]``, ``info["terminated"]``, ``info["truncated"]``)
-runs its `step_env` / `reset_env`; spaces, `default_params`, `max_steps_in_episode`
-and ``info["discount"]`` (0 on termination, else 1) as gymnax's environments have them.
-
-* Action: ``action="unit"`` (default) takes ``a`` in [-1, 1], shape ``(1,)``, the force
-  ``a * force_limit`` [N] of the base plant (6 N; values outside are clipped);
-  ``action="newton"`` takes the force in N, Box ``[-force_limit, force_limit]``.
-* Params: `GymnaxParams` holds the core's `EnvParams` (Table 3 randomisation,
-  initial-state ranges: ``params.env.replace(...)``) and the paper's sensor noise
-  ``noise_std`` ``(obs,)`` (Sec. 4.3, default sqrt(0.01) = 0.1 on every observed
-  number; 0 for exact observations), traced, so one jit serves a sweep of both.
-"""
+`GymnaxCartPole` runs any `jaxpole.env` environment under gymnax's own ``step``
+(auto-reset, ``info["final_observation"]``, ``"discount"``). ``action="unit"``
+(default) takes ``a`` in [-1, 1], shape ``(1,)``, the force ``a * force_limit`` [N];
+``action="newton"`` the force in N. `GymnaxParams`: the core's `EnvParams` and the
+traced sensor noise ``noise_std`` ``(obs,)`` (0.1, the paper's variance 0.01; 0:
+exact)."""
 
 from __future__ import annotations
 

@@ -1,32 +1,16 @@
 """Wrappers over the environment core, each owning its state (gymnax's style).
 
 Every wrapper has the core's signatures (``reset``, ``step``, ``reset_env``,
-``step_env``, ``default_params``, ``observation_size``, ``core_state``,
-``true_state``) and transforms
-the observation in `step_env` / `reset_env`; `Environment.step` then resets on
-``terminated | truncated``, so ``obs`` and ``info["final_obs"]`` are transformed the
-same way. Compose by nesting, e.g.
-``ObservationHistory(FilteredObservation(CartPole("balance")), 3)``.
+``step_env``, ``default_params``, ``observation_size``, ``core_state``, ``true_state``);
+compose by nesting, e.g. ``ObservationHistory(FilteredObservation(CartPole("balance")),
+3)``.
 
-* `HangingStarts`: a fraction of the episodes start from the hanging rest (the
-  centre of Sec. 5.3.1's trial starts), the others as the core draws them.
-* `ObservationNoise`: zero-mean Gaussian sensor noise (Sec. 4.3), on the five
-  features (``space="observation"``) or on ``[x, x_dot, theta, theta_dot]`` before
-  sin/cos (``space="state"``, what a controller fed by `jaxpole.plant.measure` sees).
-* `FilteredObservation`: the paper's noise measured every ``sensor_period`` (0.01 s);
-  the policy sees the features of the extended Kalman filter's estimate on the nominal
-  plant, computed by `jaxpole.controllers.observer.sample`, the step of
-  `jaxpole.controllers.make_filtered` (the measurements are the core's
-  ``info["substates"]``).
+* `HangingStarts`: a fraction of the episodes start from the hanging rest.
+* `ObservationNoise`: Gaussian sensor noise (Sec. 4.3) on the features or on the state.
+* `FilteredObservation`: the features of the extended Kalman filter's estimate.
 * `ObservationHistory`: the last ``k`` observations, newest first, ``(k * obs,)``.
-* `Handover`: a frozen balancer ``apply_fn(weights, obs) -> force [N]`` acts instead
-  of the agent while ``|theta|`` of the newest observation is below ``threshold``;
-  its weights are data, in the env params (`HandoverParams`), not constants.
-
-Params: a wrapper without params of its own passes the inner env's through;
-`Handover` wraps them in `HandoverParams` (``params.env``), which reads and replaces
-the inner fields through (``params.base``, ``params.replace(x0=...)``).
-"""
+* `Handover`: a frozen balancer acts while ``|theta| < threshold``; its weights are data
+  in the params (`HandoverParams`)."""
 
 from __future__ import annotations
 
@@ -117,16 +101,13 @@ def _check_features(name, env):
 
 class HangingStarts(Wrapper):
     """A ``fraction`` of the episodes start from the pole hanging at rest, the cart
-    centred and still: ``[x, x_dot, theta, theta_dot] = [0, 0, pi, 0]``, the centre of
-    Sec. 5.3.1's trial starts; the other episodes, and every episode's plant, as the
-    core draws them. On the swing-up core only, and directly: the observation is the
-    features of that state.
+    centred and still: ``[0, 0, pi, 0]``, the centre of Sec. 5.3.1's trial starts; the
+    other episodes, and every episode's plant, as the core draws them. On the swing-up
+    core only, and directly.
 
-    Why: the hanging rest is its own mirror image, and under Coulomb friction a push
-    weaker than the friction leaves the cart where it is. Exploring starts never draw
-    it, so a critic never learns that a weak push there is a standstill
-    (``jaxpole/policies/README.md``).
-    """
+    The hanging rest is its own mirror image, and a push weaker than the Coulomb
+    friction leaves the cart there; exploring starts never draw it
+    (``docs/training-decisions.md``)."""
 
     def __init__(self, env: Environment, fraction: float):
         super().__init__(env)
@@ -216,23 +197,15 @@ class FilteredObservation(Wrapper):
     """The policy sees the extended Kalman filter's estimate, as behind
     `jaxpole.controllers.make_filtered` in `jaxpole.evaluate`.
 
-    Every ``sensor_period`` inside a control step the true state (the core's
-    ``info["substates"]``) is measured with Gaussian noise of ``variance``
-    (`jaxpole.plant.measure`), and one filter sample (F1)-(F6) runs on ``model``
-    with the applied force (``info["force"]``): `jaxpole.controllers.observer.sample`.
-    The reset starts the filter at the first measurement, ``x^ = y``, ``P = R``.
-    The observation is ``features(x^)`` (5,). A non-finite estimate terminates the
-    episode (``info["nonfinite"]``) and keeps the last one.
-
-    Args:
-      env: an environment whose observation is the five features and whose
-        ``info`` has ``substates`` and ``force`` (the core, or a wrapper of it).
-      variance: scalar or ``(4,)``, > 0 (the filter's R; default 0.01).
-      sensor_period: [s] (0.01); ``dt / sensor_period`` must be a whole number that
-        divides ``substeps``.
-      model: the filter's plant (nominal). sigma_cart, sigma_pole, friction,
-        smoothing: as `make_filtered` (default `NOMINAL_MODEL`).
-    """
+    Every ``sensor_period`` [s] (0.01; ``dt / sensor_period`` a whole number dividing
+    ``substeps``) the true state (``info["substates"]``) is measured with Gaussian noise
+    of ``variance`` (scalar or ``(4,)``, > 0; 0.01) and one filter sample runs on
+    ``model`` (nominal) with the applied force (`jaxpole.controllers.observer.sample`;
+    ``sigma_cart``, ``sigma_pole``, ``friction``, ``smoothing`` as `make_filtered`). The
+    reset starts the filter at ``x^ = y``, ``P = R``. The observation is
+    ``features(x^)`` (5,); a non-finite estimate terminates the episode
+    (``info["nonfinite"]``). ``env`` must observe the five features and report
+    ``substates`` and ``force``."""
 
     step_uses_key = True
 
@@ -395,25 +368,14 @@ class Handover(Wrapper):
     """A frozen balancer acts instead of the agent near the top (Sec. 4.2.2's
     switch, 0.17 rad).
 
-    At each step, if ``|theta|`` of the newest observation (``atan2`` of its entries
-    2 and 3, the newest frame's sin and cos) is below ``threshold`` [rad], the force
-    [N] is the balancer's, ``apply_fn(params.weights, obs)`` (``obs`` the inner env's
-    observation, e.g. a history ``(k * 5,)``), instead of the agent's action;
-    ``info["handed_over"]`` (bool) says which acted.
-
-    The balancer is data: its weights live in the env params (`HandoverParams`,
-    ``default_params`` holds ``weights``), so they are traced, not constants of the
-    compiled program; swap them with ``params.replace(weights=other)`` or vmap over
-    a stack of them. With ``weights=None``, ``apply_fn`` is a plain
-    ``force_fn(obs) -> force [N]`` (whatever it closes over is a constant).
-
-    Args:
-      env: the inner environment.
-      apply_fn: pure jittable ``apply_fn(weights, obs) -> force [N]`` (shape ``()``
-        or ``(1,)``), or ``force_fn(obs)`` when ``weights`` is None.
-      weights: the default ``params.weights`` (a pytree of arrays), or None.
-      threshold: [rad] > 0, the hand-over angle (static).
-    """
+    While ``|theta|`` of the newest observation (``atan2`` of its entries 2 and 3) is
+    below ``threshold`` [rad] (static, > 0), the force [N] is ``apply_fn(params.weights,
+    obs)`` (``obs`` the inner env's observation, e.g. a history), else the agent's
+    action; ``info["handed_over"]`` says which acted. The weights (``weights``: the
+    default ``params.weights``) live in the params (`HandoverParams`): traced, swapped
+    with ``params.replace(weights=other)`` or vmapped over a stack. With
+    ``weights=None``, ``apply_fn`` is a plain ``force_fn(obs)``; either returns shape
+    ``()`` or ``(1,)``."""
 
     def __init__(self, env: Environment, apply_fn: Callable, weights=None, *,
                  threshold: float = 0.17):

@@ -1,21 +1,15 @@
 """Exploration noise of Eq. (39), decaying as in Table 2.
 
-Scale: ``epsilon(k) = max(0.01, (1 - 0.005)^k)`` (Table 2: 1 -> 0.01, decay 0.005),
-where ``k`` counts decay ticks; one tick is `DECAY_EVERY` (500) environment steps
-summed over all parallel environments (one 10 s episode: the paper's per-episode
-decay).
+Scale ``epsilon(k) = max(0.01, (1 - 0.005)^k)`` (Table 2), ``k`` the decay ticks, one
+tick every `DECAY_EVERY` (500) environment steps summed over the parallel environments
+(one 10 s episode). Processes (`Exploration`, for N environments):
 
-Processes (`Exploration`, one per kind, for N environments; the paper names
-Ornstein-Uhlenbeck as an example and is silent on its constants):
-
-* `ou_noise`: ``n_{t+1} = n_t - 0.15 n_t + sigma N(0, 1)``, reset to 0 with the
-  episode (stationary std ``sigma / sqrt(2 0.15 - 0.15^2)``);
+* `ou_noise`: ``n_{t+1} = n_t - 0.15 n_t + sigma N(0, 1)``, reset to 0 with the episode;
 * `gaussian_noise`: ``sigma N(0, 1)``, independent per step.
 
-The action is ``clip(mu(s) + epsilon scale_i n, -1, 1)`` in normalised units (x 6 N),
-``scale_i`` 1 for every environment or, with ``per_env``, a fixed log-spaced ladder
-from 1 down to 0.1 over the N environments (`env_scales`, Ape-X style).
-"""
+The action is ``clip(mu(s) + epsilon scale_i n, -1, 1)`` in normalised units (x the
+force limit), ``scale_i`` 1 or, with ``per_env``, a fixed log-spaced ladder from 1 to
+0.1 over the environments (`env_scales`, Ape-X style)."""
 
 from __future__ import annotations
 
