@@ -1,40 +1,16 @@
 """Scale-out over several processes (hosts) with JAX's own engine, `jax.distributed`.
 
-Every process runs the same program. `initialize` connects it to the others (process 0
-hosts the coordinator); `global_mesh` is then a 1-D mesh named ``"batch"`` over the
-devices of *all* processes, and the batched functions below spread a batch over it:
-
-* `map_batch(fn, tree)` — any element-wise batched function (e.g. a vmapped one),
-* `evaluate(controller, params, key)` — `jaxpole.evaluate.evaluate` over plants,
-* `identify_friction_batch` / `identify_inertial_batch` — `jaxpole.sysid`'s jittable
-  cores (`identify_friction_arrays`, `identify_inertial_arrays`) over experiments,
-* `train_seeds(train_fn, keys, *per_seed)` — any ``train_fn(key, *data) -> pytree``
-  over seeds (with per-seed data, e.g. each seed's own balancer weights).
-
-Each process passes the *whole* batch (build it the same way everywhere, e.g. from the
-same seed: plants and keys are small), computes only its share of it (the rows that
-live on its devices) and receives the whole result as NumPy arrays: the result is the
-same on every process and equal, bit for bit, to the single-process run of the same
-function (tests/test_distributed.py checks this with two processes on one machine).
-
-The batch size must be a multiple of the global device count, or ``pad=True``: the
-batch is then padded with copies of its last element, which are computed and dropped.
-(`evaluate` pads too: its per-episode keys ``jax.random.split(key, B)`` are
-prefix-stable under JAX's default ``jax_threefry_partitionable``, so padding does not
-change the keys of the real episodes; tested.)
-
-On CPU the processes exchange data through JAX's CPU collectives; `initialize` selects
-the gloo TCP implementation (``jax_cpu_collectives_implementation="gloo"``). Two
-processes on one machine, one CPU device each (see README, "Scale-out")::
-
-    # both processes run (PROCESS_ID = 0 and 1):
-    import jaxpole.distributed as dist
-    dist.initialize("127.0.0.1:12355", num_processes=2, process_id=PROCESS_ID,
-                    local_devices=1)
-    metrics = dist.evaluate(controller, sample_params(jax.random.key(0), n=64), key)
-
-Single-process use (no `initialize`) works too: the global mesh is then the local one.
-"""
+Every process runs the same program: `initialize` joins the group (process 0 hosts
+the coordinator; on CPU over gloo), `global_mesh` is a 1-D ``"batch"`` mesh over all
+processes' devices, and `map_batch`, `evaluate`, `identify_friction_batch`,
+`identify_inertial_batch` and `train_seeds` (``train_fn(key, *per_seed_data)``, e.g.
+each seed's own balancer) spread a batch over it. Each process passes the *whole*
+batch (built the same way everywhere), computes its share and receives the whole
+result as NumPy arrays, equal bit for bit to the single-process run
+(tests/test_distributed.py). The batch size must be a multiple of the global device
+count, or ``pad=True`` (copies of the last element, computed and dropped;
+`evaluate`'s episode keys are unchanged by padding). Without `initialize` the global
+mesh is the local one; a worked example with two processes: ``docs/library.md``."""
 
 from __future__ import annotations
 
@@ -133,27 +109,17 @@ def initialize(
     local_devices: int | None = None,
     timeout: float = DEFAULT_TIMEOUT,
 ) -> None:
-    """Join this process to a group of ``num_processes`` (`jax.distributed`).
+    """Join this process to a group of ``num_processes`` (`jax.distributed`); call
+    once per process, before any other JAX call.
 
-    Call once per process, before any other JAX call (it fixes the devices).
-
-    Args:
-      coordinator_address: ``"host:port"`` of process 0, which serves the coordinator
-        there; the same string on every process (``"127.0.0.1:PORT"`` on one
-        machine).
-      num_processes: >= 1. process_id: this process, in ``[0, num_processes - 1]``.
-      local_devices: CPU devices this process exposes (None: JAX's default, one, or
-        the count `jaxpole.parallel.use_all_cpu_cores` asked for). On a 2-core
-        machine running two processes, 1 each.
-      timeout: [s] for the coordinator to be reachable and for every process to
-        join. A process other than 0 that cannot reach the coordinator raises
-        `TimeoutError`; a process still waiting for peers when it expires prints a
-        one-line message to stderr and exits with status `EXIT_TIMEOUT` (JAX
-        itself would abort the process with a stack trace shortly after).
-    Raises:
-      TypeError / ValueError naming the argument for malformed arguments;
-      RuntimeError if called twice or after JAX has started its backend.
-    """
+    ``coordinator_address``: ``"host:port"`` of process 0, the same on every process.
+    ``process_id`` in ``[0, num_processes - 1]``. ``local_devices``: CPU devices this
+    process exposes (None: JAX's default or `jaxpole.parallel.use_all_cpu_cores`'s
+    count). ``timeout`` [s]: a process other than 0 that cannot reach the coordinator
+    raises `TimeoutError`; one still waiting for peers prints one line to stderr and
+    exits with status `EXIT_TIMEOUT`. Raises `TypeError` / `ValueError` naming a
+    malformed argument, `RuntimeError` if called twice or after JAX has started its
+    backend."""
     host, port = _split_address(coordinator_address)
     num_processes = _check_int("num_processes", num_processes, 1)
     process_id = _check_int("process_id", process_id, 0, num_processes - 1)
