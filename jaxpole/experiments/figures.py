@@ -134,3 +134,64 @@ def population_bars(population: dict, path: str) -> str:
     ax.set(ylabel="success [%]", ylim=(0, 105), title="Table 3 plants")
     ax.legend()
     return _save(fig, path)
+
+
+_MAP_LABELS = {
+    "cart_mass": "cart mass M [kg]",
+    "pole_mass": "pole mass m [kg]",
+    "pole_com": "pole length l [m]",
+    "coulomb_friction": "Coulomb friction F_c [N]",
+    "viscous_friction": "viscous friction k [N s/m]",
+}
+
+
+def _edges(values) -> np.ndarray:
+    """Cell edges around grid values (midpoints, the ends mirrored)."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5])
+    mid = 0.5 * (v[1:] + v[:-1])
+    return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
+
+
+def robustness_maps(maps: dict, path: str, *, spans: dict | None = None,
+                    models: dict | None = None, title: str = "") -> str:
+    """One pair of parameters, the controllers side by side: success [%] per cell.
+
+    ``maps``: controller name -> `jaxpole.experiments.robustness.robustness_map`
+    result (the same axes in every one). ``spans``: field -> ``(low, high)`` drawn
+    as a dashed box (Table 3's range). ``models``: controller name -> ``{field:
+    value}`` of the model it was built from, drawn as a cross.
+    """
+    names = list(maps)
+    first = maps[names[0]]
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names) + 0.8, 3.8),
+                             squeeze=False, sharey=True, layout="constrained")
+    xe, ye = _edges(first["x_values"]), _edges(first["y_values"])
+    mesh = None
+    for ax, name in zip(axes[0], names, strict=True):
+        m = maps[name]
+        rate = 100 * np.asarray(m["success_rate"], dtype=float)
+        mesh = ax.pcolormesh(xe, ye, rate, vmin=0, vmax=100, cmap="viridis",
+                             shading="flat")
+        for i, y in enumerate(m["y_values"]):
+            for j, x in enumerate(m["x_values"]):
+                ax.text(x, y, f"{rate[i, j]:.0f}", ha="center", va="center",
+                        fontsize=7, color="w" if rate[i, j] < 60 else "k")
+        if spans and m["x"] in spans and m["y"] in spans:
+            (x0, x1), (y0, y1) = spans[m["x"]], spans[m["y"]]
+            ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "w--", lw=1.2)
+        point = (models or {}).get(name)
+        if point and m["x"] in point and m["y"] in point:
+            ax.plot(point[m["x"]], point[m["y"]], "rx", ms=9, mew=2)
+        overall = m["overall"]
+        ax.set_title(f"{name}: {100 * overall['success_rate']:.0f} % of "
+                     f"{overall['n']}", fontsize=9)
+        ax.set_xlabel(_MAP_LABELS.get(m["x"], m["x"]))
+    axes[0][0].set_ylabel(_MAP_LABELS.get(first["y"], first["y"]))
+    fig.colorbar(mesh, ax=axes[0].tolist(), label="success [%]", shrink=0.9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
