@@ -9,7 +9,7 @@ model-based pieces, ``env``, ``rl``, ``experiments``) load on first use, so
 import importlib
 
 from jaxpole import dynamics, integrate, params, plant
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.dynamics import derivative, pseudo_energy, total_energy, wrap_angle
 from jaxpole.evaluate import FAILURE_NAMES, EpisodeMetrics, evaluate, summarize
 from jaxpole.integrate import step

@@ -41,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.dynamics import wrap_angle
 from jaxpole.params import CartPoleParams, is_valid
 from jaxpole.plant import Realism

@@ -6,13 +6,12 @@ initial states, keys and, when the controller's data are batched, controllers.
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
+from jaxpole.controller import decimation as _decimation
 from jaxpole.dynamics import DEFAULT_SMOOTHING, check_friction_mode, check_state
 from jaxpole.integrate import advance, check_method, check_substeps
 from jaxpole.params import CartPoleParams
@@ -50,23 +49,6 @@ class Rollout:
     @property
     def any_nonfinite(self) -> jax.Array:
         return jnp.any(self.nonfinite, axis=-1)
-
-
-def _decimation(period, dt) -> int:
-    if period is None:
-        return 1
-    try:
-        ratio = float(period) / float(dt)
-    except (TypeError, jax.errors.ConcretizationTypeError) as err:
-        raise ValueError(
-            "a controller with a sample period needs a concrete (Python float) dt"
-        ) from err
-    n = int(round(ratio))
-    if n < 1 or not math.isclose(ratio, n, rel_tol=1e-6):
-        raise ValueError(
-            f"controller period {period} s is not a whole multiple of dt = {dt} s"
-        )
-    return n
 
 
 def simulate(

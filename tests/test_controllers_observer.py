@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from jaxpole.controllers.base import Controller, make_constant, make_linear_feedback
+from jaxpole.controller import Controller
+from jaxpole.controllers.base import make_constant, make_linear_feedback
 from jaxpole.controllers.lqr import linearize
 from jaxpole.controllers.observer import (
     FilterState,

@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxpole.controllers.base import Controller, make_constant, make_linear_feedback
+from jaxpole.controller import Controller
+from jaxpole.controllers.base import make_constant, make_linear_feedback
 from jaxpole.controllers.switching import SwitchingState, make_switching
 
 KEY = jax.random.PRNGKey(0)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from jaxpole import env as E
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.controllers.observer import make_filtered
 from jaxpole.integrate import step as integrate_step
 from jaxpole.params import nominal

@@ -176,7 +176,7 @@ def test_paper_pair_is_table2_as_written_at_the_papers_episode_counts():
 def _fake_pair_training(monkeypatch):
     """`train_pair` and `score_everywhere` replaced by recorders (no training: the
     "trained" actors are the shipped files); returns the lists of their calls."""
-    from jaxpole.experiments import rl_stage, study
+    from jaxpole.experiments import rl_stage, scoring
     from jaxpole.rl.policy import SHIPPED
 
     calls = {"train": [], "score": []}
@@ -195,8 +195,8 @@ def _fake_pair_training(monkeypatch):
         return {"n_calls": len(calls["score"])}
 
     monkeypatch.setattr(rl_stage, "train_pair", train_pair)
-    monkeypatch.setattr(study, "score_everywhere", score_everywhere)
-    monkeypatch.setattr(study, "_trajectory", lambda *a, **k: {"t": np.zeros(1)})
+    monkeypatch.setattr(scoring, "score_everywhere", score_everywhere)
+    monkeypatch.setattr(scoring, "trajectory", lambda *a, **k: {"t": np.zeros(1)})
     return calls
 
 

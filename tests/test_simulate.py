@@ -5,12 +5,8 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from jaxpole.controllers.base import (
-    Controller,
-    make_constant,
-    make_controller,
-    make_linear_feedback,
-)
+from jaxpole.controller import Controller, make_controller
+from jaxpole.controllers.base import make_constant, make_linear_feedback
 from jaxpole.integrate import step
 from jaxpole.params import CartPoleParams, sample_params
 from jaxpole.plant import Realism, paper_sensor_noise

@@ -1,12 +1,7 @@
-"""Controllers: the init/act contract, model-based control, an EKF observer, policy
-wrappers."""
+"""Controllers: constant and linear feedback, model-based control, swing-up, an EKF
+observer. Their contract, `Controller`, is `jaxpole.controller`."""
 
-from jaxpole.controllers.base import (
-    Controller,
-    make_constant,
-    make_controller,
-    make_linear_feedback,
-)
+from jaxpole.controllers.base import make_constant, make_linear_feedback
 from jaxpole.controllers.friction import (
     friction_feedforward,
     make_friction_compensation,
@@ -35,7 +30,6 @@ from jaxpole.controllers.swing_up import (
 from jaxpole.controllers.switching import make_switching
 
 __all__ = [
-    "Controller",
     "PAPER_Q",
     "PAPER_R",
     "acceleration_covariance",
@@ -45,7 +39,6 @@ __all__ = [
     "lqr_gain",
     "lqr_gain_jax",
     "make_constant",
-    "make_controller",
     "make_filtered",
     "make_friction_compensation",
     "make_linear_feedback",

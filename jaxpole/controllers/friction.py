@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.controllers.lqr import _concrete
 
 DEFAULT_V_REST = 0.0  # [m/s]

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.dynamics import wrap_angle
 
 PAPER_Q = (20.0, 5.0, 100.0, 50.0)  # diag of Q, Sec. 5.2

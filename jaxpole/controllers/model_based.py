@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.controllers.friction import DEFAULT_V_REST, make_friction_compensation
 from jaxpole.controllers.lqr import (
     _concrete,

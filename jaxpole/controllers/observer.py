@@ -66,12 +66,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
+from jaxpole.controller import decimation as _decimation
 from jaxpole.dynamics import check_friction_mode, wrap_angle
 from jaxpole.integrate import step
 from jaxpole.params import CartPoleParams
 from jaxpole.plant import Realism
-from jaxpole.simulate import _decimation
 
 DEFAULT_SENSOR_PERIOD = 0.01  # [s], the simulation step of jaxpole.evaluate
 # Settings of `make_filtered` (Q's sigma_cart [m/s^2], sigma_pole [rad/s^2], and the

@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.controllers.lqr import _concrete, check_gravity, check_xi
 
 BARRIER_EPS = 1e-6

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.dynamics import wrap_angle
 
 DEFAULT_THRESHOLD = 0.17  # [rad], Sec. 5.2 / Remark 4

@@ -21,6 +21,7 @@ from collections.abc import Callable
 
 import jax
 
+from jaxpole.experiments import scenario, scoring
 from jaxpole.rl.config import TrainConfig, paper_config
 from jaxpole.rl.envs import EPISODE_STEPS
 from jaxpole.rl.pair import pair_configs, train_pair, trained_iterations
@@ -39,9 +40,6 @@ PAPER_EPISODES = {"swingup": 1000, "balance": 500}
 def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
     """Train (``cfg.train``) or load the agents; score the composite on both weeks;
     with ``cfg.paper_ddpg`` also `train_paper_pair` (scored on the same trials)."""
-    from jaxpole.experiments import scenario
-    from jaxpole.experiments.study import _trajectory, score_everywhere
-
     out: dict = {"trained": bool(cfg.train), "training": {}}
     k_score, k_traj = jax.random.split(key)
     if cfg.train:
@@ -65,13 +63,13 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         out["policy"] = rl_dir
         # the shipped pair is scored beside it, on the same trials
         shipped = load_policy()
-        out["shipped_scores"] = score_everywhere(shipped, cfg, k_score)
+        out["shipped_scores"] = scoring.score_everywhere(shipped, cfg, k_score)
         out["same_as_shipped"] = same_as_shipped(info)
     else:
         controller = load_policy()
         out["policy"] = "shipped (jaxpole/policies)"
-    out["scores"] = score_everywhere(controller, cfg, k_score)
-    out["trajectory"] = _trajectory(
+    out["scores"] = scoring.score_everywhere(controller, cfg, k_score)
+    out["trajectory"] = scoring.trajectory(
         controller, scenario.week1_plant(), scenario.lab_sensing(), k_traj
     )
     out["controller"] = controller
@@ -123,7 +121,7 @@ def train_paper_pair(
 ) -> tuple[dict, object]:
     """The paper's DDPG pair (`paper_pair_configs`), trained with ``cfg.seed`` into
     ``out_dir/rl_paper`` without the hand-over (the paper trained the two agents
-    apart), and scored by `study.score_everywhere` with ``key`` (the trained pair's
+    apart), and scored by `scoring.score_everywhere` with ``key`` (the trained pair's
     key: the same trials and noise draws).
 
     Returns ``(results, controller)``: ``results`` holds ``training`` (per agent:
@@ -131,8 +129,6 @@ def train_paper_pair(
     curves), ``scores``, ``policy`` (the folder) and ``total_wall_s``; the controller
     is the composite of the two last actors (for the population comparison).
     """
-    from jaxpole.experiments.study import score_everywhere
-
     paper_dir = os.path.join(out_dir, "rl_paper")
     shutil.rmtree(paper_dir, ignore_errors=True)
     configs = paper_pair_configs()
@@ -151,7 +147,7 @@ def train_paper_pair(
         "training": _training(info, configs),
         "total_wall_s": total,
         "policy": paper_dir,
-        "scores": score_everywhere(controller, cfg, key),
+        "scores": scoring.score_everywhere(controller, cfg, key),
     }
     return results, controller
 

@@ -34,12 +34,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpole import sysid
-from jaxpole.controllers import make_filtered, make_model_based, model_based_from_params
-from jaxpole.controllers.base import Controller
-from jaxpole.controllers.observer import NOMINAL_MODEL, OWN_MODEL
-from jaxpole.dynamics import pseudo_energy
-from jaxpole.evaluate import evaluate, summarize
+from jaxpole.controller import Controller
+from jaxpole.controllers import make_model_based, model_based_from_params
 from jaxpole.experiments import scenario
+from jaxpole.experiments.scoring import score, score_conditions, trajectory
 from jaxpole.params import (
     CartPoleParams,
     nominal,
@@ -48,13 +46,8 @@ from jaxpole.params import (
     table3_ranges,
     xi,
 )
-from jaxpole.plant import Realism
-from jaxpole.simulate import simulate
 from jaxpole.sysid.inertial import identify_inertial
 from jaxpole.sysid.io import read_complexpendulum
-
-DT = 0.01  # [s] simulation and model-based control period
-DURATION = 20.0  # [s] episode length of every scored trial
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,78 +111,6 @@ BUDGETS = {
     "full": StudyConfig(trials=500, population=4096, rl_budget="full",
                         paper_ddpg=True),
 }
-
-
-def _score(
-    controller: Controller,
-    trials: scenario.Trials,
-    realism: Realism | None,
-    *,
-    batched: bool = False,
-) -> dict:
-    metrics = evaluate(
-        controller,
-        trials.params,
-        trials.key,
-        states0=trials.states0,
-        duration=DURATION,
-        dt=DT,
-        realism=realism,
-        batched_controller=batched,
-        shard=_shardable(trials),
-    )
-    return summarize(metrics)
-
-
-def _score_conditions(
-    controller: Controller,
-    trials: scenario.Trials,
-    model: CartPoleParams,
-    *,
-    own_model: bool,
-    batched: bool = False,
-) -> dict:
-    """`_score` under each of `scenario.sensing_conditions` and `scenario.FILTERED`:
-    the paper noise with `make_filtered` on ``model`` in front of ``controller``
-    (``own_model``: the model is the plant's own, so the filter's settings are
-    `OWN_MODEL`, else `NOMINAL_MODEL`)."""
-    conditions = scenario.sensing_conditions()
-    out = {name: _score(controller, trials, realism, batched=batched)
-           for name, realism in conditions.items()}
-    noise = conditions["paper_noise"]
-    settings = OWN_MODEL if own_model else NOMINAL_MODEL
-    filtered = make_filtered(controller, model, noise, **settings)
-    out[scenario.FILTERED] = _score(filtered, trials, noise, batched=batched)
-    return out
-
-
-def _shardable(trials: scenario.Trials) -> bool:
-    return trials.states0.shape[0] % jax.local_device_count() == 0
-
-
-def _trajectory(
-    controller: Controller, plant: CartPoleParams, realism, key, duration=DURATION
-) -> dict:
-    state0 = jnp.array([0.0, 0.0, jnp.pi, 0.0])
-    roll = jax.jit(
-        lambda k: simulate(
-            plant,
-            controller,
-            state0,
-            k,
-            n_steps=int(round(duration / DT)),
-            dt=DT,
-            realism=realism,
-        )
-    )(key)
-    states = np.asarray(roll.states)
-    return {
-        "t": DT * np.arange(states.shape[0]),
-        "states": states,
-        "force": np.asarray(roll.forces),
-        "pseudo_energy": np.asarray(pseudo_energy(plant, roll.states)),
-        "rail_half_length": float(plant.rail_half_length),
-    }
 
 
 # ---------------------------------------------------------------------------------
@@ -319,13 +240,13 @@ def model_based(ident: dict, plant, cfg: StudyConfig, key) -> dict:
     """Table 4 week 1, the F_max sweep and the barrier ablation (Fig. 9)."""
     k_trials, k_traj = jax.random.split(key)
     trials = scenario.trials(plant, cfg.trials, k_trials)
-    out = {"week1": _score_conditions(_model_based(ident), trials,
+    out = {"week1": score_conditions(_model_based(ident), trials,
                                       _identified_plant(ident), own_model=True)}
     lab = scenario.lab_sensing()
     out["f_max_sweep"] = [
         {
             "f_max": f,
-            "success_rate": _score(_model_based(ident, f_max=f), trials, lab)[
+            "success_rate": score(_model_based(ident, f_max=f), trials, lab)[
                 "success_rate"
             ],
         }
@@ -335,10 +256,10 @@ def model_based(ident: dict, plant, cfg: StudyConfig, key) -> dict:
     without_b = _model_based(ident, barriers=False)
     out["barriers"] = {
         "with": out["week1"]["lab"],  # the same controller, trials and sensing
-        "without": _score(without_b, trials, lab),
+        "without": score(without_b, trials, lab),
     }
-    out["trajectory"] = _trajectory(with_b, plant, lab, k_traj)
-    out["trajectory_no_barriers"] = _trajectory(without_b, plant, lab, k_traj)
+    out["trajectory"] = trajectory(with_b, plant, lab, k_traj)
+    out["trajectory_no_barriers"] = trajectory(without_b, plant, lab, k_traj)
     return out
 
 
@@ -350,7 +271,7 @@ def week_two(ident_week1: dict, cfg: StudyConfig, key) -> dict:
     trials = scenario.trials(plant, cfg.trials, k_trials)
     out = {"identification": {k: v for k, v in ident2.items() if k != "push_plot"}}
     for label, ident in (("old_parameters", ident_week1), ("reidentified", ident2)):
-        out[label] = _score_conditions(_model_based(ident), trials,
+        out[label] = score_conditions(_model_based(ident), trials,
                                        _identified_plant(ident), own_model=True)
     return out
 
@@ -367,19 +288,6 @@ def reinforcement_learning(
     from jaxpole.experiments import rl_stage
 
     return rl_stage.run(cfg, out_dir, key, log)
-
-
-def score_everywhere(controller: Controller, cfg: StudyConfig, key) -> dict:
-    """A DDPG composite on the week-1 and week-2 rigs under every sensing condition
-    (the filter's model: the nominal plant, as the agents were trained on Table 3)."""
-    out = {}
-    for week, plant in (
-        ("week1", scenario.week1_plant()),
-        ("week2", scenario.week2_plant()),
-    ):
-        trials = scenario.trials(plant, cfg.trials, jax.random.fold_in(key, len(out)))
-        out[week] = _score_conditions(controller, trials, nominal(), own_model=False)
-    return out
 
 
 # ---------------------------------------------------------------------------------
@@ -407,7 +315,7 @@ def population(
     for name, ctrl in rl_controllers.items():
         controllers[name] = (ctrl, nominal(), False, False)
     return {
-        name: _score_conditions(ctrl, trials, model, own_model=own, batched=batched)
+        name: score_conditions(ctrl, trials, model, own_model=own, batched=batched)
         for name, (ctrl, model, own, batched) in controllers.items()
     }
 

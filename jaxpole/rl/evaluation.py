@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import jax
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.controllers.observer import make_filtered
 from jaxpole.evaluate import evaluate, summarize
 from jaxpole.params import nominal, sample_params

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.controllers.switching import balance_acts, make_switching
 from jaxpole.dynamics import wrap_angle
 from jaxpole.env import OBS_SIZE, features

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.params import CartPoleParams
 from jaxpole.plant import Realism, quantise
 from jaxpole.simulate import simulate
