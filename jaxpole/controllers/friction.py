@@ -1,21 +1,13 @@
 """Friction feed-forward compensation (Sec. 2.2, Fig. 2) from identified Fc and k.
 
-The compensator wraps any controller: with ``u`` the wrapped controller's command and
-``v`` the measured cart velocity it commands ``u + F_ff`` where, from the friction
-model of Eq. (5),
+Around any controller with command ``u`` and measured cart velocity ``v``, the
+command is ``u + F_ff`` (Eq. 5's model), added before the rollout's force bound:
 
-* moving (``|v| > v_rest``): ``F_ff = F_c sgn(v) + k v`` — the sliding friction the
-  cart will feel, so that the net force on the cart is ``u``;
-* at rest (``|v| <= v_rest``): ``F_ff = F_c sat(u / u_rest) + k v`` — at zero velocity
-  Eq. (5)'s ``sgn(0) = 0`` would give no compensation and the cart would stick for any
-  ``|u| <= F_c``. The cart will break away *in the direction of the command*, so the
-  feed-forward takes the sign of the commanded force (not of the velocity, which is 0
-  or noise). ``sat`` clips to [-1, 1]: ``u_rest = 0`` (default) is a pure sign, a
-  positive ``u_rest`` [N] ramps the breakaway term in over ``|u| < u_rest`` to avoid
-  chattering of +-F_c around ``u = 0`` (useful with noisy sensors).
-
-The feed-forward is added before the rollout applies the force bound.
-"""
+* moving (``|v| > v_rest``): ``F_ff = F_c sgn(v) + k v``, so the net force is ``u``;
+* at rest (``|v| <= v_rest``): ``F_ff = F_c sat(u / u_rest) + k v``: the cart breaks
+  away in the direction of the command (Eq. 5's ``sgn(0) = 0`` would leave it stuck
+  for ``|u| <= F_c``). ``u_rest = 0`` (default) is a pure sign; ``u_rest > 0`` [N]
+  ramps the term in, against chattering with noisy sensors."""
 
 from __future__ import annotations
 

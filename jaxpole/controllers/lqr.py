@@ -1,27 +1,17 @@
 """LQR balancing (Sec. 3.2): linearisation of Eq. (34) from xi, and the Riccati gain.
 
-Two solvers for the continuous algebraic Riccati equation
-``Q + A^T P + P A - P B R^-1 B^T P = 0`` (gain ``K = R^-1 B^T P``, law ``u = -K X``):
+The Riccati equation ``Q + A^T P + P A - P B R^-1 B^T P = 0`` gives ``K = R^-1 B^T
+P``, ``u = -K X``. ``solver="control"`` (`lqr_gain`'s default): python-control's
+``lqr`` with ``method="scipy"`` pinned; NumPy, concrete inputs. ``solver="jax"``
+(`lqr_gain_jax`, `solve_care`): jittable, vmappable, differentiable; a scaled
+matrix-sign iteration on the Hamiltonian polished by Newton-Kleinman steps, the last
+with P held constant (``stop_gradient``), so its gradient is the implicit-function
+gradient of the solution.
 
-* ``solver="control"`` (default of `lqr_gain`): python-control's ``lqr`` with
-  ``method="scipy"`` pinned, so the result does not depend on whether the optional
-  slycot back-end is installed. NumPy, concrete inputs only (a batch is looped).
-* ``solver="jax"`` (`lqr_gain_jax`, `solve_care`): pure JAX, jittable, vmappable and
-  differentiable. The matrix-sign-function iteration on the Hamiltonian (Roberts /
-  Byers, with determinant scaling, a fixed number of iterations) gives the stabilising
-  solution, then Newton-Kleinman refinement steps (Lyapunov equations solved through
-  their 16x16 Kronecker form) polish it to working precision. The final Kleinman step
-  is taken with the incoming P held constant (``stop_gradient``): since Newton's map
-  has zero derivative with respect to its iterate at the fixed point, the gradient of
-  that one step is the implicit-function gradient of the Riccati solution, and no
-  gradient flows through the iterations.
-
-Checks (Python side, concrete inputs): ``Q`` symmetric positive semi-definite ``(4,4)``,
-``R`` positive definite (scalar, ``(1,)`` or ``(1,1)``), ``xi = [M+m, ml, J+ml^2]`` of
-shape ``(3,)`` (or ``(..., 3)`` for the JAX path) with ``M+m > 0``, ``ml > 0`` and
-``Xi = (J+ml^2)(M+m) - (ml)^2 > 0``. With ``ml <= 0`` the pole is not actuated (B's
-last row vanishes) and the model is not stabilisable: ValueError naming ``xi``.
-"""
+Checks (concrete inputs; ValueError naming the argument): ``Q`` symmetric PSD ``(4,
+4)``; ``R`` > 0 (scalar, ``(1,)``, ``(1, 1)``); ``xi = [M+m, ml, J+ml^2]`` ``(3,)``
+(``(..., 3)`` for JAX) with ``M+m > 0``, ``ml > 0`` (else not stabilisable) and
+``(J+ml^2)(M+m) - (ml)^2 > 0``."""
 
 from __future__ import annotations
 
@@ -267,19 +257,14 @@ def lqr_gain(xi, Q=None, R=None, gravity=9.81, *, solver: str = "control"):
     """LQR gain K ``(4,)`` (``u = -K X``) for the linearisation of Eq. (34) at xi.
 
     Args:
-      xi: ``[M+m, ml, J+ml^2]`` [kg, kg m, kg m^2], shape ``(3,)`` (``(B, 3)`` gives
-        ``(B, 4)``).
-      Q: ``(4, 4)`` symmetric PSD (default the paper's ``diag(20, 5, 100, 50)``).
-      R: positive scalar or ``(1, 1)`` (default 1).
-      gravity: g [m/s^2]. The paper's K = [-4.4721, -6.3036, -49.6229, -10.8670] is
-        reproduced by the nominal plant's xi = [1.18, 0.0264, 0.007744] with g = 9.8.
-      solver: ``"control"`` (python-control ``lqr(..., method="scipy")``, NumPy;
-        concrete inputs) or ``"jax"`` (`lqr_gain_jax`: jit/vmap/grad).
-    Returns:
-      K with the paper's sign convention, ``u = -K X``.
+      xi: ``[M+m, ml, J+ml^2]`` [kg, kg m, kg m^2] ``(3,)``; ``(B, 3)`` -> ``(B, 4)``.
+      Q: ``(4, 4)`` symmetric PSD (``diag(20, 5, 100, 50)``); R: > 0 (1).
+      gravity: g [m/s^2]; the paper's K = [-4.4721, -6.3036, -49.6229, -10.8670] is the
+        nominal plant's (xi = [1.18, 0.0264, 0.007744]) at g = 9.8.
+      solver: ``"control"`` (python-control, NumPy, concrete inputs) or ``"jax"``
+        (`lqr_gain_jax`: jit/vmap/grad).
     Raises:
-      ValueError naming ``xi``, ``Q``, ``R``, ``gravity`` or ``solver``.
-    """
+      ValueError naming ``xi``, ``Q``, ``R``, ``gravity`` or ``solver``."""
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if solver == "jax":

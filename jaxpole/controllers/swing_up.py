@@ -1,39 +1,16 @@
 """Energy swing-up on the pseudo-energy (Sec. 3.1, Eqs. 27-33) with log barriers.
 
-Pseudo-energy from identified ``xi = [M+m, ml, J+ml^2]`` and g (Eqs. 27-28):
-
     Delta = J+ml^2 - (ml cos th)^2 / (M+m),   E_p = Delta th_d^2 / 2 + ml g (cos th - 1)
 
-``dE_p/dt = -ml F th_d cos(th) / (M+m)`` (Eq. 29, F the net force on the cart), so the
-bang-bang law of Eq. (30), ``F = -sgn(th_d cos th) F_max`` while ``E_p < 0``, pumps
-energy in. Eq. (33) adds the logarithmic barriers of Eqs. (31)-(32):
-
-    F_x = k_x sgn(x) log(1 - |x| / x_max),   F_v = k_v sgn(v) log(1 - |v| / v_max)
-
-which vanish at the centre, grow without bound (towards the centre) as ``|x| -> x_max``
-or ``|v| -> v_max``, and oppose the motion in between.
-
-Choices where the paper is silent (documented, measured in eval/):
-
-* ``sgn(0)``: the pump direction uses ``sgn`` with ``sgn(0) = +1``, so that the law
-  starts from the hanging pole at rest (``th_d = 0``; with Eq. (30)'s ``sgn(0) = 0``
-  the rest state would be a fixed point).
-* ``E_p >= 0``: the pump term is off (``0``, Eq. 30's second branch, taken for
-  ``E_p >= 0`` rather than ``= 0`` exactly). The barrier terms stay on in both branches
-  (``barriers_always=True``, default) so the cart is kept off the rail also once the
-  pole has enough energy; ``barriers_always=False`` gives Eq. (33) literally.
-* Beyond the limits (``|x| >= x_max``) the barrier's argument is clipped to
-  ``1 - BARRIER_EPS`` (a large finite push towards the centre; the rollout bounds it).
-* Defaults ``k_x = 0.25 N``, ``x_max = 0.2 m`` (= L, Remark 3), ``k_v = 3 N``,
-  ``v_max = 1.0 m/s`` (with ``F_max = 2 N`` in `make_model_based`) were chosen by the
-  grid searches of ``eval/sweep_defaults.py`` (model-based controller built from
-  exact parameters, 256 Table-3 plants, seed 1, exact friction, no noise) over F_max
-  in {1.5..4}, k_x in {0.25..8}, x_max in {0.15, 0.2}, k_v in {0..10}, v_max in
-  {0.8..2.5}: 96.1 % success, within 0.4 % of the best point (96.5 %, k_x = 0.5,
-  v_max = 0.8) but with robust neighbours (the best point borders a cliff where the
-  velocity barrier stops the pump: k_v = 6, v_max = 0.8 gives 4 %). The velocity
-  barrier matters most: without it (k_v = 0) at most 48 % succeed (rail hits).
-"""
+from ``xi = [M+m, ml, J+ml^2]`` and g. Eq. (30), ``F = -sgn(th_d cos th) F_max``
+while ``E_p < 0``, pumps energy in (Eq. 29); Eq. (33) adds the barriers of Eqs.
+(31)-(32), ``F_x = k_x sgn(x) log(1 - |x| / x_max)`` and ``F_v = k_v sgn(v) log(1 -
+|v| / v_max)``. Where the paper is silent: ``sgn(0) = +1`` (so the hanging rest is
+not a fixed point); the pump is off for ``E_p >= 0`` while the barriers stay on
+(``barriers_always``; False gives Eq. (33) literally); beyond the limits the
+barrier's argument is clipped to ``1 - BARRIER_EPS``. The defaults (``k_x = 0.25 N``,
+``x_max = 0.2 m`` = L, ``k_v = 3 N``, ``v_max = 1 m/s``) come from
+``eval/sweep_defaults.py`` (``eval/README.md``)."""
 
 from __future__ import annotations
 
@@ -170,19 +147,13 @@ def make_swing_up(
     """Energy swing-up with log barriers, Eq. (33) (Eq. 30 with ``barriers=False``).
 
     Args:
-      xi: ``(3,)`` identified ``[M+m, ml, J+ml^2]`` (used for E_p only).
+      xi: ``(3,)`` identified ``[M+m, ml, J+ml^2]`` (for E_p only). gravity: g [m/s^2].
       f_max: pump force F_max [N], ``0 < f_max <= force_limit`` (when given).
-      gravity: g [m/s^2]. k_x [N], x_max [m], k_v [N], v_max [m/s]: barrier gains
-        (>= 0) and limits (> 0) of Eqs. (31)-(32).
-      barriers, barriers_always: static; see the module docstring.
-      force_limit: optional actuator bound [N] to check ``f_max`` against.
-      period: sample period [s] or None (every simulation step).
-    Returns:
-      A stateless `Controller` (data `SwingUpData`). Jittable; batch by building it
-      inside ``jax.vmap`` (every leaf then carries the batch axis). Concrete inputs
-      are checked here; traced ones cannot be, so data failing `valid_data` make
-      the controller command NaN (failure ``nonfinite`` in `jaxpole.evaluate`).
-    """
+      k_x [N], x_max [m], k_v [N], v_max [m/s]: barrier gains (>= 0) and limits (> 0).
+      barriers, barriers_always: static (module docstring). period: [s] or None.
+    Returns a stateless `Controller` (data `SwingUpData`); build it inside ``jax.vmap``
+    for a batch. Concrete inputs are checked here (ValueError); traced data failing
+    `valid_data` command NaN (failure ``nonfinite`` in `jaxpole.evaluate`)."""
     check_xi(xi)
     check_gravity(gravity)
     check_f_max(f_max, force_limit)
