@@ -23,8 +23,9 @@ import jax.numpy as jnp
 from common import device_report, entry, median_time, write_json
 
 from jaxpole.rl.checkpoint import Checkpointer, save_checkpoint
-from jaxpole.rl.pair import pair_configs
+from jaxpole.rl.envs import load_balancer
 from jaxpole.rl.policy import SHIPPED
+from jaxpole.rl.recipes import pair_configs
 from jaxpole.rl.train import make_train
 
 
@@ -43,10 +44,9 @@ def main():
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    cfg = pair_configs("full")["swingup"].replace(
-        env={"handover": os.path.join(SHIPPED, "balance")})
+    cfg = pair_configs()["swingup"]
     record = {"config": cfg.to_dict(), "seeds": [0]}
-    trainer = make_train(cfg)
+    trainer = make_train(cfg, balancer=load_balancer(os.path.join(SHIPPED, "balance")))
     chunk = jax.jit(trainer.chunk)
     ts = jax.jit(trainer.init)(jax.random.key(0))
     for _ in range(2):  # compile, then collect past warm-up

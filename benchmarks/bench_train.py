@@ -1,18 +1,20 @@
 """Training benchmarks: compile time (cold and warm cache), wall-clock to 95 % for
-both agents (the recipe and `paper_config`), and wall-clock to 95 % against the
-number of environments.
+both agents (a recipe of `jaxpole.rl.recipes` and `paper_config`), and wall-clock
+to 95 % against the number of environments.
 
-    .venv/bin/python benchmarks/bench_train.py [--seeds 0 1 2 3 4] \
+    .venv/bin/python benchmarks/bench_train.py [--recipe NAME] [--seeds 0 1 2 3 4] \
         [--configs recipe paper] [--envs 32 256 1024 4096] [--plants 256] \
         [--cap-minutes 10] [--recipe-runs DIR ...] [--widths AxB ...] [--json out]
 
+``--recipe`` (default `jaxpole.rl.recipes.DEFAULT`) is the recipe benchmarked.
+
 * **compile**: the recipe's balance chunk built and compiled in a fresh process with
   an empty persistent cache (cold), then in a second fresh process (warm: loaded
-  from the cache, `jaxpole.rl.driver.enable_compilation_cache`); tracing included.
+  from the cache, `jaxpole.cache.enable_compilation_cache`); tracing included.
 * **time to 95 %** (per config and seed): the pair trained as
-  `jaxpole.rl.train_pair` trains it (the recipe: its budget's schedule, the two
-  agents side by side in the short budget; `paper_config`: the balancer, then the
-  swing-up agent with it in the loop, at the recipe's lengths), the swing-up run's
+  `jaxpole.rl.train_pair` trains it (the recipe: its own schedule; `paper_config`:
+  the balancer, then the swing-up agent with it in the loop, at the recipe's
+  lengths), the swing-up run's
   greedy composite scored under lab sensing on ``--plants`` Table-3 plants after
   every chunk (`jaxpole.rl.driver.Validation`, key 2024, not the scoring key 123).
   The figure is `jaxpole.rl.pair.time_to_95`: the training seconds of both agents
@@ -47,10 +49,12 @@ import time
 import jax
 from common import device_report, entry, write_json
 
-from jaxpole.rl import driver
+from jaxpole.cache import enable_compilation_cache
+from jaxpole.rl import driver, recipes
 from jaxpole.rl.config import paper_config
-from jaxpole.rl.pair import pair_configs, train_pair
+from jaxpole.rl.envs import load_balancer
 from jaxpole.rl.pair import time_to_95 as pair_time_to_95_s
+from jaxpole.rl.pair import train_pair
 from jaxpole.rl.policy import SHIPPED
 from jaxpole.rl.train import check_finite, make_train
 from jaxpole.rl.validation import make_validation
@@ -59,8 +63,8 @@ from jaxpole.rl.validation import make_validation
 def _compile_once() -> tuple[float, float]:
     """Wall and CPU seconds to build and compile the recipe's balance chunk in
     this process (CPU time: less sensitive to other jobs on the machine)."""
-    driver.enable_compilation_cache()
-    cfg = pair_configs("short")["balance"]
+    enable_compilation_cache()
+    cfg = recipes.get().config("balance")
     t, c = time.perf_counter(), time.process_time()
     tr = make_train(cfg)
     ts = jax.jit(tr.init)(jax.random.key(0))
@@ -82,15 +86,15 @@ def bench_compile() -> dict:
             "warm_cpu_s": warm_cpu}
 
 
-def pair_time_to_95(seed: int, plants: int, budget: str, configs=None) -> dict:
-    """`train_pair` with validation on ``plants`` plants: the recipe of ``budget``
+def pair_time_to_95(seed: int, plants: int, recipe: str, configs=None) -> dict:
+    """`train_pair` with validation on ``plants`` plants: the ``recipe``
     (``configs`` None) or ``configs`` (the balancer first, then the swing-up agent
     behind the final balancer); ``{"reached_s": pair.time_to_95 or None,
     "total_s": the pair's wall time, compile and validation included}``."""
     with tempfile.TemporaryDirectory() as out:
-        info = train_pair(seed, out, budget=budget, configs=configs, progress=False,
+        info = train_pair(seed, out, recipe=recipe, configs=configs, progress=False,
                           validation=driver.Validation(plants, "lab"),
-                          lag="budget" if configs is None else None)
+                          lag="recipe" if configs is None else None)
     return {"reached_s": pair_time_to_95_s(info), "total_s": info["total_s"]}
 
 
@@ -99,9 +103,10 @@ def swingup_time_to_95(config, seed, plants, cap_s, balance_prefix, log=print):
     the loop) until the composite reaches 95 % lab success on ``plants``
     validation plants (None if not within ``cap_s``), stopping there."""
     out = {"compile_s": 0.0, "score_s": 0.0}
-    su = config.replace(env={"handover": balance_prefix})
-    tr = make_train(su)
-    score = jax.jit(make_validation(su, plants, "lab"))
+    su = config
+    balancer = load_balancer(balance_prefix)
+    tr = make_train(su, balancer=balancer)
+    score = jax.jit(make_validation(su, plants, "lab", balancer=balancer))
     t = time.perf_counter()
     ts = jax.jit(tr.init)(jax.random.key(seed))
     chunk = jax.jit(tr.chunk).lower(ts).compile()
@@ -146,7 +151,7 @@ def update_rate(config, iterations: int = 200) -> float:
 def bench_widths(widths) -> list[dict]:
     """The recipe's swing-up chunk at other network widths against Table 2's
     (128, 200): iterations (8 updates of batch 256 each) per second."""
-    base_cfg = pair_configs("full")["swingup"]
+    base_cfg = recipes.get().config("swingup")
     base = update_rate(base_cfg)
     print(f"hidden (128, 200): {base:.1f} it/s", flush=True)
     out = []
@@ -165,7 +170,7 @@ def bench_seeds_side_by_side(iterations: int = 200) -> list[dict]:
     `jaxpole.rl.driver.run_training` does for several seeds)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    cfg = pair_configs("full")["swingup"].replace(
+    cfg = recipes.get().config("swingup").replace(
         warmup_steps=256, chunk_iterations=iterations, iterations=iterations)
     tr = make_train(cfg)
     chunk = jax.jit(tr.chunk)
@@ -223,7 +228,7 @@ def main(argv=None) -> int:
                     choices=["recipe", "paper"])
     ap.add_argument("--envs", type=int, nargs="*", default=[32, 256, 1024, 4096])
     ap.add_argument("--plants", type=int, default=256)
-    ap.add_argument("--budget", choices=("short", "full"), default="short")
+    ap.add_argument("--recipe", choices=recipes.NAMES, default=recipes.DEFAULT)
     ap.add_argument("--cap-minutes", type=float, default=10.0)
     ap.add_argument("--recipe-runs", nargs="*", default=None, metavar="DIR",
                     help="take the recipe's times to 95 %% from these runs of "
@@ -252,12 +257,12 @@ def main(argv=None) -> int:
               f"({c['warm_cpu_s']:.1f} s CPU)", flush=True)
         entries.append(entry("train compile, warm cache [s]", c["warm_s"], "s",
                              "cold cache", c["cold_s"]))
-    driver.enable_compilation_cache()
+    enable_compilation_cache()
     if a.widths:
         entries += bench_widths(a.widths)
     if a.seeds_side_by_side:
         entries += bench_seeds_side_by_side()
-    recipe = pair_configs(a.budget)
+    recipe = recipes.get(a.recipe).configs()
     paper = {task: paper_config(task, iterations=recipe[task].iterations,
                                 chunk_iterations=recipe[task].chunk_iterations)
              for task in recipe}
@@ -270,7 +275,7 @@ def main(argv=None) -> int:
         reached = []
         for seed in a.seeds:
             print(f"{name} seed {seed}:", flush=True)
-            r = pair_time_to_95(seed, a.plants, a.budget,
+            r = pair_time_to_95(seed, a.plants, a.recipe,
                                 None if name == "recipe" else paper)
             reached.append(r["reached_s"])
             print(f"{name} seed {seed}: 95 % after "

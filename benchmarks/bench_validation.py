@@ -16,8 +16,9 @@ import os
 import jax
 from common import device_report, entry, median_time, write_json
 
-from jaxpole.rl.pair import pair_configs
+from jaxpole.rl.envs import load_balancer
 from jaxpole.rl.policy import SHIPPED
+from jaxpole.rl.recipes import pair_configs
 from jaxpole.rl.train import make_train
 from jaxpole.rl.validation import VALIDATION_SENSING, make_validation
 
@@ -30,9 +31,9 @@ def main():
                     choices=VALIDATION_SENSING)
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
-    cfg = pair_configs("full")["swingup"].replace(
-        env={"handover": os.path.join(SHIPPED, "balance")})
-    tr = make_train(cfg)
+    cfg = pair_configs()["swingup"]
+    balancer = load_balancer(os.path.join(SHIPPED, "balance"))
+    tr = make_train(cfg, balancer=balancer)
     chunk = jax.jit(tr.chunk)
     ts = jax.block_until_ready(chunk(jax.jit(tr.init)(jax.random.key(0)))[0])
     print(device_report())
@@ -40,7 +41,7 @@ def main():
     print(f"one chunk of {cfg.chunk_iterations} iterations: {t_chunk:.2f} s")
     entries = []
     for sensing in a.sensing:
-        score = jax.jit(make_validation(cfg, a.plants, sensing))
+        score = jax.jit(make_validation(cfg, a.plants, sensing, balancer=balancer))
         jax.block_until_ready(score(ts.agent.actor))
         t = median_time(lambda s=score: jax.block_until_ready(s(ts.agent.actor)),
                         a.repeats)

@@ -7,7 +7,6 @@ import pytest
 
 from jaxpole.experiments import scenario
 from jaxpole.experiments.study import (
-    BUDGETS,
     StudyConfig,
     _push_plot,
     identify_real_pushes,
@@ -47,30 +46,29 @@ def test_study_config_validation():
         StudyConfig(population=0)
     with pytest.raises(ValueError, match="f_max_sweep"):
         StudyConfig(f_max_sweep=(0.0,))
-    with pytest.raises(ValueError, match="rl_budget"):
-        StudyConfig(rl_budget="long")
+    with pytest.raises(ValueError, match="StudyConfig.recipe = 'full' must be one"):
+        StudyConfig(recipe="full")
     with pytest.raises(ValueError, match="paper_ddpg = 'yes' must be True or False"):
         StudyConfig(paper_ddpg="yes")
     with pytest.raises(ValueError, match="train = 1 must be True or False"):
         StudyConfig(train=1)
 
 
-def test_full_budget_trains_the_papers_ddpg_and_the_flags_set_it():
+def test_the_flags_set_the_papers_ddpg_and_the_recipe():
     from jaxpole.cli import build_parser
     from jaxpole.experiments.cli import _config
-
-    assert BUDGETS["full"].paper_ddpg and not BUDGETS["short"].paper_ddpg
 
     def cfg(*argv):
         return _config(build_parser().parse_args(["study", *argv]))
 
-    assert cfg("--budget", "full").paper_ddpg
-    assert not cfg().paper_ddpg
+    assert not cfg().paper_ddpg and cfg().recipe == "shipped"
     assert cfg("--paper-ddpg").paper_ddpg
-    assert not cfg("--budget", "full", "--no-paper-ddpg").paper_ddpg
+    assert cfg("--budget", "paper").recipe == "paper"
+    with pytest.raises(SystemExit):
+        cfg("--budget", "full")  # deleted: not retrained with the recipe's changes
     # --no-train trains nothing, unless the paper's pair is asked for by name
-    assert not cfg("--budget", "full", "--no-train").paper_ddpg
-    no_train = cfg("--budget", "full", "--no-train", "--paper-ddpg")
+    assert not cfg("--no-train").paper_ddpg and not cfg("--no-train").train
+    no_train = cfg("--no-train", "--paper-ddpg")
     assert no_train.paper_ddpg and not no_train.train
 
 
@@ -135,44 +133,6 @@ def test_tiny_study_writes_a_report(tmp_path):
         assert os.path.getsize(tmp_path / fig) > 0
 
 
-def test_report_names_every_departure_from_table2_and_nothing_else():
-    from jaxpole.experiments.report import _departures
-    from jaxpole.rl.pair import RECIPE
-
-    swingup, balance, handover = _departures()
-    for part, task in ((swingup, "swingup"), (balance, "balance")):
-        assert part.startswith(f"- {task} agent: ")
-        for field in ("twin_critic", "layer_norm", "n_step", "policy_delay"):
-            assert field in RECIPE[task] and f"{field} " in part
-        assert "hidden" not in part  # the paper's (128, 200) networks are kept
-    assert "env.obs_history 1 -> 4" in swingup
-    assert "actor_cooldown 0 -> 0.1667" in swingup  # floats to 4 significant digits
-    assert "obs_history" not in balance
-    short, _, beside = _departures("short")  # the study's default: 1024 envs
-    assert "num_envs 256 -> 1024" in short and "actor_cooldown 0 -> 0.25" in short
-    assert "noise 'ou' -> 'gaussian'" in balance and "noise 'ou'" not in swingup
-    assert handover.startswith("- training: ") and "frozen balancer" in handover
-    assert "side by side" in beside and "starting 1000 balancer iterations" in beside
-
-
-# -- the paper's DDPG (Table 2 as written) beside the recipe ------------------------
-
-
-def test_paper_pair_is_table2_as_written_at_the_papers_episode_counts():
-    from jaxpole.experiments.rl_stage import paper_pair_configs
-    from jaxpole.rl.config import paper_config
-
-    configs = paper_pair_configs()
-    # 1000 swing-up / 500 balancing episodes of 500 steps over 256 environments
-    # = 1953 / 977 iterations, in whole chunks of 100
-    assert {t: c.iterations for t, c in configs.items()} == {
-        "swingup": 2000, "balance": 1000}
-    for task, c in configs.items():
-        assert c.num_envs == 256 and c.task == task
-        assert c == paper_config(task, iterations=c.iterations)  # nothing else
-        assert c.env.handover is None and c.env.noise_variance == 0.01
-
-
 def _fake_pair_training(monkeypatch):
     """`train_pair` and `score_everywhere` replaced by recorders (no training: the
     "trained" actors are the shipped files); returns the lists of their calls."""
@@ -217,8 +177,7 @@ def test_study_trains_the_paper_pair_apart_and_scores_it_like_the_other(
 
     (train,) = calls["train"]
     assert train["seed"] == 7 and train["out_dir"] == str(tmp_path / "rl_paper")
-    assert train["handover"] is False and train["progress"] is True
-    assert train["configs"] == rl_stage.paper_pair_configs()
+    assert train["recipe"] == "paper" and train["progress"] is True
     assert not stale.exists()  # a study run starts afresh
     # scored as the other pair: the same function, the same key (the same trials)
     (_, k_other), (ctrl, k_paper) = calls["score"]
@@ -254,7 +213,7 @@ def test_study_scores_the_shipped_pair_on_the_trained_pairs_trials(
     cfg = StudyConfig(trials=2, population=2, train=True, seed=0)
     out = rl_stage.run(cfg, str(tmp_path), jax.random.key(3), log=lambda s: None)
     (train,) = calls["train"]
-    assert train["budget"] == cfg.rl_budget and train["seed"] == 0
+    assert train["recipe"] == cfg.recipe and train["seed"] == 0
     (_, k_shipped), (_, k_trained) = calls["score"]
     assert np.array_equal(jax.random.key_data(k_shipped),
                           jax.random.key_data(k_trained))

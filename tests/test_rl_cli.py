@@ -47,7 +47,7 @@ def test_a_config_file_that_does_not_parse_is_named(tmp_path):
 def test_config_sources_apply_in_order(tmp_path):
     f = tmp_path / "c.json"
     f.write_text(json.dumps({"num_envs": 16, "env": {"obs_history": 2}}))
-    c = cli.build_config(_args("--out", "x", "--recipe", "swingup", "--config",
+    c = cli.build_config(_args("--out", "x", "--task", "swingup", "--config",
                                str(f), "--set", "env.noise_variance=0.5"))
     assert c.num_envs == 16 and c.env.obs_history == 2
     assert c.env.noise_variance == 0.5 and c.twin_critic  # the recipe's
@@ -80,8 +80,8 @@ def test_pair_checks_seed_and_out_before_training(tmp_path, monkeypatch):
     (tmp_path / "p" / "swingup" / "curves.csv").write_text("")
     with pytest.raises(ValueError, match="already holds a run"):
         pair.train_pair(0, str(tmp_path / "p"))
-    with pytest.raises(ValueError, match="budget"):
-        pair.pair_configs("long")
+    with pytest.raises(ValueError, match="recipe 'long' is unknown"):
+        pair.train_pair(0, str(tmp_path / "q"), recipe="long")
 
 
 def test_a_negative_validate_from_is_refused(tmp_path):

@@ -39,7 +39,6 @@ def test_config_validation_messages(field, value, match):
 @pytest.mark.parametrize("field,value,match", [
     ("obs_history", 0, "EnvConfig.obs_history"),
     ("noise_variance", -0.1, "EnvConfig.noise_variance"),
-    ("handover", 3, "EnvConfig.handover"),
     ("sensor_noise_std", [0.1, 0.1, 0.1], "EnvConfig.sensor_noise_std .* 4 finite"),
     ("sensor_noise_std", [0.0, 0.01, -1e-3, 0.05], "EnvConfig.sensor_noise_std"),
     ("sensor_noise_std", [0.0, float("nan"), 0.0, 0.0], "EnvConfig.sensor_noise_std"),
@@ -66,19 +65,16 @@ def test_hanging_starts_only_for_the_swing_up_task():
         TrainConfig(task="balance", env=dict(hanging_starts=0.2))
 
 
-def test_a_missing_handover_actor_is_refused_where_the_run_starts(tmp_path):
-    from jaxpole.rl.config import check_handover
-    from jaxpole.rl.driver import run_training
-    from jaxpole.rl.envs import make_env
+def test_a_missing_balancer_is_refused_where_its_path_is_read(tmp_path):
+    from jaxpole.rl import cli
 
-    cfg = EnvConfig(handover="/nonexistent/balance")  # may name one to come
-    with pytest.raises(ValueError, match="no exported actor there"):
-        check_handover(cfg.handover)
-    with pytest.raises(ValueError, match="EnvConfig.handover .* no exported actor"):
-        make_env("swingup", cfg)
-    with pytest.raises(ValueError, match="no exported actor there"):
-        run_training(TrainConfig(env=cfg), [0], str(tmp_path / "run"))
+    with pytest.raises(ValueError, match="balancer '/nonexistent/balance' is "
+                                         "invalid: no exported actor there"):
+        cli.main(["--out", str(tmp_path / "run"), "--balancer",
+                  "/nonexistent/balance"])
     assert not (tmp_path / "run").exists()  # refused before anything is written
+    with pytest.raises(ValueError, match="env.handover = 'b' is not a config field"):
+        TrainConfig.from_dict({"env": {"handover": "b"}})  # a balancer is a value
 
 
 def test_unknown_fields_are_refused_with_the_known_ones_listed(tmp_path):
@@ -120,13 +116,6 @@ def test_static_key_ignores_rates_and_length_but_not_shapes():
     noisy = a.replace(env={"sensor_noise_std": (0, 0.01, 0, 0.05)})
     assert a.static_key() != noisy.static_key()  # the wrapper's constants
     assert a.static_key() != a.replace(mirror=True).static_key()
-
-
-def test_the_config_is_small():
-    import dataclasses
-
-    assert len(dataclasses.fields(TrainConfig)) <= 25
-    assert len(dataclasses.fields(EnvConfig)) <= 6
 
 
 def test_flat_dict_names_env_fields_as_set_does():

@@ -1,27 +1,19 @@
-"""The shipped recipe (`jaxpole.rl.pair`): defined once, what the study and the CLI
-use, and (slow) trained end to end."""
+"""`jaxpole.rl.pair.train_pair`: the two agents of a recipe, the balancer handed
+over to the swing-up run as a value, side by side or after it."""
 
 import os
 
 import pytest
 
-from jaxpole.plant import LAB_NOISE_STD
-from jaxpole.rl import pair
-from jaxpole.rl.config import TrainConfig
+from jaxpole.rl import pair, recipes
 
 
-def test_the_recipe_is_defined_once_and_both_budgets_build():
+def test_no_other_recipe_tables():
     assert not os.path.isdir(os.path.join(os.path.dirname(pair.__file__), "..", "..",
                                           "train", "configs"))
-    for budget in pair.BUDGETS:
-        c = pair.pair_configs(budget)
-        assert set(c) == {"swingup", "balance"}
-        for task, cfg in c.items():
-            assert isinstance(cfg, TrainConfig) and cfg.task == task
-            assert cfg.iterations == pair.ITERATIONS[task][budget]
-            assert 0 < cfg.actor_cooldown < 1
-            assert cfg.env.handover is None  # train_pair adds it
-    assert pair.pair_configs()["swingup"].env.obs_history == 4
+    for name in ("RECIPE", "ITERATIONS", "SHORT", "CYCLES", "LAG", "BUDGETS",
+                 "pair_configs", "trained_iterations"):
+        assert not hasattr(pair, name), name  # one registry: jaxpole.rl.recipes
 
 
 def test_pair_does_not_import_the_cli():
@@ -38,7 +30,7 @@ def _small_pair():
     small = {task: cfg.replace(num_envs=8, iterations=100, chunk_iterations=50,
                                warmup_steps=64, buffer_size=4096, batch_size=32,
                                updates_per_step=2)
-             for task, cfg in pair.pair_configs("short").items()}
+             for task, cfg in recipes.get().configs().items()}
     small["swingup"] = small["swingup"].replace(
         env=dict(start=dict(theta=[-0.1, 0.1])))
     return small
@@ -61,12 +53,18 @@ def test_train_pair_hands_over_to_the_balancer_side_by_side_or_after_it(tmp_path
     import json
 
     from jaxpole.rl.driver import run_training
+    from jaxpole.rl.envs import load_balancer
 
     small = _small_pair()
     after = pair.train_pair(0, str(tmp_path / "after"), configs=small, lag=None,
                             progress=False)
     with open(after["swingup"] + ".json") as f:
-        assert json.load(f)["config"]["env"]["handover"] == after["balance"]
+        meta = json.load(f)
+    assert "handover" not in meta["config"]["env"]  # no path the trainer reads
+    assert meta["balancer"] == dict(
+        hidden=[128, 200], layer_norm=True, obs_history=1, force_limit=6.0,
+        source=dict(trained_beside="../balance", seed=0,
+                    handed_over="the balancer's final actor"))
     assert after["lag"] == small["balance"].num_chunks
     assert set(after["wall_s"]) == {"swingup", "balance"}
     # lag None: the bits of training the two one after the other, the swing-up
@@ -74,8 +72,8 @@ def test_train_pair_hands_over_to_the_balancer_side_by_side_or_after_it(tmp_path
     seq = tmp_path / "seq"
     run_training(small["balance"], [0], str(seq / "balance"), progress=False)
     prefix = str(seq / "balance" / "policy_seed0" / "balance")
-    run_training(small["swingup"].replace(env=dict(handover=prefix)), [0],
-                 str(seq / "swingup"), progress=False)
+    run_training(small["swingup"], [0], str(seq / "swingup"), progress=False,
+                 balancer=load_balancer(prefix))
     assert _same(_weights(after["balance"]), _weights(prefix))
     assert _same(_weights(after["swingup"]),
                  _weights(str(seq / "swingup" / "policy_seed0" / "swingup")))
@@ -149,75 +147,68 @@ def test_pair_cli_refuses_bad_counts_before_training(tmp_path, capsys, bad):
     assert not os.path.exists(tmp_path / "p")
 
 
-def test_the_full_swingup_run_is_continued_to_its_second_cycle(tmp_path, monkeypatch):
-    import jaxpole.rl.driver as driver
+def test_three_seeds_each_behind_its_own_balancer_are_one_compiled_program(
+        tmp_path, monkeypatch):
+    """A sweep of swing-up seeds, each handing over to its own balancer (a
+    `Balancer` value each, one architecture): the chunk is traced and compiled
+    once, and every seed's steps run that one program."""
+    import json
 
-    calls = []
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
 
-    def curves(out_dir):
-        os.makedirs(out_dir, exist_ok=True)
-        with open(os.path.join(out_dir, "curves.csv"), "w") as f:
-            f.write("seed,iteration,wall_s\n0,1,1.0\n")
+    from jaxpole.rl import train
+    from jaxpole.rl.config import EnvConfig, TrainConfig
+    from jaxpole.rl.driver import TrainingRun
+    from jaxpole.rl.envs import Balancer, actor_force_of
 
-    class FakeRun:  # a TrainingRun of one chunk
-        def __init__(self, config, seeds, out_dir, **kw):
-            calls.append((config.task, config.iterations, False))
-            self.config, self.out_dir, self.done, self.compile_s = (
-                config, out_dir, False, 0.5)
+    apply = actor_force_of(TrainConfig(task="balance", hidden=(8, 8)), 6.0)
+    balancers = [Balancer(weights=apply.net.init(jax.random.key(k), jnp.zeros(5)),
+                          apply=apply) for k in range(3)]
+    cfg = TrainConfig(num_envs=8, iterations=100, chunk_iterations=50,
+                      warmup_steps=64, buffer_size=4096, batch_size=32,
+                      updates_per_step=2, hidden=(16, 16), env=EnvConfig(
+                          noise_variance=0.0,
+                          start=dict(theta=[-0.15, 0.15], theta_dot=[0.0, 0.0])))
+    traces, compiles, real = [], [], train.make_train
 
-        def step(self):
-            self.done = True
+    def counted_make_train(*a, **k):
+        tr = real(*a, **k)
 
-        def finish(self):
-            curves(self.out_dir)
+        def chunk(ts):
+            traces.append(1)  # a Python side effect: once per trace
+            return tr.chunk(ts)
 
-        def close(self):
-            pass
+        return tr._replace(chunk=chunk)
 
-    def fake(config, seeds, out_dir, resume=False, **kw):
-        calls.append((config.task, config.iterations, resume))
-        curves(out_dir)
+    def listener(event, duration, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(1)
 
-    monkeypatch.setattr(driver, "TrainingRun", FakeRun)
-    monkeypatch.setattr(driver, "run_training", fake)
-    monkeypatch.setattr(driver, "check_seeds", lambda s: s)
-    info = pair.train_pair(0, str(tmp_path / "full"), budget="full", handover=False,
-                           progress=False)
-    assert calls == [("balance", 5000, False), ("swingup", 18000, False),
-                     ("swingup", 24000, True)]
-    assert info["wall_s"] == {"balance": 1.5, "swingup": 1.5} and info["lag"] == 0
-    assert pair.CYCLES["swingup"]["full"] == (24000,)
-    assert [pair.trained_iterations(t, b) for t in ("swingup", "balance")
-            for b in ("full", "short")] == [24000, 6000, 5000, 5000]
-    calls.clear()  # the short budget, and configs of others, run once
-    pair.train_pair(0, str(tmp_path / "short"), budget="short", handover=False,
-                    progress=False)
-    pair.train_pair(0, str(tmp_path / "given"), budget="full", handover=False,
-                    progress=False, configs=pair.pair_configs("full"))
-    assert calls == [("balance", 5000, False), ("swingup", 6000, False),
-                     ("balance", 5000, False), ("swingup", 18000, False)]
-
-
-def test_the_short_budget_is_the_recipe_in_many_environments():
-    short, full = pair.pair_configs("short"), pair.pair_configs("full")
-    a, b = short["swingup"].to_dict(), full["swingup"].to_dict()
-    assert {k for k in a if a[k] != b[k]} == {"iterations", "num_envs",
-                                              "actor_cooldown", "mirror", "env"}
-    assert {k for k in a["env"] if a["env"][k] != b["env"][k]} == {"hanging_starts"}
-    assert short["swingup"].num_envs == 1024 and full["swingup"].num_envs == 32
-    assert short["swingup"].mirror and not full["swingup"].mirror
-    assert short["swingup"].env.hanging_starts == 0.2
-    assert full["swingup"].env.hanging_starts == 0.0
-    assert not short["balance"].mirror
-    # the balancer: the same run but for its wider cart start, the lab's sensor
-    # noise and Table 2's gamma
-    a, b = short["balance"].to_dict(), full["balance"].to_dict()
-    assert {k for k in a if a[k] != b[k]} == {"env", "gamma"}
-    assert short["balance"].gamma == 0.95 and full["balance"].gamma == 0.98
-    assert {k for k in a["env"] if a["env"][k] != b["env"][k]} == {
-        "start", "sensor_noise_std"}
-    assert short["balance"].env.sensor_noise_std == LAB_NOISE_STD
-    assert short["balance"].env.start_ranges == {"x": (-0.15, 0.15),
-                                                 "x_dot": (-0.5, 0.5)}
-    assert full["balance"].env.start_ranges["x"] == (-0.1, 0.1)
-    assert pair.LAG == {"short": 2, "full": None}
+    monkeypatch.setattr(train, "make_train", counted_make_train)
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        with TrainingRun(cfg, [0, 1, 2], str(tmp_path / "sweep"), progress=False,
+                         balancer=balancers, balancer_source=["a", "b", "c"]) as run:
+            assert len(traces) == 1
+            compiles.clear()
+            while not run.done:
+                run.step()
+            assert not compiles and len(traces) == 1  # every seed: one program
+            for state, b in zip(run.states, balancers, strict=True):
+                for x, y in zip(jax.tree_util.tree_leaves(state.env_params.weights),
+                                jax.tree_util.tree_leaves(b.weights), strict=True):
+                    assert np.array_equal(x, y)  # each seed behind its own
+            run.finish()
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    w = [jax.tree_util.tree_leaves(b.weights)[0] for b in balancers]
+    assert not np.array_equal(w[0], w[1]) and not np.array_equal(w[1], w[2])
+    with open(tmp_path / "sweep" / "config.json") as f:
+        record = json.load(f)
+    assert record["balancer"] == dict(hidden=[8, 8], layer_norm=False,
+                                      obs_history=1, force_limit=6.0,
+                                      source=["a", "b", "c"])
+    with pytest.raises(ValueError, match="one Balancer per seed"):
+        TrainingRun(cfg, [0, 1], str(tmp_path / "bad"), balancer=balancers)

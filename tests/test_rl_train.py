@@ -15,7 +15,6 @@ from jaxpole.rl.agent import hyper_of
 from jaxpole.rl.config import EnvConfig, TrainConfig
 from jaxpole.rl.train import check_finite, make_train
 
-
 # the tiny run of issue 19 (also in test_rl_driver/test_rl_checkpoint: one program,
 # compiled once, loaded from the persistent cache by the others)
 TINY = dict(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
@@ -153,14 +152,14 @@ def test_hanging_starts_wrap_the_core_under_the_noise():
 
 def test_the_handover_balancer_drives_the_env_near_the_top(tmp_path):
     from jaxpole.rl.checkpoint import export_policy
-    from jaxpole.rl.envs import make_env
+    from jaxpole.rl.envs import load_balancer, make_env
     from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor
 
     p = Actor(hidden=(8, 8)).init(jax.random.key(0), jnp.zeros(5))
     prefix = str(tmp_path / "balance")
     export_policy(prefix, p, dict(task="balance", hidden=[8, 8], force_limit=6.0))
-    env, params = make_env("swingup", EnvConfig(obs_history=2, handover=prefix,
-                                                noise_variance=0.0))
+    env, params = make_env("swingup", EnvConfig(obs_history=2, noise_variance=0.0),
+                           load_balancer(prefix))
     assert isinstance(env, E.Handover)
     obs, st = env.reset(jax.random.key(0), params)
     near = st.replace(obs=jnp.asarray([0.0, 0.0, 0.0, 1.0, 0.0] * 2))  # upright
@@ -185,7 +184,7 @@ def test_the_handover_balancer_drives_the_env_near_the_top(tmp_path):
     export_policy(prefix, three.init(jax.random.key(0), jnp.zeros(15)),
                   dict(task="balance", hidden=[8, 8], obs_history=3))
     with pytest.raises(ValueError, match="reads 3 observations"):
-        make_env("swingup", EnvConfig(obs_history=2, handover=prefix))
+        make_env("swingup", EnvConfig(obs_history=2), load_balancer(prefix))
 
 
 @pytest.fixture(scope="module")
@@ -193,19 +192,20 @@ def two_balancers(tmp_path_factory):
     """Swing-up configs behind two exported balancers of one architecture (seeds 0
     and 1), started near the top so that the balancer acts from the first step."""
     from jaxpole.rl.checkpoint import export_policy
+    from jaxpole.rl.envs import load_balancer
     from jaxpole.rl.networks import Actor
 
     folder = tmp_path_factory.mktemp("balancers")
-    configs = []
+    config = TrainConfig(**TINY, env=EnvConfig(
+        noise_variance=0.0, start=dict(theta=[-0.15, 0.15], theta_dot=[0.0, 0.0])))
+    trainers = []
     for seed in (0, 1):
         w = Actor(hidden=(8, 8)).init(jax.random.key(seed), jnp.zeros(5))
         prefix = str(folder / f"balance{seed}")
         export_policy(prefix, w, dict(task="balance", hidden=[8, 8], force_limit=6.0))
-        configs.append(TrainConfig(**TINY, env=EnvConfig(
-            noise_variance=0.0, handover=prefix,
-            start=dict(theta=[-0.15, 0.15], theta_dot=[0.0, 0.0]))))
-    tr = make_train(configs[0])
-    return tr, make_train(configs[1]), jax.jit(tr.init)
+        trainers.append(make_train(config, balancer=load_balancer(prefix)))
+    tr = trainers[0]
+    return tr, trainers[1], jax.jit(tr.init)
 
 
 class _Frozen(E.Wrapper):

@@ -17,15 +17,16 @@ from jaxpole.rl.validation import make_validation, validation_set
 def test_validation_score_equals_jaxpole_evaluate(task):
     # the balancer alone, and the swing-up agent with the balancer handed over to
     # (the composite, `load_policy()`)
+    from jaxpole.rl.envs import load_balancer
     from jaxpole.rl.policy import load_policy
 
     balance = os.path.join(SHIPPED, "balance")
     params, meta, _ = load_actor_checked(os.path.join(SHIPPED, task))
     cfg = TrainConfig.from_dict(dict(
         task=task, hidden=meta["hidden"], layer_norm=meta["layer_norm"],
-        env=dict(obs_history=meta["obs_history"],
-                 handover=balance if task == "swingup" else None)))
-    score = make_validation(cfg, plants=12)
+        env=dict(obs_history=meta["obs_history"])))
+    score = make_validation(cfg, plants=12, balancer=load_balancer(balance)
+                            if task == "swingup" else None)
     plants, states0, _ = validation_set(task, 12)
     duration = 20.0 if task == "swingup" else 10.0
     ctrl = load_policy() if task == "swingup" else controller_from_files(balance)
@@ -54,25 +55,22 @@ def test_the_balancer_of_the_moment_comes_from_the_runs_env_params():
     # with env_params holding weights W equals the score behind W's export, and an
     # untrained balancer's weights change it
     from jaxpole.env.wrappers import HandoverParams
-    from jaxpole.rl.envs import EXPORT_FORCE_LIMIT
+    from jaxpole.rl.envs import load_balancer
     from jaxpole.rl.networks import Actor
-    from jaxpole.rl.policy import make_policy_controller
 
     balance = os.path.join(SHIPPED, "balance")
     su, meta, _ = load_actor_checked(os.path.join(SHIPPED, "swingup"))
     bal, bmeta, _ = load_actor_checked(balance)
     cfg = TrainConfig.from_dict(dict(
         task="swingup", hidden=meta["hidden"], layer_norm=meta["layer_norm"],
-        env=dict(obs_history=meta["obs_history"], handover=balance)))
-    from_files = jax.jit(make_validation(cfg, plants=12))
+        env=dict(obs_history=meta["obs_history"])))
+    from_files = jax.jit(make_validation(cfg, plants=12,
+                                         balancer=load_balancer(balance)))
     untrained = Actor(hidden=tuple(bmeta["hidden"]), layer_norm=bmeta["layer_norm"],
                       obs_scale=tuple(bmeta["obs_scale"])).init(
         jax.random.key(1), np.zeros(5, np.float32))
-    live = make_policy_controller(untrained, hidden=bmeta["hidden"],
-                                  layer_norm=bmeta["layer_norm"],
-                                  force_limit=EXPORT_FORCE_LIMIT)
-    score = jax.jit(make_validation(cfg.replace(env=dict(handover="/not/yet/there")),
-                                    plants=12, balancer=live))
+    live = load_balancer(balance).replace(weights=untrained)
+    score = jax.jit(make_validation(cfg, plants=12, balancer=live))
     trained = float(from_files(su))
     assert float(score(su, HandoverParams(env=None, weights=bal))) == trained
     assert float(score(su)) < trained  # the untrained balancer it was built with

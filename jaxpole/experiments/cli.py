@@ -3,7 +3,8 @@
 Every input is checked before any work (`check_args`): ``--out`` a writable directory
 (not a file), ``--trials`` / ``--population`` even and within memory, ``--seed`` a
 32-bit seed, ``--data-dir`` a folder holding ``complexpendulum/`` with the real pushes
-(a wrong folder is refused, never silently skipped).
+(a wrong folder is refused, never silently skipped; each push and params.xml is parsed
+and its time grid and signals checked, so a malformed file is named at once).
 """
 
 from __future__ import annotations
@@ -24,10 +25,10 @@ STUDY_STEPS = 2000  # 20 s at dt = 0.01 s, every scored trial of the study
 
 
 def _config(args):
-    from jaxpole.experiments.study import BUDGETS
+    from jaxpole.experiments.study import StudyConfig
 
-    cfg = BUDGETS[args.budget]
-    changes = {}
+    cfg = StudyConfig()
+    changes = {"recipe": args.budget}
     if args.trials is not None:
         changes["trials"] = args.trials
     if args.population is not None:
@@ -36,8 +37,6 @@ def _config(args):
         changes["train"] = changes["paper_ddpg"] = False
     if args.paper_ddpg is not None:
         changes["paper_ddpg"] = args.paper_ddpg
-    if args.rl_budget is not None:
-        changes["rl_budget"] = args.rl_budget
     if args.seed is not None:
         changes["seed"] = args.seed
     if args.data_dir is not None:
@@ -61,6 +60,18 @@ def check_data_dir(path: str) -> None:
     if "params.xml" not in names or not pushes:
         raise UsageError(f"--data-dir {path!r}: complexpendulum/ lacks params.xml or "
                          f"the pushes (Beschl*.csv); {allowed}")
+    from jaxpole.sysid.friction import pad_pushes
+    from jaxpole.sysid.io import read_complexpendulum
+
+    xml = os.path.join(folder, "params.xml")
+    for name in sorted(pushes):  # parsed as the study will, before any work
+        file = os.path.join(folder, name)
+        try:
+            pad_pushes([read_complexpendulum(file, params_xml=xml).push()])
+        except (OSError, ValueError, KeyError, IndexError, TypeError) as err:
+            detail = " ".join(str(err).replace(file, "").split()).lstrip(": ")
+            raise UsageError(f"--data-dir {path!r}: {file} cannot be used ({detail}); "
+                             f"{allowed}, each a complexpendulum log") from None
 
 
 def check_args(args, cfg) -> None:
@@ -96,12 +107,15 @@ def register(subparsers) -> None:
         "figures (plus results.json) to --out.",
     )
     p.add_argument("--out", default="report", help="output folder (default: report)")
+    from jaxpole.rl import recipes
+
     p.add_argument(
         "--budget",
-        choices=["short", "full"],
-        default="short",
-        help="short (default, minutes) or full (more trials and plants, the "
-        "recipe's full training length, and the paper's Table 2 DDPG beside it)",
+        choices=recipes.NAMES,
+        default=recipes.DEFAULT,
+        help="the training recipe of the two DDPG agents (jaxpole.rl.recipes; "
+        f"default {recipes.DEFAULT}: the shipped pair's, about 4 min; paper: Table "
+        "2 as written)",
     )
     p.add_argument("--trials", type=even_int,
                    help="episodes per table cell (even, >= 2)")
@@ -112,19 +126,12 @@ def register(subparsers) -> None:
         help="score the shipped policy instead of training the agents",
     )
     p.add_argument(
-        "--rl-budget",
-        choices=["short", "full"],
-        help="DDPG training (default: the budget's; full = the recipe of the "
-        "shipped pair, ~14.5 min; short = its swing-up agent in 1024 environments, "
-        "trained beside the balancer, ~3.5 min)",
-    )
-    p.add_argument(
         "--paper-ddpg",
         action=argparse.BooleanOptionalAction,
         default=None,
         help="also train the paper's DDPG as written (Table 2, jaxpole.rl."
         "paper_config) at the paper's episode counts and report it beside the "
-        "recipe (default: the budget's, on with --budget full; off with --no-train)",
+        "recipe (default off)",
     )
     p.add_argument("--seed", type=seed, help="root seed (default 0)")
     p.add_argument("--data-dir", help="folder holding complexpendulum/ (real pushes); "

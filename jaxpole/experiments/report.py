@@ -8,38 +8,28 @@ import os
 import numpy as np
 
 from jaxpole.experiments import figures, scenario
+from jaxpole.plant import PAPER_NOISE_VARIANCE
 
 
-def _departures(budget: str = "full") -> list[str]:
-    """Where the recipe's ``budget`` (`jaxpole.rl.pair.pair_configs`) differs from
-    Table 2 (`paper_config`), as Markdown bullets:
-    one per agent (``field paper -> recipe``, the loop lengths aside), and one for
-    the hand-over to the balancer during swing-up training (`jaxpole.rl.pair.LAG`:
-    frozen, or still training beside it)."""
+def _departures(recipe: str | None = None) -> list[str]:
+    """The departures of ``recipe`` (a `jaxpole.rl.recipes` name, default
+    `jaxpole.rl.recipes.DEFAULT`) from Table 2 (`paper_config`), as Markdown
+    bullets, one per `Departure` in the registry's order: the agent, ``field
+    paper -> recipe`` and its reason (the pair's: how the two are trained)."""
+    from jaxpole.rl import recipes
     from jaxpole.rl.config import paper_config
-    from jaxpole.rl.pair import LAG, pair_configs
 
-    loop = {"iterations", "chunk_iterations"}
+    rec = recipes.get(recipes.DEFAULT if recipe is None else recipe)
+    show = lambda v: f"{v:.4g}" if isinstance(v, float) else repr(v)  # noqa: E731
     lines = []
-    configs = pair_configs(budget)
-    for task, cfg in configs.items():
-        paper, mine = paper_config(task).flat_dict(), cfg.flat_dict()
-        show = lambda v: f"{v:.4g}" if isinstance(v, float) else repr(v)  # noqa: E731
-        diff = [f"{k} {show(paper[k])} -> {show(mine[k])}" for k in sorted(mine)
-                if k not in loop and mine[k] != paper[k]]
-        lines.append(f"- {task} agent: " + ("; ".join(diff) if diff else "none") + ".")
-    if LAG[budget] is None:
-        lines.append("- training: the swing-up agent is trained with the frozen "
-                     "balancer acting at |theta| < 0.17 rad (the paper trained the "
-                     "two agents apart).")
-    else:
-        chunks = configs["balance"].chunk_iterations * LAG[budget]
-        lines.append("- training: the swing-up agent is trained with the balancer "
-                     "acting at |theta| < 0.17 rad (the paper trained the two agents "
-                     "apart), side by side with the balancer's training, starting "
-                     f"{chunks} balancer iterations after it and handing over to the "
-                     "balancer as it is at each of its chunks.")
-    return lines
+    for agent in recipes.AGENTS:
+        paper = (recipes.PAIR_FIELDS if agent == "pair"
+                 else paper_config(agent).flat_dict())
+        config = rec.pair() if agent == "pair" else rec.config(agent).flat_dict()
+        for d in rec.departures.get(agent, ()):
+            lines.append(f"- {agent}: `{d.field}` {show(paper[d.field])} -> "
+                         f"{show(config[d.field])}: {d.reason}.")
+    return lines or ["- none: Table 2 as written."]
 
 
 def _percent(fraction) -> str:
@@ -112,16 +102,17 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
     if rl.get("training"):
         lines += [
             "Both agents are the last actors of their runs (no selection; the "
-            "recipe `jaxpole.rl.pair.RECIPE`).",
+            f"recipe `{rl.get('recipe')}` of `jaxpole.rl.recipes`).",
             "",
             f"![Fig. 10]({os.path.basename(fig['10'])})",
             "",
         ]
     lines += ["Where the recipe departs from the paper (Table 2 as written, "
-              "`jaxpole.rl.paper_config`; field paper -> recipe):", "",
-              *_departures(rl.get("budget", "full")), ""]
+              "`jaxpole.rl.paper_config`; field paper -> recipe: why; "
+              "`jaxpole.rl.recipes`):", "",
+              *_departures(rl.get("recipe")), ""]
     if paper:
-        from jaxpole.experiments.rl_stage import PAPER_EPISODES
+        from jaxpole.rl.recipes import PAPER_EPISODES
 
         t, n = paper["training"], PAPER_EPISODES
         lines += [
@@ -240,7 +231,8 @@ def write_report(results: dict, out_dir: str) -> str:
         "pole (cart within +-3 cm, +-0.2 m/s). Success: the pole within 0.1 rad of "
         "upright for the final 5 s, the cart on the rail throughout "
         "(`jaxpole.evaluate`). Sensing: *lab* = encoder quantisation + small noise; "
-        "*paper noise* = Gaussian noise of variance 0.01 on every state (Sec. 4.3); "
+        f"*paper noise* = Gaussian noise of variance {PAPER_NOISE_VARIANCE} on every "
+        "state (Sec. 4.3); "
         "*+ EKF* = the same noise, seen through an extended Kalman filter on the "
         "controller's model (`jaxpole.controllers.make_filtered`: the identified "
         "plant for the model-based controller, the nominal plant for the DDPG pair).",

@@ -1,15 +1,12 @@
 """Stage 4 of the study: the two DDPG agents (Sec. 4), trained or loaded, and scored.
 
-Training uses `jaxpole.rl.train_pair` (the shipped recipe, `jaxpole.rl.pair.RECIPE`:
-Table 2 plus the stabilisers documented in ``jaxpole/policies/README.md``; the last
-actors are scored) with the study's seed and budget
-(``StudyConfig.rl_budget``). Without training the shipped pair
-(`jaxpole.rl.load_policy()`) is scored instead.
+Training uses `jaxpole.rl.train_pair` with the study's seed and recipe
+(``StudyConfig.recipe``, a `jaxpole.rl.recipes` name; the last actors are scored).
+Without training the shipped pair (`jaxpole.rl.load_policy()`) is scored instead.
 
-With ``StudyConfig.paper_ddpg`` (the full budget) `train_paper_pair` also trains the
-paper's DDPG as written (`jaxpole.rl.paper_config`, Table 2) at the paper's episode
-counts, the two agents apart as the paper trained them, and scores it on the same
-trials.
+With ``StudyConfig.paper_ddpg`` `train_paper_pair` also trains the paper's DDPG as
+written (the recipe ``"paper"``: Table 2 at the paper's episode counts, the two
+agents apart as the paper trained them) and scores it on the same trials.
 """
 
 from __future__ import annotations
@@ -22,9 +19,10 @@ from collections.abc import Callable
 import jax
 
 from jaxpole.experiments import scenario, scoring
-from jaxpole.rl.config import TrainConfig, paper_config
+from jaxpole.rl import recipes
+from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.envs import EPISODE_STEPS
-from jaxpole.rl.pair import pair_configs, train_pair, trained_iterations
+from jaxpole.rl.pair import train_pair
 from jaxpole.rl.policy import (
     SHIPPED,
     controller_from_files,
@@ -33,8 +31,6 @@ from jaxpole.rl.policy import (
 )
 
 TASKS = ("swingup", "balance")
-# Sec. 4.4: "swing-up and balancing DDPG agents for 1000 episodes, 500 episodes each"
-PAPER_EPISODES = {"swingup": 1000, "balance": 500}
 
 
 def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
@@ -45,19 +41,16 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
     if cfg.train:
         rl_dir = os.path.join(out_dir, "rl")
         shutil.rmtree(rl_dir, ignore_errors=True)  # a study run starts afresh
-        # the lengths trained, the recipe's second cycle included (for the log and
-        # the report; train_pair builds its own)
-        configs = {task: c.replace(iterations=trained_iterations(task, cfg.rl_budget))
-                   for task, c in pair_configs(cfg.rl_budget).items()}
+        configs = recipes.get(cfg.recipe).configs()  # for the log and the report
         for task, c in configs.items():
             log(
                 f"[study] {task} agent: {c.iterations} iterations x {c.num_envs} "
                 f"environments, {c.updates_per_step} updates per step"
             )
-        info = train_pair(cfg.seed, rl_dir, budget=cfg.rl_budget, progress=True,
+        info = train_pair(cfg.seed, rl_dir, recipe=cfg.recipe, progress=True,
                           overwrite=True)
         out["training"] = _training(info, configs)
-        out["budget"] = cfg.rl_budget
+        out["recipe"] = recipes.get(cfg.recipe).name
         out["total_s"] = info["total_s"]  # both agents, side by side or not
         controller = _composite(info)
         out["policy"] = rl_dir
@@ -70,7 +63,8 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         out["policy"] = "shipped (jaxpole/policies)"
     out["scores"] = scoring.score_everywhere(controller, cfg, k_score)
     out["trajectory"] = scoring.trajectory(
-        controller, scenario.week1_plant(), scenario.lab_sensing(), k_traj
+        controller, scenario.week1_plant(), scenario.sensing_conditions()["lab"],
+        k_traj
     )
     out["controller"] = controller
     out["shipped_controller"] = shipped if cfg.train else None
@@ -86,7 +80,7 @@ def same_as_shipped(info: dict, shipped_dir: str = SHIPPED) -> dict:
     the shipped actor's weights bit for bit: ``{"swingup": bool, "balance": bool,
     "shipped_command": the command that trained the shipped pair}``. Equal bits
     need the shipped pair's recipe, seed and budget on the same kind of machine
-    (same seed, same bits: DESIGN.md)."""
+    (same seed, same bits: docs/design.md)."""
     import json
 
     import numpy as np
@@ -102,27 +96,13 @@ def same_as_shipped(info: dict, shipped_dir: str = SHIPPED) -> dict:
     return out
 
 
-def paper_pair_configs() -> dict[str, TrainConfig]:
-    """Table 2 as written (`paper_config`), each agent for its `PAPER_EPISODES`:
-    ``iterations = episodes x EPISODE_STEPS / num_envs``, rounded to whole chunks
-    (swing-up 2000, balance 1000 iterations at 256 environments, if every episode
-    runs to its 10 s limit)."""
-    out = {}
-    for task in TASKS:
-        c = paper_config(task)
-        steps = PAPER_EPISODES[task] * EPISODE_STEPS
-        chunks = max(1, round(steps / (c.num_envs * c.chunk_iterations)))
-        out[task] = c.replace(iterations=chunks * c.chunk_iterations)
-    return out
-
-
 def train_paper_pair(
     cfg, out_dir: str, key, log: Callable[[str], None]
 ) -> tuple[dict, object]:
-    """The paper's DDPG pair (`paper_pair_configs`), trained with ``cfg.seed`` into
-    ``out_dir/rl_paper`` without the hand-over (the paper trained the two agents
-    apart), and scored by `scoring.score_everywhere` with ``key`` (the trained pair's
-    key: the same trials and noise draws).
+    """The paper's DDPG pair (the recipe ``"paper"``), trained with ``cfg.seed``
+    into ``out_dir/rl_paper`` without the hand-over (the paper trained the two
+    agents apart), and scored by `scoring.score_everywhere` with ``key`` (the
+    trained pair's key: the same trials and noise draws).
 
     Returns ``(results, controller)``: ``results`` holds ``training`` (per agent:
     wall time [s], iterations, environments, env steps, episodes at the time limit,
@@ -131,7 +111,7 @@ def train_paper_pair(
     """
     paper_dir = os.path.join(out_dir, "rl_paper")
     shutil.rmtree(paper_dir, ignore_errors=True)
-    configs = paper_pair_configs()
+    configs = recipes.get("paper").configs()
     for task, c in configs.items():
         log(
             f"[study] paper's {task} agent (Table 2 as written, no hand-over): "
@@ -139,8 +119,8 @@ def train_paper_pair(
             f"(~{c.iterations * c.num_envs // EPISODE_STEPS} episodes)"
         )
     start = time.perf_counter()
-    info = train_pair(cfg.seed, paper_dir, configs=configs, handover=False,
-                      progress=True, overwrite=True)
+    info = train_pair(cfg.seed, paper_dir, recipe="paper", progress=True,
+                      overwrite=True)
     total = time.perf_counter() - start
     controller = _composite(info)
     results = {

@@ -46,6 +46,7 @@ from jaxpole.params import (
     table3_ranges,
     xi,
 )
+from jaxpole.rl import recipes
 from jaxpole.sysid.inertial import identify_inertial
 from jaxpole.sysid.io import read_complexpendulum
 
@@ -59,14 +60,12 @@ class StudyConfig:
       population: Table 3 plants in the robustness comparison.
       f_max_sweep: forces F_max [N] of the model-based sweep.
       train: train the two DDPG agents (True) or load the shipped pair (False).
-      rl_budget: `jaxpole.rl.train_pair` budget: "short" (the default budget's,
-        and the shipped pair's with seed 0: the balancer and, side by side with
-        it, the swing-up agent in 1024 environments for 6000 iterations, about 4
-        min on 2 cores) or "full" (32 environments and two cycles, about 14.5 min;
-        the full budget's).
-      paper_ddpg: also train the paper's DDPG as written (Table 2,
-        `jaxpole.rl.paper_config`) at the paper's episode counts and score it beside
-        the other pair (`rl_stage.train_paper_pair`; the full budget does).
+      recipe: the `jaxpole.rl.recipes` recipe the two agents are trained with
+        (`jaxpole.rl.train_pair`; default `jaxpole.rl.recipes.DEFAULT`, the
+        shipped pair's with seed 0, about 4 min on 2 cores).
+      paper_ddpg: also train the paper's DDPG as written (the recipe ``"paper"``:
+        Table 2 at the paper's episode counts) and score it beside the other pair
+        (`rl_stage.train_paper_pair`).
       seed: the study's root seed.
       data_dir: where the real lab pushes are (None: ``../shared/data`` beside the
         repository, skipped when absent).
@@ -76,7 +75,7 @@ class StudyConfig:
     population: int = 1000
     f_max_sweep: tuple[float, ...] = (2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0, 6.0)
     train: bool = True
-    rl_budget: str = "short"
+    recipe: str = recipes.DEFAULT
     paper_ddpg: bool = False
     seed: int = 0
     data_dir: str | None = None
@@ -95,22 +94,16 @@ class StudyConfig:
                 raise ValueError(
                     f"StudyConfig.{name} = {value!r} must be True or False"
                 )
-        if self.rl_budget not in ("short", "full"):
+        if self.recipe not in recipes.NAMES:
             raise ValueError(
-                f"StudyConfig.rl_budget = {self.rl_budget!r} must be 'short' or 'full'"
+                f"StudyConfig.recipe = {self.recipe!r} must be one of "
+                f"{recipes.NAMES} (jaxpole.rl.recipes)"
             )
         if not self.f_max_sweep or min(self.f_max_sweep) <= 0:
             raise ValueError(
                 f"StudyConfig.f_max_sweep = {self.f_max_sweep!r} must be "
                 "a non-empty list of forces > 0"
             )
-
-
-BUDGETS = {
-    "short": StudyConfig(),
-    "full": StudyConfig(trials=500, population=4096, rl_budget="full",
-                        paper_ddpg=True),
-}
 
 
 # ---------------------------------------------------------------------------------
@@ -242,7 +235,7 @@ def model_based(ident: dict, plant, cfg: StudyConfig, key) -> dict:
     trials = scenario.trials(plant, cfg.trials, k_trials)
     out = {"week1": score_conditions(_model_based(ident), trials,
                                       _identified_plant(ident), own_model=True)}
-    lab = scenario.lab_sensing()
+    lab = scenario.sensing_conditions()["lab"]
     out["f_max_sweep"] = [
         {
             "f_max": f,

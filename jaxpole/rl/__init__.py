@@ -1,7 +1,8 @@
 """Massively parallel DDPG for the paper's two agents (Sec. 4): the agent
 (`make_agent`), the training run (`make_train`), the host driver (`run_training`;
 `TrainingRun` and `run_side_by_side` for runs that train beside each other),
-checkpoints, the exported policies and the shipped recipe (`train_pair`)."""
+checkpoints, the exported policies, the named recipes (`jaxpole.rl.recipes`) and
+the pair's training (`train_pair`)."""
 
 from jaxpole.rl.agent import Hyper, critic_target, make_agent, td_loss
 from jaxpole.rl.checkpoint import (
@@ -12,7 +13,7 @@ from jaxpole.rl.checkpoint import (
 )
 from jaxpole.rl.config import EnvConfig, TrainConfig, paper_config
 from jaxpole.rl.driver import TrainingRun, run_side_by_side, run_training
-from jaxpole.rl.envs import make_env
+from jaxpole.rl.envs import Balancer, load_balancer, make_env
 from jaxpole.rl.evaluation import evaluate_pair, lab_realism
 from jaxpole.rl.nstep import n_step_transition
 from jaxpole.rl.policy import (
@@ -21,12 +22,16 @@ from jaxpole.rl.policy import (
     make_composite,
     make_policy_controller,
 )
+from jaxpole.rl.recipes import RECIPES, Recipe, pair_configs
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
 from jaxpole.rl.train import TrainState, check_finite, make_train
 
 __all__ = [
+    "RECIPES",
+    "Balancer",
     "EnvConfig",
     "Hyper",
+    "Recipe",
     "ReplayBuffer",
     "TrainConfig",
     "TrainState",
@@ -38,6 +43,7 @@ __all__ = [
     "evaluate_pair",
     "export_policy",
     "lab_realism",
+    "load_balancer",
     "load_actor",
     "load_policy",
     "make_agent",
@@ -61,7 +67,7 @@ __all__ = [
 def __getattr__(name):
     # `jaxpole.rl.pair` is also a script (``python -m jaxpole.rl.pair``): imported
     # here eagerly, runpy would warn that it ran a module already imported
-    if name in ("pair_configs", "train_pair"):
+    if name == "train_pair":
         from jaxpole.rl import pair
 
         return getattr(pair, name)

@@ -1,25 +1,17 @@
 """The DDPG agent (Sec. 4.1) from its networks and optax transforms.
 
-Critic target Eq. (36), critic loss Eq. (35), deterministic policy gradient Eq. (38),
-soft target updates Eq. (37) (`optax.incremental_update`); with ``twin_critic`` the
-target takes the minimum of two critics and with ``target_noise`` the target action
-is smoothed (TD3's stabilisers, Fujimoto et al. 2018); ``policy_delay = d`` updates
-the actor and the targets after every d critic updates. With ``mirror`` each critic
-batch has half its transitions replaced by their mirror images
-(`jaxpole.rl.replay.mirror_half`, the plant's symmetry `jaxpole.env.mirror_features`):
-the critic learns from twice the data. The actor's batch stays as drawn, so that
-its policy may break the symmetry where it must: at the hanging rest, an actor
-trained on mirrored batches too is pushed towards the symmetric force, 0.
+Critic target Eq. (36), critic loss Eq. (35), policy gradient Eq. (38), soft target
+updates Eq. (37) (`optax.incremental_update`). TD3's stabilisers: ``twin_critic``,
+``target_noise`` (smoothed target action), ``policy_delay = d`` (actor and targets
+every d critic updates). ``mirror``: half of each critic batch replaced by its mirror
+image (`jaxpole.rl.replay.mirror_half`); the actor's batch stays as drawn, so it may
+break the symmetry at the hanging rest.
 
-Actions are normalised to [-1, 1] (the actor's tanh); the caller multiplies by the
-force bound. Critic parameters are stacked with a leading axis of size 1 or 2 and
-applied with ``vmap``. Each network's optimiser is ``clip_by_global_norm(10)`` then
-Adam with its rate injected (`optax.inject_hyperparams`): each step writes the
-rate of ``hyper`` into the optimiser state, so the rates, like gamma, tau and the
-target noise, are traced leaves of `Hyper` (runs that differ only in those share one
-compiled program) and may change from step to step (`scheduled`: the actor's
-cool-down).
-"""
+Actions are normalised to [-1, 1] (tanh); the caller scales by the force bound.
+Critic parameters are stacked (leading axis 1 or 2) and applied with ``vmap``. Each
+optimiser is ``clip_by_global_norm(10)`` then Adam with its rate injected from
+``hyper``: rates, gamma, tau and the target noise are traced leaves of `Hyper`
+(`scheduled`: the actor's cool-down)."""
 
 from __future__ import annotations
 
@@ -32,7 +24,6 @@ from flax import struct
 
 from jaxpole.env import mirror_features
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, Critic
-from jaxpole.rl.noise import DECAY_EVERY
 from jaxpole.rl.replay import Transition, mirror_half
 
 MAX_GRAD_NORM = 10.0
@@ -50,7 +41,6 @@ class Hyper:
     critic_lr: jax.Array
     target_noise: jax.Array
     noise_sigma: jax.Array
-    decay_every: jax.Array  # env steps per epsilon decay tick (`noise.DECAY_EVERY`)
     cooldown_start: jax.Array  # iteration where the actor's rate starts to fall
     cooldown_end: jax.Array  # iteration where it reaches 0 (the run's end)
 
@@ -63,7 +53,6 @@ def hyper_of(config) -> Hyper:
                  actor_lr=f(config.actor_lr), critic_lr=f(config.critic_lr),
                  target_noise=f(config.target_noise),
                  noise_sigma=f(config.noise_sigma),
-                 decay_every=f(DECAY_EVERY),
                  cooldown_start=f(config.iterations
                                   - config.iterations * config.actor_cooldown),
                  cooldown_end=f(config.iterations))

@@ -1,14 +1,19 @@
 """``jaxpole train ...``: parse the command line and hand it to the driver.
 
     jaxpole train --task balance --set iterations=2000 --out runs/b
+    jaxpole train --task swingup --balancer runs/b/policy_seed0/balance --out runs/su
+    jaxpole train --recipe paper --task balance --out runs/pb  # Table 2 as written
     jaxpole train --config cfg.json --seed 0 --out runs/su0
-    jaxpole train --recipe swingup --set env.handover=runs/b/policy_seed0/balance \
-        --out runs/su
-    jaxpole train ... --seeds 0 1 2 3 4 --out runs/su       # vmapped seeds
+    jaxpole train ... --seeds 0 1 2 3 4 --out runs/su       # seeds side by side
     jaxpole train ... --out runs/su --resume                 # continue that run
 
-``--set FIELD=VALUE`` sets a `TrainConfig` field (``env.FIELD`` an `EnvConfig` one)
-to a JSON value (a bare word is a string). Everything else — output files,
+The config is the ``--task`` agent's of the recipe ``--recipe`` (a name in
+`jaxpole.rl.recipes`, default `jaxpole.rl.recipes.DEFAULT`), then the fields of
+``--config``, then ``--set FIELD=VALUE`` (a `TrainConfig` field, ``env.FIELD`` an
+`EnvConfig` one, to a JSON value; a bare word is a string). ``--balancer PREFIX``
+(an exported balancing actor, read here, once) is the swing-up run's hand-over;
+a recipe that trains its swing-up agent behind a balancer needs one (``none``:
+train it alone). Everything else — output files,
 checkpoints, resume rules, progress — is `jaxpole.rl.driver.run_training`'s.
 Bad input raises ``ValueError`` with one line naming the option; `jaxpole.cli`
 prints it.
@@ -18,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 DESCRIPTION = "train the paper's DDPG agents (swing-up or balance) in parallel envs"
@@ -45,27 +51,25 @@ def _read_json(path: str) -> dict:
 
 
 def build_config(args):
-    """The `TrainConfig` of ``--recipe``/``--preset``, ``--config``, ``--task`` and
-    ``--set`` (applied in that order)."""
-    from jaxpole.rl.config import TrainConfig, paper_config
+    """The `TrainConfig` of ``--recipe``, ``--task``, ``--config`` and ``--set``
+    (module docstring): the recipe's agent ``--task`` (else the ``--config``
+    file's ``task``, else ``"swingup"``), then the file's fields, then ``--set``."""
+    from jaxpole.rl import recipes
+    from jaxpole.rl.config import TrainConfig
 
-    if args.recipe:
-        from jaxpole.rl.pair import pair_configs
-
-        base = pair_configs()[args.recipe].to_dict()
-    elif args.preset == "paper":
-        base = paper_config().to_dict()
-    else:
-        base = TrainConfig().to_dict()
+    loaded = _read_json(args.config) if args.config else {}
+    task = args.task or loaded.get("task") or "swingup"
+    if task not in recipes.TASKS:
+        raise ValueError(f"--config {args.config!r}: task = {task!r} is invalid: "
+                         f"must be one of {recipes.TASKS}")
+    base = recipes.get(args.recipe).config(task).to_dict()
     if args.config:
-        loaded = _read_json(args.config)
         base.update({k: v for k, v in loaded.items() if k != "env"})
         if isinstance(loaded.get("env"), dict):
             base["env"] = dict(base["env"], **loaded["env"])
         elif "env" in loaded:
             base["env"] = loaded["env"]
-    if args.task:
-        base["task"] = args.task
+    base["task"] = task
     for item in args.set or []:
         if "=" not in item:
             raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
@@ -85,11 +89,35 @@ def build_config(args):
         raise ValueError(f"--set/--config: {err}") from None
 
 
+def build_balancer(args, config):
+    """``(Balancer or None, source)`` of ``--balancer`` for ``config``: the exported
+    actor at the prefix, read once here (``source`` the prefix, for the run's
+    records). A recipe whose swing-up agent trains behind a balancer needs
+    ``--balancer`` (``none``: alone); the balance agent takes none."""
+    from jaxpole.rl import recipes
+    from jaxpole.rl.envs import load_balancer
+
+    given = args.balancer
+    if given is None and config.task == "swingup" and recipes.get(
+            args.recipe).pair()["handover"]:
+        raise ValueError(
+            f"--balancer: recipe {args.recipe!r} trains the swing-up agent behind a "
+            "balancer: pass --balancer PREFIX (an exported balancing actor, e.g. "
+            "jaxpole/policies/balance), --balancer none to train it alone, or train "
+            "both with python -m jaxpole.rl.pair")
+    if given is None or given == "none":
+        return None, None
+    if config.task != "swingup":
+        raise ValueError(f"--balancer {given!r}: only the swing-up agent hands over "
+                         f"to a balancer (--task is {config.task!r})")
+    return load_balancer(given), os.path.abspath(given)
+
+
 def _main(args) -> int:
-    from jaxpole.rl.driver import Validation, run_training
+    from jaxpole.rl.driver import Validation, check_seeds, run_training
 
     config = build_config(args)
-    seeds = args.seeds if args.seeds else [args.seed]
+    seeds = args.seeds if args.seeds else [0 if args.seed is None else args.seed]
     command = args.command or "jaxpole train " + " ".join(sys.argv[2:])
     validation = None
     if args.validate:
@@ -100,27 +128,38 @@ def _main(args) -> int:
                                 keep_best=args.keep_best, start=args.validate_from)
     elif args.keep_best:
         raise ValueError("--keep-best needs --validate N (the plants to score on)")
+    check_seeds(seeds)
+    balancer, source = build_balancer(args, config)  # the path, read here once
     run_training(config, seeds, args.out, resume=args.resume, overwrite=args.overwrite,
                  checkpoint_every=args.checkpoint_every, progress=not args.quiet,
-                 command=command, validation=validation)
+                 command=command, validation=validation, balancer=balancer,
+                 balancer_source=source)
     print(args.out)
     return 0
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("train", help=DESCRIPTION, description=DESCRIPTION)
-    source = p.add_mutually_exclusive_group()
-    source.add_argument("--recipe", choices=("swingup", "balance"),
-                        help="start from the shipped recipe's agent (jaxpole.rl.pair)")
-    source.add_argument("--preset", choices=("paper",), default=None,
-                        help="start from paper_config (Table 2; also the default)")
+    from jaxpole.rl import recipes
+
+    p.add_argument("--recipe", choices=recipes.NAMES, default=recipes.DEFAULT,
+                   help="start from this recipe's --task agent (jaxpole.rl.recipes; "
+                   f"default {recipes.DEFAULT}, the shipped pair's; paper: Table 2 "
+                   "as written)")
     p.add_argument("--config", help="JSON file of TrainConfig fields")
-    p.add_argument("--task", choices=("swingup", "balance"), default=None)
+    p.add_argument("--task", choices=recipes.TASKS, default=None,
+                   help="which agent (default: the --config file's, else swingup)")
+    p.add_argument("--balancer", metavar="PREFIX", default=None,
+                   help="the swing-up run's hand-over balancer: an exported "
+                   "balancing actor (PREFIX.npz/.json), or none")
     p.add_argument("--set", action="append", metavar="FIELD=VALUE",
                    help="override a config field (JSON value; env.FIELD for the "
                    "environment's)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--seeds", type=int, nargs="+", help="several seeds, vmapped")
+    seeds = p.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=int, default=None, help="the run's seed "
+                       "(default 0)")
+    seeds.add_argument("--seeds", type=int, nargs="+",
+                       help="several seeds, side by side (instead of --seed)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out from its newest intact checkpoint")

@@ -6,10 +6,12 @@ stabilisers: twin critics, target smoothing, delayed policy updates; n-step retu
 layer norm, an asymmetric critic, mirrored critic batches) and the exploration
 noise. `EnvConfig` (``TrainConfig.env``) describes the environment the run trains
 in, which `jaxpole.rl.envs.make_env` composes from the environment core and its
-wrappers (observation history, sensor noise, the hand-over to a balancer, start
-ranges, starts from the hanging rest). Defaults are Table 2 as written
+wrappers (observation history, sensor noise, start ranges, starts from the
+hanging rest); a swing-up run's hand-over balancer is a value beside the config
+(`jaxpole.rl.envs.Balancer`), not a field of it. Defaults are Table 2 as written
 (`paper_config`): buffer 1e6, batch 128, gamma 0.95, tau 1e-3, rates 1e-4 / 1e-3,
-OU noise decaying per episode. The shipped recipe is `jaxpole.rl.pair.RECIPE`.
+OU noise decaying per episode. The named recipes (the shipped one among them) are
+`jaxpole.rl.recipes`.
 
 What is fixed, not configurable (no shipped recipe changes it): the epsilon schedule
 of Table 2 (1 -> 0.01, decay 0.005 per tick of 500 environment steps;
@@ -35,7 +37,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 from typing import Any
 
 TASKS = ("swingup", "balance")
@@ -57,18 +58,6 @@ def _is_real(v) -> bool:
     )
 
 
-def check_handover(handover: str) -> None:
-    """Raise ``ValueError`` unless an exported actor (``.npz`` and ``.json``) is at
-    the path prefix ``handover``. Checked where a run starts and where the actor is
-    read (`jaxpole.rl.envs.make_env`), not when an `EnvConfig` is built: a config
-    may name a balancer that is still training (`jaxpole.rl.pair.train_pair`)."""
-    for ext in (".npz", ".json"):
-        if not os.path.isfile(handover + ext):
-            _bad("EnvConfig", "handover", handover,
-                 f"no exported actor there ({handover + ext!r} not found); export "
-                 "one with `jaxpole train`")
-
-
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """The training environment (`jaxpole.rl.envs.make_env` builds it).
@@ -82,13 +71,7 @@ class EnvConfig:
         m/s, rad, rad/s] of zero-mean Gaussian noise on the measured state, before
         the features are formed (the `ObservationNoise` wrapper with
         ``space="state"``: noise where a rig's sensors make it, as
-        `jaxpole.plant.measure` does). None: none. The recipe's short-budget
-        balancer trains with the lab rig's, `jaxpole.plant.LAB_NOISE_STD`.
-      handover: path prefix of an exported balancing actor that drives the
-        environment at ``|theta| < 0.17`` rad, as in the composite (the `Handover`
-        wrapper): the swing-up agent then learns to deliver the pole where that
-        balancer can hold it (`check_handover` checks the files when the run
-        starts). None: the paper's separate training.
+        `jaxpole.plant.measure` does). None: none.
       start: initial-state ranges replacing Sec. 5.3.1's, ``{name: [lo, hi]}`` with
         names among ``x`` [m], ``x_dot`` [m/s], ``theta`` [rad, 0 upright],
         ``theta_dot`` [rad/s]; None: the paper's.
@@ -99,7 +82,6 @@ class EnvConfig:
     obs_history: int = 1
     noise_variance: float = 0.01
     sensor_noise_std: Any = None
-    handover: str | None = None
     start: Any = None
     hanging_starts: float = 0.0
 
@@ -129,10 +111,6 @@ class EnvConfig:
         h = self.hanging_starts
         if not _is_real(h) or not 0 <= h <= 1:
             _bad("EnvConfig", "hanging_starts", h, "must be a fraction in [0, 1]")
-        if self.handover is not None:
-            if not isinstance(self.handover, str):
-                _bad("EnvConfig", "handover", self.handover,
-                     "must be None or the path prefix of an exported actor")
         if self.start is not None:
             if not isinstance(self.start, tuple):
                 _bad("EnvConfig", "start", self.start,
@@ -256,6 +234,20 @@ class TrainConfig:
         if self.iterations % self.chunk_iterations:
             bad("iterations", f"must be a multiple of chunk_iterations = "
                 f"{self.chunk_iterations}")
+        # a run that could never update (it would train nothing and exit 0): the
+        # buffer must reach max(warmup_steps, batch_size) transitions, and within
+        # the run (n-step transitions start after n_step - 1 iterations)
+        if self.warmup_steps > self.buffer_size:
+            bad("warmup_steps", f"must be <= buffer_size = {self.buffer_size} (the "
+                "buffer never holds more; no update would ever run)")
+        ready = max(self.warmup_steps, self.batch_size)
+        stored = max(self.iterations - self.n_step + 1, 0) * self.num_envs
+        if stored < ready:
+            bad("iterations", f"is too short: its {stored} stored transitions "
+                f"(iterations - n_step + 1 = {self.iterations - self.n_step + 1} "
+                f"times num_envs = {self.num_envs}) never reach max(warmup_steps, "
+                f"batch_size) = {ready}, so no update would ever run; raise "
+                "iterations or num_envs, or lower warmup_steps")
         if not isinstance(self.env, EnvConfig):
             bad("env", "must be an EnvConfig or a dict of its fields")
         if self.env.hanging_starts and self.task != "swingup":
@@ -326,6 +318,11 @@ def _make(cls, d: dict, prefix: str):
         raise ValueError(f"{prefix.rstrip('.') or 'config'} must be a JSON object of "
                          f"{cls.__name__} fields, got {d!r}")
     known = [f.name for f in dataclasses.fields(cls)]
+    if cls is EnvConfig and "handover" in d:
+        raise ValueError(
+            f"{prefix}handover = {d['handover']!r} is not a config field: a swing-up "
+            "run's balancer is given beside the config (`jaxpole train --balancer "
+            "PREFIX`, `make_train(config, balancer=load_balancer(PREFIX))`)")
     unknown = sorted(set(d) - set(known))
     if unknown:
         raise ValueError(

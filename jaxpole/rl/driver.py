@@ -52,23 +52,33 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
+import math
 import os
 import shutil
 import sys
+import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import numpy as np
 
+try:
+    import fcntl
+except ImportError:  # not POSIX
+    fcntl = None
+
 from jaxpole.cache import cache_dir, enable_compilation_cache  # noqa: F401 (re-export)
+from jaxpole.files import atomic_open, atomic_write_bytes, write_json
 from jaxpole.rl import checkpoint as ck
-from jaxpole.rl.config import TrainConfig, check_handover
+from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.train import check_finite, summarize_chunk
 
 MAX_SEED = 2**32 - 1
 RUN_FILES = ("config.json", "curves.csv", "curves.png")
+LOCK_FILE = ".lock"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,6 +93,25 @@ class Validation:
     sensing: str = "none"
     keep_best: bool = False
     start: int = 0
+
+    def __post_init__(self):
+        from jaxpole.rl.validation import VALIDATION_SENSING
+
+        def is_int(v):
+            return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+        if not is_int(self.plants) or self.plants < 1:
+            raise ValueError(f"--validate {self.plants!r} is invalid: the validation "
+                             "plants must be an int >= 1 (0 or absent: none)")
+        if self.sensing not in VALIDATION_SENSING:
+            raise ValueError(f"--validation-sensing {self.sensing!r} is invalid: "
+                             f"must be one of {VALIDATION_SENSING}")
+        if not isinstance(self.keep_best, bool):
+            raise ValueError(f"Validation.keep_best = {self.keep_best!r} is invalid: "
+                             "must be true or false")
+        if not is_int(self.start) or self.start < 0:
+            raise ValueError(f"--validate-from {self.start!r} is invalid: must be an "
+                             "iteration >= 0")
 
 
 def _stderr(message: str) -> None:
@@ -113,23 +142,43 @@ def _run_contents(out_dir: str) -> list[str]:
     return found
 
 
-def prepare_out_dir(out_dir: str, *, resume: bool, overwrite: bool) -> None:
-    """Check (and create) ``out_dir`` before any work; see the module docstring.
-    Raises ``ValueError`` with what to do instead."""
+def _nearest_existing(path: str) -> str:
+    path = os.path.abspath(path)
+    while not os.path.exists(path):
+        parent = os.path.dirname(path)
+        if parent == path:
+            break
+        path = parent
+    return path
+
+
+def prepare_out_dir(out_dir: str, *, resume: bool, overwrite: bool,
+                    owned: bool = False) -> list[str]:
+    """Check ``out_dir`` before any work (module docstring); creates, writes and
+    deletes nothing (a probe file in the nearest existing folder tests that it is
+    writable). Returns the run's files it holds (what ``overwrite`` replaces).
+    Raises ``ValueError`` with what to do instead; also when another run owns the
+    folder (`OutDirLock`), unless ``owned`` (this run holds that lock)."""
     if resume and overwrite:
         raise ValueError("--resume and --overwrite exclude each other")
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise ValueError(f"--out {out_dir!r} is a file, not a directory")
+    ckpt = os.path.join(out_dir, "checkpoints")
+    if not owned:
+        _check_not_in_use(out_dir)
+    if resume and not os.path.isdir(out_dir):
+        raise ValueError(f"nothing to resume: --out {out_dir!r} does not exist; run "
+                         "without --resume to start a new run")
+    where = _nearest_existing(out_dir)
     try:
-        os.makedirs(out_dir, exist_ok=True)
-        probe = os.path.join(out_dir, ".write_test")
-        with open(probe, "w") as f:
-            f.write("")
+        if not os.path.isdir(where):
+            raise NotADirectoryError(20, "Not a directory", where)
+        fd, probe = tempfile.mkstemp(prefix=".jaxpole-probe-", dir=where)
+        os.close(fd)
         os.remove(probe)
     except OSError as err:
         raise ValueError(f"--out {out_dir!r} is not a writable directory: "
                          f"{err.strerror or err}") from None
-    ckpt = os.path.join(out_dir, "checkpoints")
     if os.path.exists(ckpt) and not os.path.isdir(ckpt):
         raise ValueError(f"{ckpt!r} is a file; the checkpoints need a directory "
                          "there: move it or choose another --out")
@@ -138,18 +187,84 @@ def prepare_out_dir(out_dir: str, *, resume: bool, overwrite: bool) -> None:
         if not ck.steps(ckpt):
             raise ValueError(f"nothing to resume: {ckpt!r} holds no complete "
                              "checkpoint; run without --resume to start a new run")
-        return
+        return held
     if held and not overwrite:
         raise ValueError(
             f"--out {out_dir!r} already holds a run ({', '.join(held)}); pass "
             "--resume to continue it, --overwrite to replace it, or choose another "
             "--out")
-    for name in held:
+    return held
+
+
+def _delete(out_dir: str, names) -> None:
+    for name in names:
         path = os.path.join(out_dir, name)
         if os.path.isdir(path):
             shutil.rmtree(path)
-        else:
+        elif os.path.exists(path):
             os.remove(path)
+
+
+def _in_use_error(out_dir: str, fd: int) -> ValueError:
+    owner = os.pread(fd, 64, 0).decode(errors="replace").strip()
+    return ValueError(
+        f"--out {out_dir!r} is in use by another run (pid {owner or 'unknown'}, "
+        f"{os.path.join(out_dir, LOCK_FILE)!r}); wait for it to end or choose "
+        "another --out")
+
+
+def _check_not_in_use(out_dir: str) -> None:
+    """Raise the `OutDirLock` error when another run owns ``out_dir`` now (a probe:
+    the lock is taken and given up at once; nothing is created)."""
+    path = os.path.join(out_dir, LOCK_FILE)
+    if fcntl is None or not os.path.isfile(path):
+        return
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return  # unreadable: the lock itself will say
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        raise _in_use_error(out_dir, fd) from None
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+class OutDirLock:
+    """Ownership of an output folder for a run's life: an exclusive ``flock`` on
+    ``out_dir/.lock`` (created with the folder), which holds the owner's pid. A
+    second run (another process, or another `TrainingRun` in this one) is refused
+    with a ``ValueError`` naming the folder and the owner's pid. The kernel drops
+    the lock when the owner exits, however it ends (kill -9 included)."""
+
+    def __init__(self, out_dir: str):
+        self.out_dir = out_dir
+        os.makedirs(out_dir, exist_ok=True)
+        path = os.path.join(out_dir, LOCK_FILE)
+        self._fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        if fcntl is None:  # no flock on this platform: no ownership check
+            return
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            err = _in_use_error(out_dir, self._fd)
+            os.close(self._fd)
+            self._fd = None
+            raise err from None
+        # the pid is written in place: replacing the file would drop the lock
+        os.ftruncate(self._fd, 0)
+        os.pwrite(self._fd, f"{os.getpid()}\n".encode(), 0)
+
+    def release(self) -> None:
+        """Give the folder up (idempotent)."""
+        if self._fd is not None:
+            fd, self._fd = self._fd, None
+            if fcntl is not None:
+                fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
 
 
 def _check_resumable(record: dict, config: TrainConfig, seeds: list[int],
@@ -174,22 +289,102 @@ def _check_resumable(record: dict, config: TrainConfig, seeds: list[int],
             f"would end the run before that: --set iterations=N with N >= {done}")
 
 
-def _precheck_resume(out_dir, config, seeds):
+def _precheck_resume(out_dir, config, seeds) -> list[dict]:
     """Before compiling: the run recorded in ``config.json`` and the newest
-    checkpoint's iteration agree with this one."""
+    checkpoint's iteration agree with this one, and ``curves.csv`` reads back
+    (`read_curves`). Returns the curves' rows."""
     log_path = os.path.join(out_dir, "config.json")
     latest = ck.steps(os.path.join(out_dir, "checkpoints"))[-1]
     if os.path.isfile(log_path):
         try:
             with open(log_path) as f:
                 record = json.load(f)
-        except (OSError, json.JSONDecodeError) as err:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
             raise ValueError(f"{log_path!r} is unreadable ({err}); resume is not "
                              "safe: pass --overwrite to start afresh") from None
+        if not isinstance(record, dict):
+            raise ValueError(f"{log_path!r} does not hold a run's record (a JSON "
+                             "object); resume is not safe: pass --overwrite to "
+                             "start afresh")
         _check_resumable(record, config, seeds, 0, f"the run in {out_dir!r}")
     if config.iterations < latest:
         _check_resumable({"seeds": seeds, "config": config.to_dict()}, config,
                          seeds, latest, f"the run in {out_dir!r}")
+    curves = os.path.join(out_dir, "curves.csv")
+    return read_curves(curves) if os.path.isfile(curves) else []
+
+
+CURVE_KEYS = ("seed", "iteration")
+
+
+def read_curves(path: str) -> list[dict]:
+    """The rows of a run's ``curves.csv`` (strings, as written), checked: a header
+    with ``seed`` and ``iteration``, every row as long as the header, every value a
+    number or empty. Raises ``ValueError`` naming the file and the line."""
+    try:
+        with open(path, newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader, None)
+            if header is None or not set(CURVE_KEYS) <= set(header):
+                raise ValueError(
+                    f"{path!r} line 1: not a run's curves (the header must name "
+                    f"{list(CURVE_KEYS)}, got {header})")
+            rows = []
+            for values in reader:
+                where = f"{path!r} line {reader.line_num}"
+                if len(values) != len(header):
+                    raise ValueError(f"{where}: {len(values)} values for the "
+                                     f"{len(header)} columns of the header")
+                row = dict(zip(header, values, strict=True))
+                for k, v in row.items():
+                    try:  # the run's own columns: a number, or empty
+                        x = float(v) if v != "" or k in CURVE_KEYS else 0.0
+                        ok = k not in CURVE_KEYS or math.isfinite(x)
+                    except ValueError:
+                        ok = False
+                    if not ok:
+                        raise ValueError(f"{where}: {k} = {v!r} is not a number")
+                rows.append(row)
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise ValueError(f"{path!r} cannot be read ({err}); resume is not safe: "
+                         "pass --overwrite to start afresh") from None
+    except ValueError as err:
+        raise ValueError(f"{err}; resume is not safe: pass --overwrite to start "
+                         "afresh") from None
+    return rows
+
+
+def check_training_memory(trainer, n_seeds: int, *, limit: int | None = None) -> int:
+    """Raise ``ValueError`` when the training
+    state of ``n_seeds`` seeds (`jaxpole.rl.train.state_bytes`, the replay buffer
+    most of it) does not fit: on the host, twice the states (a chunk's input and
+    output) on a CPU and once (the checkpoints' host copy) on an accelerator, whose
+    own memory must then hold twice the states. ``limit`` replaces the memory
+    available (bytes). Returns the bytes needed on the host."""
+    from jaxpole.cli import available_memory, format_bytes
+    from jaxpole.rl.train import state_bytes
+
+    total, per_entry = state_bytes(trainer)
+    config = trainer.config
+    checks = [(2 if jax.default_backend() == "cpu" else 1,
+               available_memory() if limit is None else limit)]
+    if jax.default_backend() != "cpu" and limit is None:
+        stats = getattr(jax.devices()[0], "memory_stats", lambda: None)() or {}
+        if stats.get("bytes_limit"):
+            checks.append((2, int(stats["bytes_limit"])))
+    for copies, room in checks:
+        need = copies * n_seeds * total
+        fixed = copies * n_seeds * (total - per_entry * config.buffer_size)
+        per_unit = copies * n_seeds * per_entry
+        if need > room:
+            fits = max((room - fixed) // max(per_unit, 1), 0)
+            raise ValueError(
+                f"TrainConfig.buffer_size = {config.buffer_size} with {n_seeds} "
+                f"seed(s) needs about {format_bytes(need)} of memory for the "
+                f"training state (estimate: {format_bytes(per_entry)} a "
+                f"transition), more than the {format_bytes(room)} available; "
+                f"allowed: buffer_size <= {fits} here (or fewer seeds)")
+    return checks[0][0] * n_seeds * total
 
 
 def _schedule_to(ts, config: TrainConfig):
@@ -221,18 +416,40 @@ def _progress_line(config, iteration, summary, steps_per_s, wall_s,
     )
 
 
-def policy_meta(config: TrainConfig, seed: int, command=None) -> dict:
-    """What `jaxpole.rl.policy.load_actor_checked` needs to run an exported actor,
-    and the run that produced it."""
-    from jaxpole.rl.envs import EXPORT_FORCE_LIMIT
+def policy_meta(config: TrainConfig, seed: int, command=None, *,
+                force_limit: float, period: float, balancer=None) -> dict:
+    """What `jaxpole.rl.policy.load_actor_checked` needs to run an exported actor
+    (``force_limit`` [N] and ``period`` [s]: those of the environment it trained
+    in), and the run that produced it (``balancer``: where its hand-over balancer
+    came from, as the run's ``config.json`` records it)."""
     from jaxpole.rl.networks import DEFAULT_OBS_SCALE
 
-    return dict(
+    meta = dict(
         task=config.task, hidden=list(config.hidden), layer_norm=config.layer_norm,
         obs_scale=list(DEFAULT_OBS_SCALE), obs_history=config.env.obs_history,
-        force_limit=EXPORT_FORCE_LIMIT, period=0.02, seed=seed, command=command,
-        config=config.to_dict(),
+        force_limit=float(force_limit), period=float(period), seed=seed,
+        command=command, config=config.to_dict(),
     )
+    if balancer is not None:
+        meta["balancer"] = balancer
+    return meta
+
+
+def _balancers(balancer, n: int) -> list:
+    """``balancer`` (None, a `jaxpole.rl.envs.Balancer`, or one per seed) as one
+    per seed ([] for none); the seeds' must share an architecture (one program)."""
+    from jaxpole.rl.envs import Balancer
+
+    if balancer is None:
+        return []
+    out = [balancer] * n if isinstance(balancer, Balancer) else list(balancer)
+    if len(out) != n or not all(isinstance(b, Balancer) for b in out):
+        raise ValueError(f"balancer must be None, a Balancer or one Balancer per "
+                         f"seed ({n}), got {balancer!r:.80}")
+    if any(b.apply != out[0].apply for b in out):
+        raise ValueError("balancer: the seeds' balancers must share one "
+                         "architecture (apply), their weights may differ")
+    return out
 
 
 class TrainingRun:
@@ -245,88 +462,124 @@ class TrainingRun:
             ts, rows = run.finish()                        # exports, plots
 
     The constructor does everything `run_training` does before its first chunk
-    (and raises what it raises); ``env`` / ``env_params`` replace the environment
-    `make_env` would build from ``config.env`` (`jaxpole.rl.train.make_train`'s),
-    ``balancer`` the validation's hand-over controller (`make_validation`'s).
-    ``states`` are the seeds' `TrainState` s between steps; a driver may replace
-    them there (e.g. a hand-over balancer's weights in ``env_params``).
+    (and raises what it raises). ``balancer`` (a swing-up run's hand-over: a
+    `jaxpole.rl.envs.Balancer`, or one per seed, all of one architecture: one
+    compiled program) goes into each seed's env params; ``balancer_source`` (JSON)
+    says where it came from, recorded in ``config.json`` and the exported
+    policies' metadata. `set_balancer` hands over to other weights between steps.
     """
 
     def __init__(self, config: TrainConfig, seeds, out_dir: str, *,
                  resume: bool = False, overwrite: bool = False,
                  checkpoint_every: int = 1, progress: bool = True,
                  command: str | None = None, validation: Validation | None = None,
-                 log=_stderr, env=None, env_params=None, balancer=None):
+                 log=_stderr, balancer=None, balancer_source=None,
+                 resume_step: int | None = None):
+        from jaxpole.rl.envs import env_force_limit
         from jaxpole.rl.train import make_train
 
+        # 1. every check, before anything is written or deleted
         if not isinstance(config, TrainConfig):
             raise TypeError(
                 f"config must be a TrainConfig, got {type(config).__name__}")
         seeds = check_seeds(seeds)
-        if env is None and config.env.handover is not None:
-            check_handover(config.env.handover)
+        balancers = _balancers(balancer, len(seeds))
         if (not isinstance(checkpoint_every, int) or isinstance(checkpoint_every, bool)
                 or checkpoint_every < 0):
             raise ValueError(f"--checkpoint-every = {checkpoint_every!r} is invalid: "
                              "must be an int >= 0 (0: only at the end)")
-        prepare_out_dir(out_dir, resume=resume, overwrite=overwrite)
-        if resume:
-            _precheck_resume(out_dir, config, seeds)
+        if validation is not None and not isinstance(validation, Validation):
+            raise TypeError(f"validation must be a Validation or None, got "
+                            f"{type(validation).__name__}")
+        if resume_step is not None and not resume:
+            raise ValueError("resume_step needs resume=True")
+        held = prepare_out_dir(out_dir, resume=resume, overwrite=overwrite)
+        rows = _precheck_resume(out_dir, config, seeds) if resume else []
         self.config, self.seeds, self.out_dir = config, seeds, out_dir
         self.checkpoint_every, self.progress, self.command = (
             checkpoint_every, progress, command)
         self.validation, self.log = validation, log
-        trainer = make_train(config, env, env_params)
+        trainer = make_train(config, balancer=balancers[0] if balancers else None)
+        self._env_params = [trainer.env_params.replace(weights=b.weights)
+                            for b in balancers] or [trainer.env_params] * len(seeds)
+        self._env_info = dict(
+            force_limit=env_force_limit(trainer.env_params), period=trainer.env.dt,
+            balancer=None if not balancers else dict(
+                balancers[0].describe(), source=balancer_source))
         score = None
         if validation is not None:
             from jaxpole.rl.validation import make_validation
 
             score = make_validation(config, validation.plants, validation.sensing,
-                                    balancer=balancer)
+                                    balancer=balancers[0] if balancers else None)
+        check_training_memory(trainer, len(seeds))
+        # 2. the folder is this run's (a lock for its life), then it is written
+        self._lock = OutDirLock(out_dir)
+        self._saver = None
+        try:
+            self._open(trainer, score, resume, overwrite, held, rows, resume_step)
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self, trainer, score, resume, overwrite, held, rows, resume_step):
+        config, seeds, out_dir, log = self.config, self.seeds, self.out_dir, self.log
+        # under the lock: what another run may have written since the check
+        held = prepare_out_dir(out_dir, resume=resume, overwrite=overwrite,
+                               owned=True)
+        if overwrite:
+            _delete(out_dir, held)
         keys = [jax.random.key(s) for s in seeds]
-        if progress:
+        init = jax.jit(trainer.init)
+        self._ckpt_dir = os.path.join(out_dir, "checkpoints")
+        self._curves = os.path.join(out_dir, "curves.csv")
+        resumed_from = None
+        if resume:  # restored (and verified) before compiling
+            like = jax.eval_shape(lambda: _packed(
+                [trainer.init(k, None, trainer.env_params) for k in keys]))
+            if resume_step is None:
+                ts, saved, step = ck.restore_latest(self._ckpt_dir, like, log)
+            else:
+                ts, saved = ck.restore(self._ckpt_dir, resume_step, like)
+                step = resume_step
+            _check_resumable(saved, config, seeds, step, f"checkpoint step {step}")
+            ck.discard_after(self._ckpt_dir, step)
+            states = [_schedule_to(s, config) for s in _unpacked(ts, len(seeds))]
+            resumed_from = step
+            rows = [r for r in rows if int(float(r["iteration"])) <= step]
+        else:
+            states = [init(k, None, p) for k, p in zip(keys, self._env_params,
+                                                       strict=True)]
+        if self.progress:
             log(f"[{config.task}] compiling ... (one program per shape; cached in "
                 f"{jax.config.jax_compilation_cache_dir or 'memory'})")
         t_compile = time.perf_counter()
         # the env params (a hand-over balancer's weights included) are an argument,
         # not constants: runs behind other balancers of one architecture share the
         # programs
-        init = jax.jit(trainer.init)
-        states = [init(k, None, trainer.env_params) for k in keys]
         self._chunk = jax.jit(trainer.chunk).lower(states[0]).compile()
         self._score = None if score is None else jax.jit(score)
         compile_s = self.compile_s = time.perf_counter() - t_compile
-        if progress:
+        if self.progress:
             log(f"[{config.task}] compiled in {compile_s:.1f} s")
-        self._ckpt_dir = os.path.join(out_dir, "checkpoints")
-        self._curves = os.path.join(out_dir, "curves.csv")
-        rows, resumed_from = [], None
         if resume:
-            ts, saved, step = ck.restore_latest(self._ckpt_dir, _packed(states), log)
-            _check_resumable(saved, config, seeds, step, f"checkpoint step {step}")
-            ck.discard_after(self._ckpt_dir, step)
-            states = [_schedule_to(s, config) for s in _unpacked(ts, len(seeds))]
-            resumed_from = step
-            if os.path.isfile(self._curves):
-                with open(self._curves) as f:
-                    rows = [r for r in csv.DictReader(f)
-                            if int(float(r["iteration"])) <= step]
-            log(f"[{config.task}] resumed from checkpoint step {step}")
-        self._record = dict(config=config.to_dict(), seeds=seeds)
-        with open(os.path.join(out_dir, "config.json"), "w") as f:
-            json.dump(dict(self._record, command=command, resumed_from=resumed_from,
-                           jax_version=jax.__version__, devices=str(jax.devices()),
-                           compile_s=round(compile_s, 2)), f, indent=2,
-                      sort_keys=True)
+            log(f"[{config.task}] resumed from checkpoint step {resumed_from}")
+        self._record = dict(config=config.to_dict(), seeds=seeds,
+                            balancer=self._env_info["balancer"])
+        write_json(os.path.join(out_dir, "config.json"), dict(
+            self._record, command=self.command, resumed_from=resumed_from,
+            jax_version=jax.__version__, devices=str(jax.devices()),
+            compile_s=round(compile_s, 2)))
         self.states, self.rows = states, rows
         done = max(int(jax.device_get(s.iteration)) for s in states)
         self._first_chunk = self._next_chunk = done // config.chunk_iterations
+        self._last_saved = resumed_from
         self._best = [None] * len(seeds)  # (score, iteration, actor) per seed
         # wall_s and validation_s count training time (from the first step),
         # continued across a resume
         before = rows[-1] if rows else {}
-        self._wall_before = float(before.get("wall_s", 0.0))
-        self._score_s = float(before.get("validation_s", 0.0) or 0.0)
+        self._wall_before = float(before.get("wall_s") or 0.0)
+        self._score_s = float(before.get("validation_s") or 0.0)
         self._t_loop = None
         # one program per seed, run side by side: on a CPU each run uses about one
         # core and vmapping seeds into one program does not spread them over more
@@ -337,6 +590,15 @@ class TrainingRun:
     @property
     def done(self) -> bool:
         return self._next_chunk >= self.config.num_chunks
+
+    def set_balancer(self, weights) -> None:
+        """Hand over to the balancer ``weights`` (of the run's balancer's
+        architecture) from the next step on, in every seed (between steps, e.g.
+        `run_side_by_side`'s ``before_step``)."""
+        if self._env_info["balancer"] is None:
+            raise ValueError(f"the run in {self.out_dir!r} has no balancer")
+        self.states = [s.replace(env_params=s.env_params.replace(weights=weights))
+                       for s in self.states]
 
     def step(self) -> None:
         """Train the next chunk of every seed and record it: the finiteness check,
@@ -351,9 +613,8 @@ class TrainingRun:
         t0 = self._t_loop - self._wall_before
         out = list(self._workers.map(
             lambda s: jax.block_until_ready(self._chunk(s)), self.states))
+        self._check_finite([o[0] for o in out], [o[1] for o in out])
         self.states = [o[0] for o in out]
-        for s in self.states:
-            check_finite(s)
         wall, scored = time.perf_counter() - t0, self._score_s  # up to this chunk
         c = self._next_chunk
         it = (c + 1) * config.chunk_iterations
@@ -382,18 +643,47 @@ class TrainingRun:
         self._next_chunk = c + 1
         every = self.checkpoint_every
         if (every and (c + 1) % every == 0) or self.done:
-            self._saver.save(_packed(self.states), self._record)
+            self._last_saved = self._saver.save(_packed(self.states), self._record)
         _write_curves(self._curves, self.rows)
+
+    def _check_finite(self, states, metrics) -> None:
+        """Raise ``FloatingPointError`` (one line: the seed, the iteration, the
+        loss, what is kept and what to change) when a seed's loss was not finite in
+        the chunk just trained; its states are then not kept."""
+        config = self.config
+        for seed, ts, m in zip(self.seeds, states, metrics, strict=True):
+            try:
+                check_finite(ts)
+            except FloatingPointError:
+                pass
+            else:
+                continue
+            it = int(jax.device_get(ts.nonfinite_iteration))
+            at = it - self._next_chunk * config.chunk_iterations
+            losses = {k: float(np.asarray(jax.device_get(m[k]))[at])
+                      for k in ("critic_loss", "actor_loss")
+                      if 0 <= at < np.shape(m[k])[0]}
+            said = ", ".join(f"{k.replace('_', ' ')} {v:g}" for k, v in
+                             losses.items())
+            kept = ("no checkpoint was written yet" if self._last_saved is None
+                    else f"the checkpoints up to step {self._last_saved} are kept")
+            raise FloatingPointError(
+                f"[{config.task}] training diverged at iteration {it} (seed {seed}): "
+                f"a non-finite loss ({said or 'not finite'}); {kept} in "
+                f"{self._ckpt_dir!r}. Lower the learning rates (actor_lr = "
+                f"{config.actor_lr:g}, critic_lr = {config.critic_lr:g}) or check "
+                "the config (gamma, tau, target_noise, the environment), then "
+                "start afresh with --overwrite")
 
     def finish(self):
         """Export each seed's last actor (and the best-validated one, with
         ``keep_best``) and plot the curves; returns ``(train_state, rows)`` as
         `run_training`."""
-        self.close()
+        self._stop()
         config, validation = self.config, self.validation
         for i, s in enumerate(self.seeds):
             prefix = os.path.join(self.out_dir, f"policy_seed{s}", config.task)
-            meta = policy_meta(config, s, self.command)
+            meta = policy_meta(config, s, self.command, **self._env_info)
             export_meta = dict(meta, iteration=int(config.iterations))
             ck.export_policy(prefix, self.states[i].agent.actor, export_meta)
             if self._best[i] is not None:
@@ -403,14 +693,25 @@ class TrainingRun:
                         validation_success=sc, validation_plants=validation.plants,
                         validation_sensing=validation.sensing)))
         _plot_curves(os.path.join(self.out_dir, "curves.png"), self.rows, config.task)
+        self.close()
         return _packed(self.states), self.rows
 
-    def close(self) -> None:
+    def _stop(self) -> None:
         """Wait for the last checkpoint and stop the workers (idempotent)."""
         if self._saver is not None:
             saver, self._saver = self._saver, None
-            saver.__exit__(None, None, None)
-            self._workers.shutdown()
+            try:
+                saver.__exit__(None, None, None)
+            finally:
+                self._workers.shutdown()
+
+    def close(self) -> None:
+        """Wait for the last checkpoint, stop the workers and give the output
+        folder up (`OutDirLock`; idempotent)."""
+        try:
+            self._stop()
+        finally:
+            self._lock.release()
 
     def __enter__(self):
         return self
@@ -423,35 +724,44 @@ class TrainingRun:
 def run_training(config: TrainConfig, seeds, out_dir: str, *, resume: bool = False,
                  overwrite: bool = False, checkpoint_every: int = 1,
                  progress: bool = True, command: str | None = None,
-                 validation: Validation | None = None, log=_stderr):
+                 validation: Validation | None = None, log=_stderr,
+                 balancer=None, balancer_source=None):
     """Train ``seeds`` (side by side when more than one) into ``out_dir``; see the
-    module docstring. Returns ``(train_state, rows)``: the `TrainState` (for
-    several seeds, theirs stacked along a leading axis in the order given, as a
-    checkpoint holds them) and the curves, one dict per seed and chunk. Raises
-    ``ValueError`` on bad input (before compiling) and ``FloatingPointError`` at a
-    non-finite loss."""
+    module docstring and `TrainingRun` (``balancer``, ``balancer_source``).
+    Returns ``(train_state, rows)``: the `TrainState` (for several seeds, theirs
+    stacked along a leading axis in the order given, as a checkpoint holds them)
+    and the curves, one dict per seed and chunk. Raises ``ValueError`` on bad input
+    (before compiling) and ``FloatingPointError`` at a non-finite loss."""
     with TrainingRun(config, seeds, out_dir, resume=resume, overwrite=overwrite,
                      checkpoint_every=checkpoint_every, progress=progress,
-                     command=command, validation=validation, log=log) as run:
+                     command=command, validation=validation, log=log,
+                     balancer=balancer, balancer_source=balancer_source) as run:
         while not run.done:
             run.step()
         return run.finish()
 
 
-def run_side_by_side(runs: list[TrainingRun], *, lags=None, before_step=None) -> None:
+def run_side_by_side(runs: list[TrainingRun], *, lags=None, before_step=None,
+                     start: int = 0, max_steps: int | None = None) -> int:
     """Step several `TrainingRun` s to their ends side by side, a thread each (on a
     CPU each run's program keeps about one core busy). Step ``t`` trains chunk
     ``t - lags[i]`` of run ``i`` where that is in range (``lags`` default all 0);
     ``before_step(t)`` is called first, on this thread, when no run is
     training: the place to pass one run's weights to another. Deterministic: what
-    each run sees depends on ``t`` alone, not on which thread finishes first."""
+    each run sees depends on ``t`` alone, not on which thread finishes first.
+
+    ``start``: the first step (resumed runs: the step at which each run ``i`` has
+    done ``start - lags[i]`` chunks); ``max_steps``: stop after that many steps
+    (a run interrupted there, e.g. to test a resume). Returns the next step."""
     lags = [0] * len(runs) if lags is None else list(lags)
     if len(lags) != len(runs) or any(
             not isinstance(g, int) or isinstance(g, bool) or g < 0 for g in lags):
         raise ValueError(f"lags = {lags!r} is invalid: one int >= 0 per run")
-    t = 0
+    t = start
     with ThreadPoolExecutor(max_workers=len(runs)) as pool:
         while not all(r.done for r in runs):
+            if max_steps is not None and t - start >= max_steps:
+                break
             if before_step is not None:
                 before_step(t)
             jobs = [pool.submit(r.step) for r, g in zip(runs, lags, strict=True)
@@ -459,6 +769,7 @@ def run_side_by_side(runs: list[TrainingRun], *, lags=None, before_step=None) ->
             for job in jobs:
                 job.result()
             t += 1
+    return t
 
 
 def _packed(states: list):
@@ -481,11 +792,10 @@ def _write_curves(path, rows):
     if not rows:
         return
     fields = list(dict.fromkeys(k for r in rows for k in r))
-    with open(path + ".tmp", "w", newline="") as f:
+    with atomic_open(path) as f:
         w = csv.DictWriter(f, fieldnames=fields)
         w.writeheader()
         w.writerows(rows)
-    os.replace(path + ".tmp", path)
 
 
 def _plot_curves(path, rows, task):
@@ -514,5 +824,7 @@ def _plot_curves(path, rows, task):
               ylabel="success rate (dashed: greedy validation)", ylim=(-0.02, 1.02))
     ax[0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=120)
     plt.close(fig)
+    atomic_write_bytes(path, png.getvalue())

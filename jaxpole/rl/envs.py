@@ -1,6 +1,6 @@
 """The training environment of a run, composed from `jaxpole.env`'s core and wrappers.
 
-`make_env(task, env_config)` returns ``(env, params)``::
+`make_env(task, env_config, balancer=None)` returns ``(env, params)``::
 
     env = CartPole(task)                          # Eq. (40)/(41), Table 3 plants
     env = HangingStarts(env, hanging_starts)      # if hanging_starts > 0
@@ -8,31 +8,35 @@
                            space="state")         # the measured state (a rig's)
     env = ObservationNoise(env, noise_variance)   # if noise_variance > 0 (Sec. 4.3)
     env = ObservationHistory(env, obs_history)    # if obs_history > 1
-    env = Handover(env, apply_fn, weights,        # if handover (a frozen actor)
-                   threshold=0.17)
+    env = Handover(env, balancer.apply,           # if a balancer is given
+                   balancer.weights, threshold=0.17)
     params = env.default_params, with EnvConfig.start's initial-state ranges
 
 Nothing in the trainer knows which wrappers are there: it sees ``reset``, ``step``
-and ``observation_size``. `load_balancer` reads a frozen exported actor as
-``(apply_fn, weights, history)``: the pure ``apply_fn(weights, obs) -> force [N]``
-and its weights, which `Handover` keeps in the env params (`HandoverParams.weights`),
-so the balancer is data of the compiled program, not a constant: balancers of one
-architecture share one program (and its persistent-cache entry), and vmapped seeds
-can each have their own (``params.replace(weights=...)``).
+and ``observation_size``. A `Balancer` is a frozen balancing actor as a value: its
+architecture (`ActorForce`) static, its weights the leaves of a pytree. `Handover`
+keeps the weights in the env params (`jaxpole.env.HandoverParams.weights`), so
+they are data of the compiled program, not constants: balancers of one
+architecture share one program, and the seeds of a sweep can each have their own
+(``params.replace(weights=...)``, or vmapped). `load_balancer` reads an exported
+actor (a path, read once where a command line names it) as a `Balancer`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from jaxpole import env as E
+from jaxpole.controller import SWITCH_ANGLE
 from jaxpole.rl.config import EnvConfig
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, actor_force
 
-HANDOVER_THRESHOLD = 0.17  # [rad] the composite's switch (Sec. 4.2.2)
 # the training episodes' time limit in control steps (`make_env`'s core: 10 s of
 # 0.02 s steps)
 EPISODE_STEPS = E.CartPole().max_steps_in_episode
@@ -58,42 +62,92 @@ class ActorForce:
                            self.force_limit)
 
 
-EXPORT_FORCE_LIMIT = 6.0  # [N] the force bound an exported actor is saved with
+@struct.dataclass
+class Balancer:
+    """A frozen balancing actor as a value (a pytree): ``weights`` (its flax
+    variables) are the leaves, ``apply`` (an `ActorForce`: the architecture, the
+    frames it reads and its force bound [N]) is static. `make_env` /
+    `jaxpole.rl.train.make_train` put it in the swing-up environment (the
+    `Handover` wrapper, the weights in the env params); balancers with equal
+    ``apply`` share one compiled program."""
+
+    weights: Any
+    apply: ActorForce = struct.field(pytree_node=False)
+
+    @property
+    def history(self) -> int:
+        """The number of newest observation frames it reads."""
+        return self.apply.width // E.OBS_SIZE
+
+    def describe(self) -> dict:
+        """Its architecture as JSON values (for a run's records)."""
+        net = self.apply.net
+        return dict(hidden=list(net.hidden), layer_norm=bool(net.layer_norm),
+                    obs_history=self.history,
+                    force_limit=float(self.apply.force_limit))
+
+    def controller(self, name: str = "ddpg_balance"):
+        """The balancer as a policy `Controller` (`make_policy_controller`)."""
+        from jaxpole.rl.policy import make_policy_controller
+
+        net = self.apply.net
+        return make_policy_controller(
+            self.weights, hidden=tuple(net.hidden), layer_norm=net.layer_norm,
+            obs_scale=tuple(net.obs_scale)[:E.OBS_SIZE],
+            force_limit=self.apply.force_limit, history=self.history, name=name)
 
 
-def actor_force_of(config) -> ActorForce:
-    """The `ActorForce` of the actors ``config`` (a `TrainConfig`) trains, as
-    `load_balancer` builds it for their export: to hand over to a balancer while
-    it is still training (`jaxpole.rl.pair.train_pair`)."""
+def actor_force_of(config, force_limit: float) -> ActorForce:
+    """The `ActorForce` of the actors ``config`` (a `TrainConfig`) trains, with the
+    force bound ``force_limit`` [N] of its environment (`env_force_limit`)."""
     k = config.env.obs_history
     net = Actor(hidden=tuple(config.hidden), layer_norm=config.layer_norm,
                 obs_scale=tuple(DEFAULT_OBS_SCALE) * k)
-    return ActorForce(net=net, width=E.OBS_SIZE * k, force_limit=EXPORT_FORCE_LIMIT)
+    return ActorForce(net=net, width=E.OBS_SIZE * k, force_limit=float(force_limit))
 
 
-def load_balancer(path_prefix: str):
-    """``(apply_fn, weights, history)`` of an exported actor (`jaxpole.rl.policy`):
-    ``apply_fn`` an `ActorForce` (``apply_fn(weights, obs) -> force [N]``),
-    ``weights`` its flax variables (float32 arrays), ``history`` the number of
-    newest frames it reads. Raises as `load_actor_checked`."""
-    from jaxpole.rl.config import check_handover
+def env_force_limit(params) -> float:
+    """The force bound [N] the trainer scales the actions by: the env params'
+    base plant's (`jaxpole.rl.train`)."""
+    return float(params.base.force_limit)
+
+
+def load_balancer(path_prefix: str) -> Balancer:
+    """The exported actor (`jaxpole.rl.policy`) at ``path_prefix`` as a `Balancer`.
+    Raises ``ValueError`` naming the path when its ``.npz`` / ``.json`` are not
+    there, and as `load_actor_checked` when they do not fit together."""
     from jaxpole.rl.policy import load_actor_checked
 
-    check_handover(path_prefix)
-    weights, meta, net = load_actor_checked(path_prefix)
+    for ext in (".npz", ".json"):
+        if not os.path.isfile(path_prefix + ext):
+            raise ValueError(
+                f"balancer {path_prefix!r} is invalid: no exported actor there "
+                f"({path_prefix + ext!r} not found); export one with `jaxpole "
+                "train --task balance`")
+    weights, meta, net = load_actor_checked(path_prefix, task="balance")
     history = int(meta.get("obs_history", 1))
-    apply_fn = ActorForce(net=net, width=E.OBS_SIZE * history,
-                          force_limit=float(meta["force_limit"]))
-    return apply_fn, weights, history
+    return Balancer(weights=weights, apply=ActorForce(
+        net=net, width=E.OBS_SIZE * history, force_limit=float(meta["force_limit"])))
 
 
-def make_env(task: str, env_config: EnvConfig | None = None, balancer=None):
+def make_env(task: str, env_config: EnvConfig | None = None,
+             balancer: Balancer | None = None):
     """``(env, params)`` of ``env_config`` (default `EnvConfig()`) for ``task``
-    (module docstring); with a handover ``params`` is `HandoverParams` holding the
-    balancer's weights. ``balancer`` ``(apply_fn, weights, history)`` replaces the
-    actor `load_balancer` would read from ``env_config.handover`` (which then
-    need not exist yet)."""
+    (module docstring); with a ``balancer`` (swing-up only) ``params`` is
+    `HandoverParams` holding its weights. Raises ``ValueError`` for a balancer
+    that reads more frames than ``env_config.obs_history``."""
     env_config = EnvConfig() if env_config is None else env_config
+    if balancer is not None:
+        if not isinstance(balancer, Balancer):
+            raise TypeError(f"balancer must be a jaxpole.rl.envs.Balancer (e.g. "
+                            f"load_balancer(path)), got {type(balancer).__name__}")
+        if task != "swingup":
+            raise ValueError(f"balancer: the hand-over is for the swing-up task, got "
+                             f"task {task!r}")
+        if balancer.history > env_config.obs_history:
+            raise ValueError(
+                f"balancer: it reads {balancer.history} observations, more than "
+                f"this run's obs_history = {env_config.obs_history}")
     env = E.CartPole(task)
     if env_config.hanging_starts:
         env = E.HangingStarts(env, env_config.hanging_starts)
@@ -104,15 +158,9 @@ def make_env(task: str, env_config: EnvConfig | None = None, balancer=None):
         env = E.ObservationNoise(env, env_config.noise_variance)
     if env_config.obs_history > 1:
         env = E.ObservationHistory(env, env_config.obs_history)
-    if env_config.handover is not None:
-        apply_fn, weights, k = (load_balancer(env_config.handover)
-                                if balancer is None else balancer)
-        if k > env_config.obs_history:
-            raise ValueError(
-                f"EnvConfig.handover: the actor at {env_config.handover!r} reads "
-                f"{k} observations, more than this run's obs_history = "
-                f"{env_config.obs_history}")
-        env = E.Handover(env, apply_fn, weights, threshold=HANDOVER_THRESHOLD)
+    if balancer is not None:
+        env = E.Handover(env, balancer.apply, balancer.weights,
+                         threshold=SWITCH_ANGLE)
     params = env.default_params
     changes = {_START[name]: jnp.asarray(rng, jnp.result_type(params.x0))
                for name, rng in env_config.start_ranges.items()}

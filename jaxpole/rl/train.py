@@ -1,40 +1,17 @@
 """The whole DDPG training run as pure, jittable functions (PureJaxRL's shape).
 
-``trainer = make_train(config)`` builds, from `jaxpole.rl.envs.make_env` (the
-environment and its wrappers), `jaxpole.rl.agent.make_agent` (networks and optax
-transforms), `jaxpole.rl.noise` (the exploration process), `jaxpole.rl.nstep`
-(the n-step window) and `jaxpole.rl.replay` (the ring buffer):
+``trainer = make_train(config)`` (`make_env`, `make_agent`, `noise`, `nstep`,
+`replay`) has ``init(key, hyper=None, env_params=None) -> TrainState``;
+``chunk(state) -> (state, metrics)``, ``chunk_iterations`` scanned iterations (act in
+N environments, store through the n-step window, ``updates_per_step`` updates after
+the warm-up); and ``train(key, hyper=None, env_params=None)``, init and every chunk:
+``jax.jit(jax.vmap(trainer.train))(keys)`` trains seeds in one program (``in_axes=(0,
+None, 0)``: each seed its own env params, e.g. its balancer).
 
-* ``trainer.init(key, hyper=None, env_params=None) -> TrainState``: agent, replay
-  buffer, N environments reset, noise state, the env params, the run's key,
-  counters; ``hyper`` (`Hyper`, the traced rates) defaults to the config's,
-  ``env_params`` to ``trainer.env_params`` (`make_env`'s);
-* ``trainer.chunk(state) -> (state, metrics)``: ``config.chunk_iterations``
-  iterations of a ``lax.scan``; one iteration
-
-  1. acts in all N environments with the noisy policy
-     ``clip(mu(obs) + epsilon scale_i n_i, -1, 1)`` times the force bound,
-  2. writes the N transitions (through the n-step window) to the replay buffer,
-  3. does ``updates_per_step`` gradient updates once the buffer holds
-     ``max(warmup_steps, batch_size)`` transitions, at the rates of
-     `jaxpole.rl.agent.scheduled` (the actor's cool-down at the end of the run);
-
-  ``metrics`` are per-iteration arrays ``(chunk_iterations,)``;
-* ``trainer.train(key, hyper=None, env_params=None) -> (state, metrics)``: init
-  and all ``config.num_chunks`` chunks, one pure function:
-  ``jax.jit(trainer.train)(key)`` or ``jax.jit(jax.vmap(trainer.train))(keys)`` for
-  several seeds in one call (``jax.vmap(trainer.train, (0, None, 0))(keys, None,
-  stacked_params)`` gives each seed its own env params, e.g. its own balancer).
-
-The host driver (`jaxpole.rl.driver`) runs ``chunk`` to show progress, checkpoint
-and validate between chunks. The rates (``state.hyper`` and the optimiser states)
-and the env params (``state.env_params``: the plant ranges, the initial-state
-ranges, a `jaxpole.env.Handover` balancer's weights) live in the state, not in the
-program as constants, so equal shapes mean one compiled program: two swing-up runs
-behind different balancers of one architecture share it. At the first
-non-finite loss the agent keeps its last finite weights, updates stop, and
-``state.nonfinite_iteration`` records the iteration (`check_finite` raises).
-"""
+Rates and env params (a hand-over balancer's weights included) are state: equal
+shapes share one program. At a non-finite loss the agent keeps its last finite
+weights, updates stop and ``state.nonfinite_iteration`` records it (`check_finite`
+raises)."""
 
 from __future__ import annotations
 
@@ -47,7 +24,7 @@ from flax import struct
 from jaxpole.rl.agent import AgentState, Hyper, hyper_of, make_agent, scheduled
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.envs import make_env
-from jaxpole.rl.noise import NOISES, env_scales, epsilon
+from jaxpole.rl.noise import DECAY_EVERY, NOISES, env_scales, epsilon
 from jaxpole.rl.nstep import make_nstep
 from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
 
@@ -77,17 +54,23 @@ class Trainer(NamedTuple):
     env_params: Any
 
 
-def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
-    """The training functions of ``config`` (module docstring). ``env`` (with
+def make_train(config: TrainConfig, env=None, env_params=None, *,
+               balancer=None) -> Trainer:
+    """The training functions of ``config`` (module docstring); ``balancer`` (a
+    `jaxpole.rl.envs.Balancer`, swing-up only) hands over to it near the top, its
+    weights in the env params (``trainer.env_params.weights``). ``env`` (with
     ``env_params``, default its ``default_params``) replaces the environment that
-    `make_env` composes from ``config.env``: any ``reset``/``step`` pair with
-    ``observation_size`` and ``info["final_obs"]`` (and ``info["plant_features"]``
-    for a privileged critic)."""
+    `make_env` composes from ``config.env`` and ``balancer``: any
+    ``reset``/``step`` pair with ``observation_size`` and ``info["final_obs"]``
+    (and ``info["plant_features"]`` for a privileged critic)."""
     if not isinstance(config, TrainConfig):
         raise TypeError(f"config must be a TrainConfig, got {type(config).__name__}")
     config.validate()
     if env is None:
-        env, params = make_env(config.task, config.env)
+        env, params = make_env(config.task, config.env, balancer)
+    elif balancer is not None:
+        raise ValueError("make_train: give a balancer or an env, not both (the "
+                         "env would have to hold the balancer itself)")
     else:
         params = env.default_params if env_params is None else env_params
     n = config.num_envs
@@ -133,7 +116,7 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
     def iteration(ts: TrainState, _):
         key, k_noise, k_env, k_upd = jax.random.split(ts.key, 4)
         # 1. act: Eq. (39), Table 2's decay per noise.DECAY_EVERY env steps
-        eps = epsilon(ts.iteration.astype(jnp.float32) * n / ts.hyper.decay_every)
+        eps = epsilon(ts.iteration.astype(jnp.float32) * n / DECAY_EVERY)
         unit, noise = explore.sample(k_noise, ts.noise, ts.hyper.noise_sigma)
         action = jnp.clip(agent.act(ts.agent.actor, ts.obs) + eps * scales * unit,
                           -1.0, 1.0)
@@ -195,6 +178,22 @@ def make_train(config: TrainConfig, env=None, env_params=None) -> Trainer:
 
     return Trainer(init=init, chunk=chunk, train=train, act=agent.act,
                    config=config, env=env, env_params=params)
+
+
+def state_bytes(trainer: Trainer, env_params=None) -> tuple[int, int]:
+    """``(total, per_transition)``: the bytes of one seed's `TrainState`
+    (``trainer.init``'s, evaluated abstractly: nothing is allocated) and of one
+    replay-buffer entry (the buffer holds ``config.buffer_size`` of them)."""
+    import numpy as np
+
+    shapes = jax.eval_shape(trainer.init, jax.random.key(0), None, env_params)
+
+    def nbytes(tree) -> int:
+        return sum(int(np.prod(x.shape)) * getattr(x.dtype, "itemsize", 8)
+                   for x in jax.tree_util.tree_leaves(tree))
+
+    per = nbytes(shapes.buffer.data) // max(trainer.config.buffer_size, 1)
+    return nbytes(shapes), per
 
 
 def check_finite(ts: TrainState) -> None:

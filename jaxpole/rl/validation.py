@@ -31,23 +31,19 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxpole.controller import SWITCH_ANGLE
 from jaxpole.controllers.observer import make_filtered
 from jaxpole.evaluate import episode_metrics, hanging_states
 from jaxpole.params import nominal, sample_params
-from jaxpole.plant import lab_sensing, paper_sensor_noise
-from jaxpole.rl.envs import HANDOVER_THRESHOLD
+from jaxpole.plant import SAMPLE_PERIOD, lab_sensing, paper_sensor_noise
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE
-from jaxpole.rl.policy import (
-    controller_from_files,
-    make_composite,
-    make_policy_controller,
-)
+from jaxpole.rl.policy import make_composite, make_policy_controller
 from jaxpole.simulate import simulate_batch
 
-DT = 0.01  # [s] simulation step of the validation rollouts (as jaxpole.evaluate)
+DT = SAMPLE_PERIOD  # [s] step of the validation rollouts (as jaxpole.evaluate)
 SECONDS = {"swingup": 20.0, "balance": 10.0}
 # Half-widths of the balance validation start states [m, m/s, rad, rad/s].
-BALANCE_STARTS = (0.03, 0.2, 0.17, 1.0)
+BALANCE_STARTS = (0.03, 0.2, SWITCH_ANGLE, 1.0)
 
 
 VALIDATION_SENSING = ("none", "lab", "paper_ekf")
@@ -70,13 +66,13 @@ def validation_set(task: str, plants: int, seed: int = VALIDATION_SEED):
 def make_validation(config, plants: int = 512, sensing: str = "none",
                     seed: int = VALIDATION_SEED, balancer=None):
     """``score(actor_params, env_params=None) -> success rate`` in [0, 1] of an
-    actor of ``config`` (a `TrainConfig`: task, architecture, history, hand-over)
-    on ``plants`` validation plants (traceable, jittable and vmappable over
-    actors). Behind a hand-over the composite's balancer is ``balancer`` (a
-    policy `Controller`), default the exported actor at ``config.env.handover``;
-    ``env_params`` with ``weights`` (a `jaxpole.env.HandoverParams`, e.g. the
-    run's ``state.env_params``) replaces its weights by those, the balancer the
-    run trains behind at that moment."""
+    actor of ``config`` (a `TrainConfig`: task, architecture, history) on
+    ``plants`` validation plants (traceable, jittable and vmappable over actors).
+    With a ``balancer`` (a `jaxpole.rl.envs.Balancer`, the run's hand-over) the
+    actor is scored in the composite behind it; ``env_params`` with ``weights``
+    (a `jaxpole.env.HandoverParams`, e.g. the run's ``state.env_params``)
+    replaces its weights by those, the balancer the run trains behind at that
+    moment."""
     if sensing not in VALIDATION_SENSING:
         raise ValueError(f"validation sensing must be one of {VALIDATION_SENSING}, "
                          f"got {sensing!r}")
@@ -86,8 +82,8 @@ def make_validation(config, plants: int = 512, sensing: str = "none",
     n_steps = int(round(SECONDS[config.task] / DT))
     realism = {"none": None, "lab": lab_sensing(),
                "paper_ekf": paper_sensor_noise()}[sensing]
-    if balancer is None and config.env.handover is not None:
-        balancer = controller_from_files(config.env.handover)
+    if balancer is not None:
+        balancer = balancer.controller()
 
     def score(actor_params, env_params=None) -> jax.Array:
         behind = balancer
@@ -100,7 +96,7 @@ def make_validation(config, plants: int = 512, sensing: str = "none",
             history=config.env.obs_history,
         )
         if behind is not None:
-            ctrl = make_composite(ctrl, behind, HANDOVER_THRESHOLD)
+            ctrl = make_composite(ctrl, behind, SWITCH_ANGLE)
         if sensing == "paper_ekf":
             ctrl = make_filtered(ctrl, nominal(), realism)
         rollouts = simulate_batch(
