@@ -29,6 +29,11 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+# [rad] Remark 4 / Sec. 4.2.2: the balancing controller acts at abs(wrap(theta)) below
+# it (the model-based switch and the DDPG pair's hand-over), and the balancing task
+# starts inside it
+SWITCH_ANGLE = 0.17
+
 InitFn = Callable[[Any, jax.Array], Any]
 ActFn = Callable[[Any, Any, jax.Array, jax.Array], tuple[jax.Array, Any]]
 

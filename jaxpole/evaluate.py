@@ -44,7 +44,7 @@ from flax import struct
 from jaxpole.controller import Controller
 from jaxpole.dynamics import wrap_angle
 from jaxpole.params import CartPoleParams, is_valid
-from jaxpole.plant import Realism
+from jaxpole.plant import SAMPLE_PERIOD, Realism
 from jaxpole.simulate import Rollout, simulate_batch
 
 SUCCESS_ANGLE = 0.1  # [rad], upright tolerance on the wrapped angle
@@ -192,7 +192,7 @@ def _prepare(
     *,
     states0=None,
     duration: float = DURATION,
-    dt: float = 0.01,
+    dt: float = SAMPLE_PERIOD,
     realism: Realism | None = None,
     batched_controller: bool = False,
     method: str = "rk4",
@@ -267,7 +267,7 @@ def evaluate(
     *,
     states0=None,
     duration: float = DURATION,
-    dt: float = 0.01,
+    dt: float = SAMPLE_PERIOD,
     realism: Realism | None = None,
     batched_controller: bool = False,
     method: str = "rk4",

@@ -39,8 +39,9 @@ from jaxpole.cli import (
     positive_int,
     seed,
 )
+from jaxpole.plant import SAMPLE_PERIOD
 
-DT = 0.01  # [s]
+DT = SAMPLE_PERIOD  # [s]
 FORCE_LIMIT = 6.0  # [N], the actuator bound of the Table-3 plants
 _MODEL_OPTIONS = {"build": "--build", "f_max": "--f-max",
                   "no_barriers": "--no-barriers", "no_friction_ff": "--no-friction-ff",

@@ -11,6 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+# Sec. 4.3: zero-mean Gaussian noise of variance 0.01 on every measured state
+PAPER_NOISE_VARIANCE = 0.01
+PAPER_NOISE_STD = float(np.sqrt(PAPER_NOISE_VARIANCE))  # 0.1
+# [s] the rig's sample period (100 Hz): sensors read and controllers act at it, and
+# the rollouts step at it unless told otherwise
+SAMPLE_PERIOD = 0.01
 
 @struct.dataclass
 class Realism:
@@ -18,7 +24,7 @@ class Realism:
 
     Attributes:
       noise_std: ``(4,)`` standard deviations of zero-mean Gaussian noise added to the
-        measured ``[x, x_dot, theta, theta_dot]`` (the paper's variance 0.01: std 0.1).
+        measured ``[x, x_dot, theta, theta_dot]`` (the paper's: `PAPER_NOISE_STD`).
       quantisation: ``(4,)`` quantisation steps of the measurement (0 = none), e.g. the
         encoder resolutions [m, m/s, rad, rad/s]. Applied before the noise.
       delay_steps: static int, the commanded force reaches the plant this many control
@@ -68,9 +74,28 @@ def lab_sensing() -> Realism:
                    quantisation=jnp.asarray(LAB_QUANTISATION))
 
 
-def paper_sensor_noise(variance: float = 0.01) -> Realism:
+def paper_sensor_noise(variance: float = PAPER_NOISE_VARIANCE) -> Realism:
     """Zero-mean Gaussian noise of the given variance on every state (Sec. 4.3)."""
     return Realism(noise_std=jnp.full(4, float(np.sqrt(variance))))
+
+
+SENSING = ("none", "lab", "paper")
+
+
+def sensing(name: str) -> Realism | None:
+    """The named sensing: ``"none"`` exact measurements (None), ``"lab"``
+    `lab_sensing`, ``"paper"`` `paper_sensor_noise` (variance `PAPER_NOISE_VARIANCE`).
+
+    Raises:
+      ValueError: ``name`` is not one of `SENSING`.
+    """
+    if name == "none":
+        return None
+    if name == "lab":
+        return lab_sensing()
+    if name == "paper":
+        return paper_sensor_noise()
+    raise ValueError(f"sensing must be one of {SENSING}, got {name!r}")
 
 
 def quantise(value, step):

@@ -15,7 +15,7 @@ from jaxpole.controller import decimation as _decimation
 from jaxpole.dynamics import DEFAULT_SMOOTHING, check_friction_mode, check_state
 from jaxpole.integrate import advance, check_method, check_substeps
 from jaxpole.params import CartPoleParams
-from jaxpole.plant import Realism, measure
+from jaxpole.plant import SAMPLE_PERIOD, Realism, measure
 
 
 @struct.dataclass
@@ -58,7 +58,7 @@ def simulate(
     key: jax.Array,
     *,
     n_steps: int,
-    dt: float = 0.01,
+    dt: float = SAMPLE_PERIOD,
     method: str = "rk4",
     substeps: int = 1,
     friction: str = "exact",

@@ -61,8 +61,9 @@ def test_generic_gymnax_rollout(env_id):
 
 
 def test_action_units_and_gymnax_info():
-    unit = GymnaxCartPole(E.CartPole("swingup"), noise_std=0.0)
-    newton = GymnaxCartPole(E.CartPole("swingup"), action="newton", noise_std=0.0)
+    unit = GymnaxCartPole(E.CartPole("swingup"), noise_variance=0.0)
+    newton = GymnaxCartPole(E.CartPole("swingup"), action="newton",
+                            noise_variance=0.0)
     p = unit.default_params
     assert newton.action_space(p).high == 6.0 and unit.action_space(p).high == 1.0
     key = jax.random.key(1)
@@ -80,7 +81,7 @@ def test_action_units_and_gymnax_info():
     # noise is a traced param: one jit, noise on and off
     step = jax.jit(unit.step)
     o0 = step(key, s, jnp.array([0.5]), p)[0]
-    o1 = step(key, s, jnp.array([0.5]), p.replace(noise_std=jnp.full(5, 0.1)))[0]
+    o1 = step(key, s, jnp.array([0.5]), p.replace(noise_variance=jnp.full(5, 0.01)))[0]
     assert 0.01 < float(jnp.abs(o1 - o0).max()) < 1.0
     # termination on the rail: discount 0, gymnax's terminated flag
     st = s.replace(env_state=s.env_state.replace(

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxpole.controller import Controller
+from jaxpole.controller import SWITCH_ANGLE, Controller
 from jaxpole.controllers.friction import DEFAULT_V_REST, make_friction_compensation
 from jaxpole.controllers.lqr import (
     _concrete,
@@ -41,7 +41,7 @@ from jaxpole.controllers.swing_up import (
     check_f_max,
     make_swing_up,
 )
-from jaxpole.controllers.switching import DEFAULT_THRESHOLD, make_switching
+from jaxpole.controllers.switching import make_switching
 from jaxpole.params import CartPoleParams
 from jaxpole.params import xi as xi_of
 
@@ -57,7 +57,7 @@ def make_model_based(
     gravity=9.81,
     Q=None,
     R=None,
-    threshold=DEFAULT_THRESHOLD,
+    threshold=SWITCH_ANGLE,
     k_x=DEFAULT_K_X,
     x_max=DEFAULT_X_MAX,
     k_v=DEFAULT_K_V,

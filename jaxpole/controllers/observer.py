@@ -71,9 +71,8 @@ from jaxpole.controller import decimation as _decimation
 from jaxpole.dynamics import check_friction_mode, wrap_angle
 from jaxpole.integrate import step
 from jaxpole.params import CartPoleParams
-from jaxpole.plant import Realism
+from jaxpole.plant import SAMPLE_PERIOD, Realism
 
-DEFAULT_SENSOR_PERIOD = 0.01  # [s], the simulation step of jaxpole.evaluate
 # Settings of `make_filtered` (Q's sigma_cart [m/s^2], sigma_pole [rad/s^2], and the
 # model's friction), chosen at the paper's noise on Table-3 plants of seed 7, never
 # the scoring plants of seed 123:
@@ -326,7 +325,7 @@ def make_filtered(
     *,
     sigma_cart: float = NOMINAL_MODEL["sigma_cart"],
     sigma_pole: float = NOMINAL_MODEL["sigma_pole"],
-    sensor_period: float = DEFAULT_SENSOR_PERIOD,
+    sensor_period: float = SAMPLE_PERIOD,
     friction: str = NOMINAL_MODEL["friction"],
     smoothing: float = NOMINAL_MODEL["smoothing"],
 ) -> Controller:

@@ -20,10 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxpole.controller import Controller
+from jaxpole.controller import SWITCH_ANGLE, Controller
 from jaxpole.dynamics import wrap_angle
-
-DEFAULT_THRESHOLD = 0.17  # [rad], Sec. 5.2 / Remark 4
 
 
 @struct.dataclass
@@ -131,7 +129,7 @@ def _common_period(swing_up: Controller, balance: Controller):
 def make_switching(
     swing_up: Controller,
     balance: Controller,
-    threshold: float = DEFAULT_THRESHOLD,
+    threshold: float = SWITCH_ANGLE,
     *,
     latch: bool = False,
     release: float | None = None,

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxpole.controller import SWITCH_ANGLE
 from jaxpole.dynamics import wrap_angle
 from jaxpole.integrate import check_substeps
 from jaxpole.integrate import step as integrate_step
@@ -38,8 +39,8 @@ SUCCESS_ANGLE = 0.1  # [rad] swing-up success: |theta| below this at the time li
 INITIAL_RANGES = {
     "swingup": dict(x0=(-0.03, 0.03), v0=(-0.2, 0.2), theta0=(np.pi, np.pi),
                     theta_dot0=(0.0, 0.0)),
-    "balance": dict(x0=(-0.03, 0.03), v0=(-0.2, 0.2), theta0=(-0.17, 0.17),
-                    theta_dot0=(-4.0, 4.0)),
+    "balance": dict(x0=(-0.03, 0.03), v0=(-0.2, 0.2),
+                    theta0=(-SWITCH_ANGLE, SWITCH_ANGLE), theta_dot0=(-4.0, 4.0)),
 }
 _STATE_RANGES = ("x0", "v0", "theta0", "theta_dot0")
 

@@ -35,6 +35,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from jaxpole.env.core import CartPole, Environment
 from jaxpole.env.wrappers import ObservationNoise
+from jaxpole.plant import PAPER_NOISE_VARIANCE
 
 IDS = {"jaxpole/CartPoleSwingUp-v0": "swingup", "jaxpole/CartPoleBalance-v0": "balance"}
 # the info entries passed to Gymnasium (scalars per environment)
@@ -83,8 +84,8 @@ class CartPoleEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, task: str = "swingup", render_mode: str | None = None,
-                 noise_variance: float = 0.01, env: Environment | None = None,
-                 **core_kwargs):
+                 noise_variance: float = PAPER_NOISE_VARIANCE,
+                 env: Environment | None = None, **core_kwargs):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(
                 f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -177,8 +178,9 @@ class CartPoleVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, task: str = "swingup",
-                 noise_variance: float = 0.01, env: Environment | None = None,
-                 render_mode: str | None = None, **core_kwargs):
+                 noise_variance: float = PAPER_NOISE_VARIANCE,
+                 env: Environment | None = None, render_mode: str | None = None,
+                 **core_kwargs):
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
         if render_mode is not None:

@@ -10,8 +10,8 @@
 (auto-reset, ``info["final_observation"]``, ``"discount"``). ``action="unit"``
 (default) takes ``a`` in [-1, 1], shape ``(1,)``, the force ``a * force_limit`` [N];
 ``action="newton"`` the force in N. `GymnaxParams`: the core's `EnvParams` and the
-traced sensor noise ``noise_std`` ``(obs,)`` (0.1, the paper's variance 0.01; 0:
-exact)."""
+traced sensor noise ``noise_variance`` ``(obs,)`` (the paper's
+`jaxpole.plant.PAPER_NOISE_VARIANCE`; 0: exact))."""
 
 from __future__ import annotations
 
@@ -22,9 +22,9 @@ from flax import struct
 from gymnax.environments import environment, spaces
 
 from jaxpole.env.core import CartPole, Environment, EnvParams, check_action
+from jaxpole.plant import PAPER_NOISE_VARIANCE
 
 ACTIONS = ("unit", "newton")
-PAPER_NOISE_STD = 0.1  # sqrt of the paper's variance 0.01 (Sec. 4.3)
 
 
 @struct.dataclass
@@ -33,13 +33,13 @@ class GymnaxParams:
 
     Attributes:
       env: the core's `EnvParams` (ranges, base plant, initial states, ...).
-      noise_std: ``(obs,)`` std of the zero-mean Gaussian noise on the observation
-        (0 = none).
+      noise_variance: ``(obs,)`` variance of the zero-mean Gaussian noise on the
+        observation (0 = none).
       max_steps_in_episode: static int, gymnax's time limit (from the core).
     """
 
     env: EnvParams
-    noise_std: jax.Array
+    noise_variance: jax.Array
     max_steps_in_episode: int = struct.field(pytree_node=False, default=500)
 
 
@@ -57,24 +57,26 @@ class GymnaxCartPole(environment.Environment):
     Args:
       env: a `jaxpole.env.Environment` (default ``CartPole("swingup")``).
       action: ``"unit"`` ([-1, 1], scaled to the force bound) or ``"newton"``.
-      noise_std: default of ``params.noise_std``: a scalar or ``(obs,)``.
+      noise_variance: default of ``params.noise_variance``: a scalar or ``(obs,)``.
       name: gymnax's ``name``.
     """
 
     def __init__(self, env: Environment | None = None, *, action: str = "unit",
-                 noise_std=PAPER_NOISE_STD, name: str | None = None):
+                 noise_variance=PAPER_NOISE_VARIANCE, name: str | None = None):
         super().__init__()
         env = CartPole("swingup") if env is None else env
         if not isinstance(env, Environment):
             raise TypeError(f"env must be a jaxpole.env Environment, got {type(env)}")
         if action not in ACTIONS:
             raise ValueError(f"action must be one of {ACTIONS}, got {action!r}")
-        std = np.broadcast_to(np.asarray(noise_std, float), (env.observation_size,))
-        if not np.all(np.isfinite(std)) or np.any(std < 0):
-            raise ValueError(f"noise_std must be finite and >= 0, got {noise_std!r}")
+        var = np.broadcast_to(np.asarray(noise_variance, float),
+                              (env.observation_size,))
+        if not np.all(np.isfinite(var)) or np.any(var < 0):
+            raise ValueError(
+                f"noise_variance must be finite and >= 0, got {noise_variance!r}")
         self.env = env
         self.action_units = action
-        self._noise_std = std
+        self._noise_variance = var
         self._name = name or f"jaxpole-{type(env).__name__}"
 
     @property
@@ -88,12 +90,13 @@ class GymnaxCartPole(environment.Environment):
     @property
     def default_params(self) -> GymnaxParams:
         p = self.env.default_params
-        return GymnaxParams(env=p, noise_std=jnp.asarray(self._noise_std, float),
+        return GymnaxParams(env=p,
+                            noise_variance=jnp.asarray(self._noise_variance, float),
                             max_steps_in_episode=p.max_steps_in_episode)
 
     def _observe(self, key, obs, params):
         noise = jax.random.normal(key, obs.shape, obs.dtype)
-        return obs + params.noise_std.astype(obs.dtype) * noise
+        return obs + jnp.sqrt(params.noise_variance.astype(obs.dtype)) * noise
 
     def _force(self, action, params):
         a = check_action(action)
@@ -146,7 +149,7 @@ REGISTRY = {
 }
 
 
-def make(env_id: str, *, action: str = "unit", noise_std=PAPER_NOISE_STD,
+def make(env_id: str, *, action: str = "unit", noise_variance=PAPER_NOISE_VARIANCE,
          **core_kwargs):
     """``(env, params)`` like ``gymnax.make``: ``env_id`` in `REGISTRY`;
     ``core_kwargs`` (``episode_seconds``, ``dt``, ``substeps``) go to `CartPole`."""
@@ -154,5 +157,5 @@ def make(env_id: str, *, action: str = "unit", noise_std=PAPER_NOISE_STD,
         raise ValueError(
             f"unknown environment {env_id!r}; registered: {sorted(REGISTRY)}")
     env = GymnaxCartPole(CartPole(REGISTRY[env_id], **core_kwargs), action=action,
-                         noise_std=noise_std, name=env_id)
+                         noise_variance=noise_variance, name=env_id)
     return env, env.default_params

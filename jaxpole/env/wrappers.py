@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxpole.controller import SWITCH_ANGLE
 from jaxpole.controllers.observer import (
     NOMINAL_MODEL,
     acceleration_covariance,
@@ -32,7 +33,7 @@ from jaxpole.controllers.observer import (
 from jaxpole.dynamics import check_friction_mode
 from jaxpole.env.core import OBS_SIZE, Environment, check_action, features
 from jaxpole.params import CartPoleParams, nominal
-from jaxpole.plant import Realism, measure
+from jaxpole.plant import PAPER_NOISE_VARIANCE, SAMPLE_PERIOD, Realism, measure
 
 NOISE_SPACES = ("observation", "state")
 
@@ -149,7 +150,8 @@ class ObservationNoise(Wrapper):
 
     step_uses_key = True
 
-    def __init__(self, env: Environment, variance=0.01, space: str = "observation"):
+    def __init__(self, env: Environment, variance=PAPER_NOISE_VARIANCE,
+                 space: str = "observation"):
         super().__init__(env)
         if space not in NOISE_SPACES:
             raise ValueError(
@@ -209,8 +211,9 @@ class FilteredObservation(Wrapper):
 
     step_uses_key = True
 
-    def __init__(self, env: Environment, variance=0.01, *,
-                 sensor_period: float = 0.01, model: CartPoleParams | None = None,
+    def __init__(self, env: Environment, variance=PAPER_NOISE_VARIANCE, *,
+                 sensor_period: float = SAMPLE_PERIOD,
+                 model: CartPoleParams | None = None,
                  sigma_cart: float = NOMINAL_MODEL["sigma_cart"],
                  sigma_pole: float = NOMINAL_MODEL["sigma_pole"],
                  friction: str = NOMINAL_MODEL["friction"],
@@ -378,7 +381,7 @@ class Handover(Wrapper):
     ``()`` or ``(1,)``."""
 
     def __init__(self, env: Environment, apply_fn: Callable, weights=None, *,
-                 threshold: float = 0.17):
+                 threshold: float = SWITCH_ANGLE):
         super().__init__(env)
         if not callable(apply_fn):
             raise TypeError(f"Handover: apply_fn must be callable, got {apply_fn!r}")

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxpole.params import CartPoleParams
-from jaxpole.plant import Realism, lab_sensing, paper_sensor_noise
+from jaxpole.plant import Realism, sensing
 
 WEEK2_COULOMB_FACTOR = 1.25  # F_c 2.04 -> 2.55 N (Table 3 allows up to 2.64)
 WEEK2_VISCOUS_FACTOR = 1.2  # k 4.26 -> 5.11 N s/m (Table 3 allows up to 5.26)
@@ -45,7 +45,7 @@ FILTERED = "paper_noise_ekf"
 def sensing_conditions() -> dict[str, Realism]:
     """The two raw sensing conditions every controller is scored under (the study adds
     `FILTERED`: the paper noise seen through a filter)."""
-    return {"lab": lab_sensing(), "paper_noise": paper_sensor_noise()}
+    return {"lab": sensing("lab"), "paper_noise": sensing("paper")}
 
 
 @struct.dataclass

@@ -18,10 +18,10 @@ from jaxpole.dynamics import pseudo_energy
 from jaxpole.evaluate import evaluate, summarize
 from jaxpole.experiments import scenario
 from jaxpole.params import CartPoleParams, nominal
-from jaxpole.plant import Realism
+from jaxpole.plant import SAMPLE_PERIOD, Realism
 from jaxpole.simulate import simulate
 
-DT = 0.01  # [s] simulation and model-based control period
+DT = SAMPLE_PERIOD  # [s] simulation and model-based control period
 DURATION = 20.0  # [s] episode length of every scored trial
 
 

@@ -21,7 +21,7 @@ from jaxpole.controller import Controller
 from jaxpole.controllers.observer import make_filtered
 from jaxpole.evaluate import evaluate, summarize
 from jaxpole.params import nominal, sample_params
-from jaxpole.plant import Realism, lab_sensing, paper_sensor_noise
+from jaxpole.plant import Realism, lab_sensing, sensing
 from jaxpole.rl.policy import controller_from_files, make_composite
 
 SETTINGS = ("none", "lab", "paper", "paper_ekf")
@@ -32,13 +32,10 @@ lab_realism = lab_sensing
 
 
 def realism_for(setting: str) -> Realism | None:
-    if setting == "none":
-        return None
-    if setting == "lab":
-        return lab_sensing()
-    if setting in ("paper", "paper_ekf"):
-        return paper_sensor_noise(0.01)
-    raise ValueError(f"sensing setting must be one of {SETTINGS}, got {setting!r}")
+    """The `jaxpole.plant.sensing` of ``setting`` (``"paper_ekf"``: ``"paper"``'s)."""
+    if setting not in SETTINGS:
+        raise ValueError(f"sensing setting must be one of {SETTINGS}, got {setting!r}")
+    return sensing("paper" if setting == "paper_ekf" else setting)
 
 
 def controller_for(setting: str, controller: Controller) -> Controller:

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxpole.controller import Controller
+from jaxpole.controller import SWITCH_ANGLE, Controller
 from jaxpole.controllers.switching import balance_acts, make_switching
 from jaxpole.dynamics import wrap_angle
 from jaxpole.env import OBS_SIZE, features
@@ -228,8 +228,9 @@ class _SharedHistoryAct:
                                          balancing=use_balance)
 
 
-def make_composite(swing_up: Controller, balance: Controller, threshold: float = 0.17,
-                   latch: bool = False, release: float | None = None) -> Controller:
+def make_composite(swing_up: Controller, balance: Controller,
+                   threshold: float = SWITCH_ANGLE, latch: bool = False,
+                   release: float | None = None) -> Controller:
     """Swing-up policy, balancing policy at ``abs(theta) < threshold`` (Sec. 4.2.2).
 
     Memoryless policies go through `jaxpole.controllers.switching.make_switching`
@@ -260,7 +261,7 @@ def make_composite(swing_up: Controller, balance: Controller, threshold: float =
     )
 
 
-def load_policy(path: str | None = None, *, threshold: float = 0.17,
+def load_policy(path: str | None = None, *, threshold: float = SWITCH_ANGLE,
                 latch: bool = False, release: float | None = None,
                 sensors=None) -> Controller:
     """The composite DDPG controller from ``path`` (default: the shipped pair);
