@@ -2,20 +2,13 @@
 
     force = F_ff( switch( swing-up Eq. (33),  LQR u = -K X ) )
 
-* swing-up: energy pump on the pseudo-energy (Eq. 28) with log barriers (Eqs. 31-33),
-  `jaxpole.controllers.swing_up`;
-* balance: LQR on the linearisation of Eq. (34) at the identified xi, Q = diag(20, 5,
-  100, 50), R = 1 (Sec. 5.2), `jaxpole.controllers.lqr`;
-* switch: balance when ``abs(wrap(theta)) < 0.17`` rad (Remark 4),
-  `jaxpole.controllers.switching`;
-* friction feed-forward (Fig. 2) around both, from the identified F_c and k,
-  `jaxpole.controllers.friction`.
+* swing-up: energy pump on the pseudo-energy (Eq. 28) with log barriers (Eqs. 31-33);
+* balance: LQR on Eq. (34) at the identified xi, Q = diag(20, 5, 100, 50), R = 1;
+* switch: balance when ``abs(wrap(theta)) < 0.17`` rad (Remark 4);
+* friction feed-forward (Fig. 2) around both, from the identified F_c and k.
 
-`make_model_based` takes *identified* quantities (never the true plant);
-`model_based_from_params` is the convenience used by the evaluations that build the
-controller from a plant's exact parameters (or from the nominal plant's, for the
-mismatch study), for one plant or a batch.
-"""
+`make_model_based` takes *identified* quantities; `model_based_from_params` builds it
+from a plant's (or a batch of plants') exact parameters, for comparison."""
 
 from __future__ import annotations
 
@@ -77,27 +70,15 @@ def make_model_based(
     Args:
       xi: ``(3,)`` identified ``[M+m, ml, J+ml^2]`` [kg, kg m, kg m^2].
       coulomb, viscous: identified F_c [N] and k [N s/m] (Sec. 2.2).
-      f_max: swing-up pump force F_max [N] (``0 < f_max <= force_limit`` when the
-        bound is given). Default 2 N (chosen by the sweep in eval/).
-      gravity: g [m/s^2] used for E_p and the linearisation.
-      Q, R: LQR weights (default ``diag(20, 5, 100, 50)`` and 1).
-      threshold: switch angle [rad] (0.17). latch: keep LQR once engaged (opt-in).
-      k_x, x_max, k_v, v_max, barriers, barriers_always: swing-up barrier settings
-        (`jaxpole.controllers.swing_up.make_swing_up`); ``x_max > 0``.
-      friction_compensation: add the feed-forward of Fig. 2 (default True);
-        v_rest, u_rest: its rest threshold and breakaway ramp.
-      force_limit: the actuator bound [N] to check f_max against (optional).
-      solver: LQR solver, ``"control"`` (python-control, concrete xi) or ``"jax"``
-        (traceable); None picks "control" for concrete xi and "jax" under tracing
-        (e.g. when built inside ``jax.vmap`` for a batch).
-      period: sample period [s] of every part, or None (each simulation step).
-    Returns:
-      A `Controller` (data: friction compensation around a switching controller of
-      the swing-up and LQR controllers). Its ``act`` takes the measured state and
-      returns the force to apply, feed-forward included.
-    Raises:
-      ValueError naming the argument for bad xi, Q, R, gravity, f_max, x_max, ...
-    """
+      f_max: pump force [N] (2); force_limit: optional bound [N] it must not exceed.
+      gravity: g [m/s^2]. Q, R: LQR weights. threshold: switch angle [rad] (0.17).
+      k_x, x_max, k_v, v_max, barriers, barriers_always: as `make_swing_up`.
+      friction_compensation: the feed-forward of Fig. 2 (``v_rest``, ``u_rest``: its
+        rest threshold and breakaway ramp). latch: keep LQR once engaged. solver: LQR
+        solver; None: ``"control"`` for concrete xi, ``"jax"`` under tracing.
+      period: sample period [s] or None.
+    Returns a `Controller` mapping the measured state to the force, feed-forward
+    included. Raises ValueError naming a bad argument."""
     check_xi(xi)
     check_gravity(gravity)
     check_f_max(f_max, force_limit)

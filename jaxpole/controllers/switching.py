@@ -137,32 +137,18 @@ def make_switching(
 ) -> Controller:
     """Swing-up away from upright, balance near it (the paper's hard switch).
 
-    At each sample: ``force = balance(obs)`` if ``abs(wrap_angle(obs[2])) < threshold``
-    else ``swing_up(obs)``, with ``obs = [x, x_dot, theta, theta_dot]`` measured.
+    ``force = balance(obs)`` if ``abs(wrap_angle(obs[2])) < threshold`` else
+    ``swing_up(obs)``.
 
     Args:
-      swing_up, balance: `Controller` objects. They must share one sample ``period``
-        (or both have None); ValueError otherwise.
-      threshold: switching angle [rad] in ``(0, pi]``, default 0.17 (Remark 4). Stored
-        as a traced leaf. For a batch of switching controllers (``batched_controller``
-        in a rollout) give it the batch shape, or build the controller inside
-        ``jax.vmap``.
-      latch: static, opt-in. When True, once the balance controller has acted it keeps
-        acting for the rest of the episode (no switching back). The paper's switch is
-        memoryless (default False).
-      release: opt-in hysteresis [rad], ``threshold <= release <= pi``: once the
-        balance controller acts, it keeps acting until ``abs(theta) >= release``
-        (e.g. 0.35, the balancing agent's training limit), so an overshoot past
-        ``threshold`` is not handed back to the swing-up controller. None (default)
-        is ``threshold``: the paper's memoryless switch, bit for bit.
-      name: label for reports.
-    Returns:
-      A `Controller` whose ``ctrl_state`` is a `SwitchingState`; only the active
-      sub-controller's state advances at a sample (the other is held), and each
-      sub-controller gets its own key split from the step's key. Jittable and
-      vmappable; both branches are evaluated (a select, not a cond), so gradients flow
-      through the active branch only.
-    """
+      swing_up, balance: `Controller` s of one sample ``period`` (ValueError otherwise).
+      threshold: [rad] in ``(0, pi]`` (0.17, Remark 4), a traced leaf (batch shape for a
+        batch of controllers, or build inside ``jax.vmap``).
+      latch: static; once balancing, balance for the rest of the episode.
+      release: hysteresis [rad], ``threshold <= release <= pi``: balance until
+        ``abs(theta) >= release``; None (default) is the paper's memoryless switch.
+    Returns a `Controller` (state `SwitchingState`): only the active part's state
+    advances; both branches are computed (a select): gradients through the active."""
     for arg, c in (("swing_up", swing_up), ("balance", balance)):
         if not isinstance(c, Controller):
             raise TypeError(
