@@ -3,7 +3,7 @@
 B plants (Table 3) x 1000 steps of 0.01 s, float32, RK4, in both friction modes
 (exact stick-slip and smooth), under a linear state-feedback law, full trajectories
 kept. The baseline is the same model written in vectorised NumPy
-(benchmarks/numpy_sim.py), run in the same process, its runs interleaved with
+(`jaxpole.testing.numpy_plant`), run in the same process, its runs interleaved with
 jaxpole's so that both see the same load. Compile time is reported apart from the
 steady-state run time (median of repeats).
 
@@ -30,12 +30,12 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from common import device_report, entry, write_json  # noqa: E402
-from numpy_sim import simulate_linear_feedback  # noqa: E402
 
 from jaxpole.controllers.base import make_linear_feedback  # noqa: E402
 from jaxpole.parallel import shard_batch  # noqa: E402
 from jaxpole.params import sample_params  # noqa: E402
 from jaxpole.simulate import simulate_batch  # noqa: E402
+from jaxpole.testing.numpy_plant import rollout_linear_feedback  # noqa: E402
 
 GAIN = np.array([-4.4721, -6.3036, -49.6229, -10.8670])
 N_STEPS, DT = 1000, 0.01
@@ -84,7 +84,7 @@ def numpy_runner(batch, friction):
     final = {}
 
     def run():
-        final["s"] = simulate_linear_feedback(
+        final["s"] = rollout_linear_feedback(
             p, s0, GAIN.astype(np.float32), N_STEPS, np.float32(DT), friction=friction
         )[:, -1]
 

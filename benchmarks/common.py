@@ -10,6 +10,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from jaxpole import files
+
 
 def median_time(fn: Callable[[], Any], repeats: int = 3) -> float:
     """Median wall time [s] of ``fn()`` over ``repeats`` runs (fn must block)."""
@@ -66,5 +68,4 @@ def write_json(path: str | None, entries: list[dict]) -> None:
             existing = json.load(f)
     names = {e["name"] for e in entries}
     merged = [e for e in existing if e.get("name") not in names] + entries
-    with open(path, "w") as f:
-        json.dump(merged, f, indent=2)
+    files.write_json(path, merged)

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 
 from jaxpole.parallel import use_all_cpu_cores
@@ -34,6 +33,7 @@ import numpy as np  # noqa: E402
 from jaxpole.controllers import model_based_from_params  # noqa: E402
 from jaxpole.evaluate import evaluate, summarize  # noqa: E402
 from jaxpole.evaluate_cli import run_model_based  # noqa: E402
+from jaxpole.files import write_json  # noqa: E402
 from jaxpole.params import CartPoleParams, sample_params, stack_params  # noqa: E402
 
 F_MAX_GRID = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0)
@@ -138,10 +138,7 @@ def main(argv=None) -> int:
             f"study_{name}"](plants)
     out["seconds"] = time.perf_counter() - t0
     if args.json:
-        os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=1)
-            f.write("\n")
+        write_json(args.json, out, indent=1)
     return 0
 
 

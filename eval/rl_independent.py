@@ -1,16 +1,16 @@
 """Score an exported DDPG pair on an independent plant implementation (NumPy).
 
-Nothing of jaxpole's simulator is used: Eq. (4) is solved in closed form for the
-accelerations, friction is the smooth law ``k v + F_c tanh(v / 0.01)``, the plant is
-integrated by RK4 with a fine step (``--substeps`` per 0.02 s control period,
-default 20: 1 ms), the actors run as plain NumPy (dense, LayerNorm, ReLU, tanh) on
-the observation history, the composite switches to the balancer at ``|theta| <
-0.17`` rad, and the sensor noise (lab: the rig's encoder quantisation plus noise;
-``none``) is drawn by NumPy's own generator. Only the plants are jaxpole's: the
-same Table-3 draws as `jaxpole.rl.evaluate_pair` (key 123), so the two scores differ
-only by the implementation. Success is `jaxpole.evaluate`'s definition: upright
-within 0.1 rad at every control sample of the last 5 s of 20 s, never beyond the
-rail.
+Nothing of jaxpole's simulator is used: the plant is `jaxpole.testing.numpy_plant`
+(NumPy only; Eq. (4) in closed form, the smooth friction law ``k v + F_c tanh(v /
+0.01)``), integrated by RK4 with a fine step (``--substeps`` per 0.02 s control
+period, default 20: 1 ms); the actors run as plain NumPy (dense, LayerNorm, ReLU,
+tanh) on the observation history, the composite switches to the balancer at
+``|theta| <`` `jaxpole.controller.SWITCH_ANGLE`, and the sensor noise (lab:
+`numpy_plant.measure_lab`, the rig's encoder quantisation plus noise; ``none``) is
+drawn by NumPy's own generator. Only the plants are jaxpole's: the same Table-3 draws
+as `jaxpole.rl.evaluate_pair` (key 123), so the two scores differ only by the
+implementation. Success is `jaxpole.evaluate`'s definition: upright within 0.1 rad
+at every control sample of the last 5 s of 20 s, never beyond the rail.
 
     .venv/bin/python eval/rl_independent.py [--dir jaxpole/policies] [--n 1000] \
         [--sensing lab]
@@ -22,14 +22,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 
 import numpy as np
 
+from jaxpole.controller import SWITCH_ANGLE
+from jaxpole.evaluate import wilson_interval
+from jaxpole.testing.numpy_plant import features, measure_lab, rk4_batch, wrap
+
 PERIOD = 0.02  # [s] the policies' control period
-LAB_STD = np.array([5e-5, 0.01, 5e-4, 0.05])
-LAB_Q = np.array([5.7373046875e-05, 0.0, 0.0015339807878856412, 0.0])
 
 
 def load(prefix):
@@ -58,28 +59,6 @@ def actor(w, meta, obs):
     return np.tanh(out[:, 0])
 
 
-def deriv(p, s, force):
-    M, m, l, J, g = (p[k] for k in ("cart_mass", "pole_mass", "pole_com",
-                                     "pole_inertia", "gravity"))
-    xd, th, thd = s[:, 1], s[:, 2], s[:, 3]
-    fr = p["viscous_friction"] * xd + p["coulomb_friction"] * np.tanh(xd / 0.01)
-    a11, a12, a22 = M + m, m * l * np.cos(th), J + m * l * l
-    b1 = force - fr + m * l * thd**2 * np.sin(th)
-    b2 = m * g * l * np.sin(th)
-    det = a11 * a22 - a12 * a12
-    xdd = (a22 * b1 - a12 * b2) / det
-    thdd = (a11 * b2 - a12 * b1) / det
-    return np.stack([xd, xdd, thd, thdd], axis=1)
-
-
-def features(s):
-    return np.stack([s[:, 0], s[:, 1], np.sin(s[:, 2]), np.cos(s[:, 2]), s[:, 3]], 1)
-
-
-def wrap(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
-
-
 def score(swing, balance, plants, sensing="lab", substeps=20, seconds=20.0,
           seed=0):
     """Success (N,) bool of the composite on ``plants`` (dict of (N,) arrays)."""
@@ -95,35 +74,20 @@ def score(swing, balance, plants, sensing="lab", substeps=20, seconds=20.0,
     rail = np.zeros(n, bool)
     h = PERIOD / substeps
     for t in range(steps):
-        y = s.copy()
-        if sensing == "lab":
-            q = LAB_Q
-            y = np.where(q > 0, np.round(y / np.where(q > 0, q, 1)) * q, y)
-            y = y + LAB_STD * rng.standard_normal(y.shape)
+        y = measure_lab(s, rng) if sensing == "lab" else s.copy()
         frame = features(y)
         hist = np.tile(frame, (1, k)) if hist is None else np.concatenate(
             [frame, hist[:, :-5]], axis=1)
         kb, ks = int(mb.get("obs_history", 1)), int(ms.get("obs_history", 1))
         a_s = actor(ws, ms, hist[:, : 5 * ks]) * float(ms.get("force_limit", 6.0))
         a_b = actor(wb, mb, hist[:, : 5 * kb]) * float(mb.get("force_limit", 6.0))
-        force = np.where(np.abs(wrap(y[:, 2])) < 0.17, a_b, a_s)
+        force = np.where(np.abs(wrap(y[:, 2])) < SWITCH_ANGLE, a_b, a_s)
         force = np.clip(force, -plants["force_limit"], plants["force_limit"])
         for _ in range(substeps):
-            k1 = deriv(plants, s, force)
-            k2 = deriv(plants, s + h / 2 * k1, force)
-            k3 = deriv(plants, s + h / 2 * k2, force)
-            k4 = deriv(plants, s + h * k3, force)
-            s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            s = rk4_batch(plants, s, force, h, "smooth")
             rail |= np.abs(s[:, 0]) > plants["rail_half_length"]
         upright[t] = np.abs(wrap(s[:, 2])) < 0.1
     return upright[steps - hold:].all(axis=0) & ~rail
-
-
-def wilson(k, n, z=1.96):
-    p = k / n
-    c = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return c - half, c + half
 
 
 def table3_plants(n, seed=123):
@@ -154,7 +118,7 @@ def main(argv=None) -> int:
     swing = load(a.swingup or os.path.join(a.dir, "swingup"))
     bal = load(a.balance or os.path.join(a.dir, "balance"))
     ok = score(swing, bal, table3_plants(a.n), a.sensing, a.substeps)
-    lo, hi = wilson(int(ok.sum()), a.n)
+    lo, hi = wilson_interval(int(ok.sum()), a.n)
     print(json.dumps(dict(success=int(ok.sum()), n=a.n, rate=float(ok.mean()),
                           wilson95=[round(lo, 4), round(hi, 4)], sensing=a.sensing,
                           substeps=a.substeps)))

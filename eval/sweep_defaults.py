@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import os
 import time
 
 from jaxpole.parallel import use_all_cpu_cores
@@ -25,6 +24,7 @@ import jax  # noqa: E402
 
 from jaxpole.controllers import model_based_from_params  # noqa: E402
 from jaxpole.evaluate import evaluate, summarize  # noqa: E402
+from jaxpole.files import write_json  # noqa: E402
 from jaxpole.params import sample_params  # noqa: E402
 
 GRID = {
@@ -67,10 +67,8 @@ def main(argv=None) -> int:
     best = max(rows, key=lambda r: r["success_rate"])
     print("best:", json.dumps(best))
     if args.json:
-        os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump({"n": args.n, "seed": args.seed, "grid": grid, "rows": rows,
-                       "best": best}, f, indent=1)
+        write_json(args.json, {"n": args.n, "seed": args.seed, "grid": grid,
+                               "rows": rows, "best": best}, indent=1)
     return 0
 
 

@@ -17,7 +17,7 @@ from jaxpole.dynamics import (
     wrap_angle,
 )
 from jaxpole.params import CartPoleParams, sample_params
-from tests.reference import np_derivative
+from jaxpole.testing.numpy_plant import derivative as np_derivative
 
 MODES = ["none", "smooth", "exact"]
 

@@ -8,7 +8,7 @@ from jax.test_util import check_grads
 from jaxpole.dynamics import horizontal_momentum, total_energy
 from jaxpole.integrate import step
 from jaxpole.params import CartPoleParams
-from tests.reference import np_rk4
+from jaxpole.testing.numpy_plant import rk4 as np_rk4
 
 
 def _rollout(p, s0, force, dt, n, **kw):

@@ -245,12 +245,8 @@ def test_bad_arguments():
 
 @pytest.mark.parametrize("friction", ["exact", "smooth"])
 def test_batched_rollout_matches_independent_vectorised_numpy(x64, friction):
-    # benchmarks/numpy_sim.py is the benchmark's baseline, written apart from jaxpole
-    import os
-    import sys
-
-    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
-    from numpy_sim import simulate_linear_feedback
+    # the independent NumPy plant (also the benchmark's baseline)
+    from jaxpole.testing.numpy_plant import rollout_linear_feedback
 
     plants = sample_params(jax.random.key(0), n=32)
     s0 = np.zeros((32, 4))
@@ -265,8 +261,8 @@ def test_batched_rollout_matches_independent_vectorised_numpy(x64, friction):
         friction=friction,
     )
     p = {k: np.asarray(v) for k, v in plants.asdict().items()}
-    want = simulate_linear_feedback(p, s0, np.asarray(K_NOMINAL), 300, 0.01,
-                                    friction=friction)
+    want = rollout_linear_feedback(p, s0, np.asarray(K_NOMINAL), 300, 0.01,
+                                   friction=friction)
     np.testing.assert_allclose(r.states, want, rtol=1e-9, atol=1e-10)
 
 

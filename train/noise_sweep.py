@@ -14,17 +14,16 @@ from jaxpole.parallel import use_all_cpu_cores
 use_all_cpu_cores()
 
 import argparse  # noqa: E402
-import json  # noqa: E402
-import os  # noqa: E402
 
 import jax  # noqa: E402
 
 from jaxpole.controllers import make_filtered, model_based_from_params  # noqa: E402
 from jaxpole.controllers.observer import OWN_MODEL  # noqa: E402
 from jaxpole.evaluate import evaluate, summarize  # noqa: E402
+from jaxpole.files import write_json  # noqa: E402
 from jaxpole.params import nominal, sample_params  # noqa: E402
 from jaxpole.plant import paper_sensor_noise  # noqa: E402
-from jaxpole.rl.policy import controller_from_files, make_composite  # noqa: E402
+from jaxpole.rl.policy import load_policy  # noqa: E402
 
 
 def main():
@@ -36,11 +35,7 @@ def main():
                     default=[0.0, 1e-4, 1e-3, 3e-3, 1e-2])
     ap.add_argument("--json")
     a = ap.parse_args()
-    from jaxpole.rl.policy import SHIPPED
-
-    d = a.dir or SHIPPED
-    rl = make_composite(controller_from_files(os.path.join(d, "swingup")),
-                        controller_from_files(os.path.join(d, "balance")))
+    rl = load_policy(a.dir)  # None: the shipped pair
     kp, ke = jax.random.split(jax.random.key(a.seed))
     plants = sample_params(kp, n=a.n)
     mb = model_based_from_params(plants)
@@ -71,8 +66,7 @@ def main():
         print(f"variance {v:g}: ddpg {r['success_rate']:.3f}  model-based "
               f"{m['success_rate']:.3f}{ekf}", flush=True)
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(rows, f, indent=2)
+        write_json(a.json, rows)
 
 
 if __name__ == "__main__":
