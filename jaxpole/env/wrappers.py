@@ -32,6 +32,7 @@ from jaxpole.controllers.observer import (
 )
 from jaxpole.dynamics import check_friction_mode
 from jaxpole.env.core import OBS_SIZE, Environment, check_action, features
+from jaxpole.env.history import fresh, push
 from jaxpole.params import CartPoleParams, nominal
 from jaxpole.plant import PAPER_NOISE_VARIANCE, SAMPLE_PERIOD, Realism, measure
 
@@ -287,7 +288,7 @@ class HistoryState:
     """`ObservationHistory`'s state: the inner env's and the last ``k`` frames."""
 
     env_state: object
-    frames: jax.Array  # (k, obs) newest first
+    frames: jax.Array  # (k * obs,) newest first (`jaxpole.env.history`)
 
 
 class ObservationHistory(Wrapper):
@@ -303,8 +304,8 @@ class ObservationHistory(Wrapper):
 
     def reset_env(self, key, params):
         obs, state = self._env.reset_env(key, params)
-        frames = jnp.broadcast_to(obs, (self.k, *obs.shape))
-        return frames.reshape(-1), HistoryState(env_state=state, frames=frames)
+        frames = fresh(obs, self.k)
+        return frames, HistoryState(env_state=state, frames=frames)
 
     def core_state(self, state: HistoryState):
         return self._env.core_state(state.env_state)
@@ -312,9 +313,9 @@ class ObservationHistory(Wrapper):
     def step_env(self, key, state: HistoryState, action, params):
         obs, env_state, reward, terminated, truncated, info = self._env.step_env(
             key, state.env_state, action, params)
-        frames = jnp.concatenate([obs[None], state.frames[:-1]], axis=0)
+        frames = push(state.frames, obs, False, self.k)
         out = HistoryState(env_state=env_state, frames=frames)
-        return frames.reshape(-1), out, reward, terminated, truncated, info
+        return frames, out, reward, terminated, truncated, info
 
 
 @struct.dataclass

@@ -3,7 +3,7 @@
 `make_policy_controller` wraps one actor: its ``act`` takes the measured state
 ``[x, x_dot, theta, theta_dot]`` (noisy, as `jaxpole.plant.measure` gives it), forms the
 paper's observation ``[x, x_dot, sin th, cos th, th_dot]`` (and with ``history = k``
-the last k of them, newest first, `jaxpole.rl.history`), runs the actor and returns
+the last k of them, newest first, `jaxpole.env.history`), runs the actor and returns
 ``tanh(.) * force_limit`` [N]; ``period = 0.02`` s (the policy's training step), so
 the rollout holds the force between samples.
 
@@ -34,8 +34,8 @@ from jaxpole.controller import SWITCH_ANGLE, Controller
 from jaxpole.controllers.switching import balance_acts, make_switching
 from jaxpole.dynamics import wrap_angle
 from jaxpole.env import OBS_SIZE, features
+from jaxpole.env.history import push, view
 from jaxpole.rl.checkpoint import load_actor
-from jaxpole.rl.history import push, view
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, actor_force
 
 SHIPPED = os.path.join(os.path.dirname(os.path.dirname(__file__)), "policies")
