@@ -19,8 +19,9 @@ commanding beyond it is reported as ``saturation_time``.
 
 Failure codes (``EpisodeMetrics.failure``, names in `FAILURE_NAMES`), first match wins:
 5 invalid plant (a parameter outside its physical set, `jaxpole.params.is_valid`: a
-plant sampled under jit from unchecked ranges, or built with ``tree_unflatten``; every
-other metric of that episode is NaN, since no number describes an unphysical plant);
+plant sampled under jit from unchecked ranges, or traced under jit; every other metric
+of that episode is NaN, since no number describes an unphysical plant; concrete plants
+outside the set are refused before any work, as everywhere in jaxpole);
 4 non-finite state or command; 1 rail hit (``abs(x) > L`` at some step); 0 success;
 2 fell after reaching upright (the pole was within ``SUCCESS_ANGLE`` at some step
 before the final ``HOLD_TIME`` window began, but not throughout the window); 3 never
@@ -43,9 +44,10 @@ from flax import struct
 
 from jaxpole.controller import Controller
 from jaxpole.dynamics import wrap_angle
-from jaxpole.params import CartPoleParams, is_valid
+from jaxpole.integrate import as_state, check_dt
+from jaxpole.params import CartPoleParams, check_plant, is_valid
 from jaxpole.plant import SAMPLE_PERIOD, Realism
-from jaxpole.simulate import Rollout, simulate_batch
+from jaxpole.simulate import Rollout, check_controller_batch, check_key, simulate_batch
 
 SUCCESS_ANGLE = 0.1  # [rad], upright tolerance on the wrapped angle
 HOLD_TIME = 5.0  # [s], the pole must stay upright for this final stretch
@@ -210,13 +212,17 @@ def _prepare(
             f"evaluate: params must be CartPoleParams, got {type(params)}"
         )
     batch = _batch_size(params)
+    check_plant(params, "evaluate", batch="leading")
+    if isinstance(dt, jax.core.Tracer) or isinstance(duration, jax.core.Tracer):
+        raise ValueError("evaluate: dt and duration must be concrete floats (static)")
+    check_dt(dt, "evaluate")
     try:
         dt = float(dt)
         duration = float(duration)
-    except (TypeError, jax.errors.ConcretizationTypeError) as err:
-        raise ValueError("evaluate: dt and duration must be concrete floats") from err
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"evaluate: dt = {dt!r} must be a finite step > 0 s")
+    except TypeError as err:
+        raise TypeError("evaluate: dt and duration must be real numbers of seconds, "
+                        f"got {type(dt).__name__} and {type(duration).__name__}"
+                        ) from err
     if not (np.isfinite(duration) and duration >= HOLD_TIME):
         raise ValueError(
             f"evaluate: duration = {duration!r} s must be finite and >= HOLD_TIME = "
@@ -229,7 +235,7 @@ def _prepare(
         )
     if states0 is None:
         states0 = hanging_states(batch)
-    states0 = jnp.asarray(states0, dtype=float)
+    states0 = as_state(states0, "evaluate", "states0")
     if states0.shape == (4,):
         states0 = jnp.broadcast_to(states0, (batch, 4))
     if states0.shape != (batch, 4):
@@ -239,16 +245,8 @@ def _prepare(
         )
     if realism is not None and not isinstance(realism, Realism):
         raise TypeError(f"evaluate: realism must be a Realism or None, got {realism!r}")
-    if batched_controller:
-        leaves = jax.tree_util.tree_leaves(controller.data)
-        bad = [jnp.shape(x) for x in leaves
-               if jnp.ndim(x) < 1 or jnp.shape(x)[0] != batch]
-        if bad:
-            raise ValueError(
-                "evaluate: batched_controller=True needs every leaf of "
-                f"controller.data to have leading axis {batch}; got leaves of "
-                f"shape {bad[:3]}"
-            )
+    check_controller_batch(controller, batch, batched_controller, "evaluate")
+    check_key(key, "evaluate")
     keys = jax.random.split(key, batch)
     if shard:
         from jaxpole.parallel import replicate, shard_batch
@@ -281,8 +279,10 @@ def evaluate(
       controller: any `Controller`; with ``batched_controller=True`` its data carry the
         batch axis (one controller per plant, e.g. built from each plant's parameters).
       params: `CartPoleParams` batch, leaves of shape ``(B,)`` (a plant with shape-()
-        leaves is not accepted; stack it). An element outside the physical set
-        (`jaxpole.params.is_valid`) is scored ``invalid_plant`` with NaN metrics.
+        leaves is not accepted; stack it). Concrete plants outside the physical set
+        are refused (ValueError naming the field, its value and the batch index);
+        under jit an element outside it (`jaxpole.params.is_valid`) is scored
+        ``invalid_plant`` with NaN metrics.
       key: PRNG key, split into one key per episode (sensor noise, stochastic
         controllers). Same key, same metrics, bit for bit.
       states0: ``(B, 4)`` or ``(4,)`` initial states; default hanging ``[0, 0, pi, 0]``.

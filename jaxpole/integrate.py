@@ -18,15 +18,15 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxpole.dynamics import (
     DEFAULT_SMOOTHING,
     accelerations,
     check_friction_mode,
-    check_state,
     coulomb_direction,
 )
-from jaxpole.params import CartPoleParams
+from jaxpole.params import CartPoleParams, check_plant, is_concrete, is_valid
 
 METHODS = ("euler", "semi_implicit", "rk4")
 
@@ -41,6 +41,69 @@ def check_substeps(substeps) -> int:
     if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
         raise ValueError(f"substeps must be a static int >= 1, got {substeps!r}")
     return substeps
+
+
+def check_dt(dt, where: str) -> None:
+    """ValueError unless a concrete ``dt`` [s] is finite and > 0 (every element of an
+    array); TypeError unless it is a real number. A traced ``dt`` passes: `dt_ok`
+    flags it inside jit."""
+    if isinstance(dt, jax.core.Tracer):
+        return
+    if isinstance(dt, bool) or not isinstance(dt, int | float | np.number | np.ndarray
+                                              | jax.Array):
+        raise TypeError(f"{where}: dt = {dt!r} must be a real number of seconds, got "
+                        f"{type(dt).__name__}")
+    value = np.asarray(dt)
+    if not (np.issubdtype(value.dtype, np.floating)
+            or np.issubdtype(value.dtype, np.integer)):
+        raise TypeError(f"{where}: dt must be a real number of seconds, got dtype "
+                        f"{value.dtype}")
+    value = value.astype(float)
+    if not np.all(np.isfinite(value) & (value > 0)):
+        bad = value.reshape(-1)[np.argmin(np.isfinite(value) & (value > 0))]
+        raise ValueError(f"{where}: dt = {float(bad)!r} s is invalid: dt must be a "
+                         "finite step > 0 s")
+
+
+def dt_ok(dt) -> jax.Array:
+    """Traceable: True where ``dt`` is finite and > 0 (the rule of `check_dt`)."""
+    dt = jnp.asarray(dt)
+    return jnp.isfinite(dt) & (dt > 0)
+
+
+def as_state(state, where: str, name: str = "state") -> jax.Array:
+    """``state`` as a float array of shape ``(..., 4)``.
+
+    Lists and integer arrays become the default float dtype, as do float16 and
+    bfloat16 (too coarse for the step's arithmetic: the answer would be wrong, not
+    merely rounded); float32 and float64 are kept. TypeError for bool, complex and
+    non-numeric values; ValueError for a last axis other than 4.
+    """
+    try:
+        arr = jnp.asarray(state)
+    except (TypeError, ValueError) as err:
+        raise TypeError(
+            f"{where}: {name} = {_short(state)} is not a numeric array; pass "
+            "[x, x_dot, theta, theta_dot] as floats"
+        ) from err
+    if arr.dtype == jnp.bool_ or jnp.issubdtype(arr.dtype, jnp.complexfloating):
+        raise TypeError(
+            f"{where}: {name} has dtype {arr.dtype}; allowed: real numbers "
+            "(float32/float64; ints and lists are converted)"
+        )
+    if arr.dtype not in (jnp.float32, jnp.float64):
+        arr = arr.astype(jnp.result_type(float))
+    if arr.shape[-1:] != (4,):
+        raise ValueError(
+            f"{where}: {name} must have shape (..., 4) = [x, x_dot, theta, theta_dot], "
+            f"got shape {arr.shape}"
+        )
+    return arr
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _one_substep(params, q, force, h, method, friction, smoothing):
@@ -118,21 +181,51 @@ def step(
     Args:
       params: one plant; state: ``(4,)``; force: scalar [N], applied as given (clip it
         to ``params.force_limit`` before, as `jaxpole.simulate` does); dt: step [s],
-        traced (sweepable).
+        traced (sweepable). Broadcasting batches (e.g. params ``(B,)`` with state
+        ``(B, 4)``) work too; shapes that do not broadcast are refused.
       method, substeps, friction: static (see module and `jaxpole.dynamics`).
     Returns:
       The state after ``dt``, shape ``(4,)``. Jittable, vmappable, differentiable.
+
+    Invalid input: concrete ``params`` outside the physical set
+    (`jaxpole.params.CartPoleParams.validate`) or a concrete ``dt`` that is not finite
+    and > 0 raise ValueError before tracing; under jit the same rules
+    (`jaxpole.params.is_valid`, `dt_ok`) give an all-NaN state.
     """
     check_method(method)
     check_substeps(substeps)
     check_friction_mode(friction)
-    state = check_state(state)
+    check_plant(params, "step")
+    check_dt(dt, "step")
+    state = as_state(state, "step")
+    try:
+        force = jnp.asarray(force)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"step: force = {_short(force)} is not a number [N]") from err
+    if force.dtype == jnp.bool_ or not (jnp.issubdtype(force.dtype, jnp.floating)
+                                        or jnp.issubdtype(force.dtype, jnp.integer)):
+        raise TypeError(f"step: force has dtype {force.dtype}; allowed: a real number "
+                        "[N]")
+    shapes = {"params": tuple(params.batch_shape), "state": state.shape[:-1],
+              "force": force.shape, "dt": tuple(jnp.shape(dt))}
+    try:
+        jnp.broadcast_shapes(*shapes.values())
+    except ValueError:
+        given = ", ".join(f"{k} {v}" for k, v in shapes.items())
+        raise ValueError(
+            f"step: batch shapes do not broadcast ({given}): step takes one plant, "
+            "state (4,) and a scalar force; batch them alike or use jax.vmap"
+        ) from None
     q = tuple(state[..., i] for i in range(4))
-    return jnp.stack(
+    new = jnp.stack(
         advance(params, q, force, dt, method=method, substeps=substeps,
                 friction=friction, smoothing=smoothing),
         axis=-1,
     )
+    if is_concrete(params) and not isinstance(dt, jax.core.Tracer):
+        return new  # checked above: valid
+    ok = is_valid(params) & dt_ok(dt)
+    return jnp.where(ok[..., None], new, jnp.nan)
 
 
 def advance(params, q, force, dt, *, method, substeps, friction, smoothing):

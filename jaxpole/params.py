@@ -29,8 +29,8 @@ _FIELDS: dict[str, tuple[float | None, str]] = {
     "force_limit": (6.0, "positive"),
 }
 FIELD_NAMES: tuple[str, ...] = tuple(_FIELDS)
-# What a field may hold: a number or an array (concrete or traced).
-_LEAF_TYPES = (int, float, np.number, np.ndarray, np.bool_, jax.Array)
+# What a field may hold: a real number or an array of one (concrete or traced).
+_LEAF_TYPES = (int, float, np.number, np.ndarray, jax.Array)
 
 _ALLOWED = {"positive": "a finite value > 0", "nonnegative": "a finite value >= 0"}
 
@@ -51,18 +51,41 @@ def _is_concrete(value: Any) -> bool:
     return not isinstance(value, jax.core.Tracer)
 
 
+def _check_leaf(name: str, value: Any) -> None:
+    """TypeError unless ``value`` is a real number or a real array (bool and complex
+    are refused: a mass of True or 1+2j is a mistake, not a plant)."""
+    bad_type = (not isinstance(value, _LEAF_TYPES)
+                or isinstance(value, bool | str | bytes))
+    dtype = getattr(value, "dtype", None)
+    if not bad_type and dtype is not None:
+        bad_type = not (jnp.issubdtype(dtype, jnp.floating)
+                        or jnp.issubdtype(dtype, jnp.integer))
+    if bad_type:
+        kind = f"dtype {dtype}" if dtype is not None else type(value).__name__
+        raise TypeError(
+            f"CartPoleParams.{name} = {_short(value)} ({kind}) is not a number or an "
+            "array of real numbers; pass a float or a float array, e.g. "
+            "jnp.asarray([...]) for a batch"
+        )
+
+
+def _short(value: Any) -> str:
+    text = repr(value) if _is_concrete(value) else f"<traced {type(value).__name__}>"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _field_ok(value, rule: str, xp):
+    """The one validity rule of a field, in NumPy (``xp=np``) or traced (``jnp``)."""
+    return xp.isfinite(value) & ((value > 0) if rule == "positive" else (value >= 0))
+
+
 def _check_leaves(values: dict[str, Any]) -> None:
     """TypeError for a field that is not a number or an array (a list, a dict, a
     string would become several pytree leaves or none, and fail later inside vmap);
     ValueError when the concrete fields do not all have one shape (a batch carries
     its leading axis on every field, or vmap over the plant fails)."""
     for name, value in values.items():
-        if not isinstance(value, _LEAF_TYPES) or isinstance(value, str | bytes):
-            raise TypeError(
-                f"CartPoleParams.{name} = {value!r} ({type(value).__name__}) is not "
-                "a number or an array; pass a float or an array, e.g. "
-                "jnp.asarray([...]) for a batch"
-            )
+        _check_leaf(name, value)
     shapes = {n: tuple(np.shape(v)) for n, v in values.items()}
     if len(set(shapes.values())) > 1:
         common = max(set(shapes.values()), key=list(shapes.values()).count)
@@ -202,9 +225,7 @@ class CartPoleParams:
         """
         for name, (_, rule) in _FIELDS.items():
             value = np.asarray(getattr(self, name), dtype=float)
-            ok = np.isfinite(value) & (
-                (value > 0) if rule == "positive" else (value >= 0)
-            )
+            ok = _field_ok(value, rule, np)
             if not np.all(ok):
                 bad_index = (
                     np.unravel_index(np.argmin(ok), value.shape) if value.ndim else ()
@@ -223,13 +244,64 @@ class CartPoleParams:
 
 
 def is_valid(params: CartPoleParams) -> jax.Array:
-    """Traceable validity check: bool array of the batch shape (True = physical)."""
+    """Traceable validity check: bool array of the batch shape (True = physical).
+
+    The same rule as `CartPoleParams.validate` (every field finite; masses, length,
+    inertia, gravity, rail and force bound > 0; friction >= 0), for traced values.
+    """
     ok = jnp.asarray(True)
     for name, (_, rule) in _FIELDS.items():
-        v = jnp.asarray(getattr(params, name))
-        good = jnp.isfinite(v) & ((v > 0) if rule == "positive" else (v >= 0))
-        ok = ok & good
+        ok = ok & _field_ok(jnp.asarray(getattr(params, name)), rule, jnp)
     return ok
+
+
+def is_concrete(params: CartPoleParams) -> bool:
+    """True when no field is a tracer (outside jit/vmap/grad): `validate` can run."""
+    return all(_is_concrete(getattr(params, n)) for n in FIELD_NAMES)
+
+
+def check_plant(params: Any, where: str, *, batch: str | None = None) -> tuple:
+    """The checks every public entry point makes on its ``params`` argument.
+
+    TypeError unless ``params`` is a `CartPoleParams` with real-number fields; for
+    ``batch="one"`` ValueError unless it is one plant (shape-() fields), for
+    ``batch="leading"`` unless every field carries the same leading batch axis
+    ``(B, ...)``; then, when every field is concrete, `validate` (ValueError naming
+    the field, its value and what is allowed). Traced fields are left to `is_valid`
+    (the caller flags an invalid plant inside jit). Returns the batch shape.
+    """
+    if not isinstance(params, CartPoleParams):
+        raise TypeError(
+            f"{where}: params must be a jaxpole CartPoleParams, got "
+            f"{type(params).__name__}; build one with CartPoleParams(...) or "
+            "sample_params"
+        )
+    for name in FIELD_NAMES:
+        _check_leaf(name, getattr(params, name))
+    shapes = {n: tuple(jnp.shape(getattr(params, n))) for n in FIELD_NAMES}
+    if batch == "one" and any(shapes.values()):
+        shape = params.batch_shape if len(set(shapes.values())) == 1 else sorted(
+            set(shapes.values()))
+        raise ValueError(
+            f"{where} takes one plant; got params with batch shape {tuple(shape)}: "
+            "use simulate_batch (or jax.vmap) for a batch of plants"
+        )
+    if batch == "leading":
+        leading = {s[0] if s else None for s in shapes.values()}
+        if None in leading or len(leading) != 1:
+            odd = ", ".join(f"{n} {s}" for n, s in shapes.items())
+            raise ValueError(
+                f"{where} takes a batch of plants, every field with the same leading "
+                f"axis (B,); got fields of shape {odd}: build one with "
+                "stack_params, sample_params(key, n=B) or params.broadcast((B,))"
+            )
+    if is_concrete(params):
+        try:
+            params.validate()
+        except ValueError as err:
+            raise ValueError(f"{where}: {err}") from None
+    return tuple(jnp.broadcast_shapes(*shapes.values())) if batch != "leading" else (
+        tuple(shapes[FIELD_NAMES[0]][:1]))
 
 
 def xi(params: CartPoleParams) -> jax.Array:

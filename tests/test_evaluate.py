@@ -205,7 +205,12 @@ def test_invalid_plant_is_its_own_failure_with_nan_metrics(dtype):
                     cart_mass=plants.cart_mass.at[1].set(-1.0),
                     pole_mass=plants.pole_mass.at[2].set(jnp.nan),
                     viscous_friction=plants.viscous_friction.at[3].set(-0.5))
-        m = evaluate(ctrl, bad, KEY, duration=5.0)
+        # concrete: refused before any work, naming the field, value and index
+        with pytest.raises(ValueError, match=r"evaluate: CartPoleParams.cart_mass = "
+                                             r"-1.0 at batch index \(1,\)"):
+            evaluate(ctrl, bad, KEY, duration=5.0)
+        # traced (the same plants inside jit): flagged per episode
+        m = jax.jit(lambda b: evaluate(ctrl, b, KEY, duration=5.0))(bad)
         ref = evaluate(ctrl, plants, KEY, duration=5.0)
         assert FAILURE_NAMES[5] == "invalid_plant"
         np.testing.assert_array_equal(m.failure, [int(ref.failure[0]), 5, 5, 5])
