@@ -3,14 +3,18 @@
     jaxpole evaluate --n 4096 --build exact            # model-based, each plant's own
     jaxpole evaluate --n 4096 --build nominal --noise  # nominal model, sensor noise
     jaxpole evaluate --noise --filter                  # behind the EKF (own model)
-    jaxpole evaluate --policy shipped --noise --filter # the shipped DDPG pair
+    jaxpole evaluate --policy builtin:shipped --noise --filter # the shipped pair
     jaxpole evaluate --policy runs/pair0 --json s.json # a pair trained by jaxpole
 
 The controller is the model-based one (default; ``--build``, ``--f-max``, ... shape
-it) or a trained DDPG pair (``--policy DIR_OR_PREFIX``, loaded with
-`jaxpole.rl.load_policy`; ``shipped``: the pair in jaxpole/policies). Plants are
-sampled from Table 3 (``--seed``); each episode starts hanging, lasts ``--duration``
-(20 s) at dt = 0.01 s with exact stick-slip friction, and success is
+it) or a trained DDPG pair (``--policy DIR``, loaded with `jaxpole.rl.load_policy`).
+``builtin:shipped`` always names the pair in jaxpole/policies; the bare name
+``shipped`` does too, unless a file or folder named ``shipped`` is in the current
+directory: then it is refused as ambiguous (write ``builtin:shipped`` or
+``./shipped``). The loaded pair (its folder and each actor's task, seed, iteration
+and command) is printed on stderr and written to the JSON as ``policy_loaded``.
+Plants are sampled from Table 3 (``--seed``); each episode starts hanging, lasts
+``--duration`` (20 s) at dt = 0.01 s with exact stick-slip friction, and success is
 `jaxpole.evaluate`'s. ``--noise``: the paper's sensor noise (variance 0.01);
 ``--filter``: the controller acts on an extended Kalman filter's estimate (model: the
 controller's own for the model-based one, the nominal plant for a policy).
@@ -106,10 +110,70 @@ def run_model_based(plants, *, build: str = "exact", noise: bool = False, seed: 
     return metrics, time.perf_counter() - t0
 
 
+BUILTIN_PREFIX = "builtin:"
+BUILTIN_NAMES = ("shipped",)  # builtin:shipped: the pair in jaxpole/policies
+
+
+def resolve_policy(name: str) -> str | None:
+    """The folder ``--policy name`` names: None for the built-in pair
+    (``builtin:shipped``, or a bare ``shipped`` when no file or folder of that name
+    is in the current directory), else ``name`` itself. UsageError for an unknown
+    built-in name and for the ambiguous bare ``shipped``."""
+    if name.startswith(BUILTIN_PREFIX):
+        which = name[len(BUILTIN_PREFIX):]
+        if which not in BUILTIN_NAMES:
+            raise UsageError(
+                f"--policy {name!r}: no built-in pair {which!r}; allowed: "
+                + ", ".join(BUILTIN_PREFIX + n for n in BUILTIN_NAMES)
+                + " or a directory written by `python -m jaxpole.rl.pair` / "
+                "`jaxpole train`")
+        return None
+    if name in BUILTIN_NAMES:
+        if os.path.lexists(name):
+            raise UsageError(
+                f"--policy {name!r} is ambiguous: ./{name} exists here; allowed: "
+                f"--policy {BUILTIN_PREFIX}{name} for the built-in pair or --policy "
+                f"./{name} for that folder")
+        return None
+    return name
+
+
+def policy_info(name: str) -> dict:
+    """What ``--policy name`` loads, for the report: the name given, the folder, and
+    each actor's ``task``, ``seed``, ``iteration`` and ``command`` from its metadata
+    (None where absent or unreadable)."""
+    from jaxpole.rl.policy import SHIPPED
+
+    where = resolve_policy(name)
+    folder = os.path.abspath(SHIPPED if where is None else where)
+    info: dict = {"given": name, "builtin": where is None, "path": folder}
+    for part in ("swingup", "balance"):
+        try:
+            with open(os.path.join(folder, part + ".json")) as fh:
+                meta = json.load(fh)
+        except (OSError, ValueError):
+            meta = {}
+        meta = meta if isinstance(meta, dict) else {}
+        info[part] = {k: meta.get(k) for k in ("task", "seed", "iteration", "command")}
+    return info
+
+
+def describe_policy(info: dict) -> str:
+    """``policy_info`` as one line for stderr."""
+    parts = []
+    for part in ("swingup", "balance"):
+        m = info[part]
+        parts.append(f"{part} (task {m['task']}, seed {m['seed']}, iteration "
+                     f"{m['iteration']})")
+    kind = "the built-in pair" if info["builtin"] else "the pair"
+    return f"policy {info['given']!r}: {kind} in {info['path']}: " + ", ".join(parts)
+
+
 def policy_controller(path: str, *, noise: bool = False, filtered: bool = False):
     """A trained pair as a controller: ``(controller, realism)``.
 
-    ``path``: a directory or prefix `jaxpole.rl.load_policy` reads, or ``"shipped"``.
+    ``path``: a directory `jaxpole.rl.load_policy` reads, or a built-in name
+    (`resolve_policy`: ``builtin:shipped``, or ``shipped`` when unambiguous).
     ``filtered``: behind the EKF on the nominal plant told of the paper's noise.
     """
     from jaxpole.plant import paper_sensor_noise
@@ -119,14 +183,14 @@ def policy_controller(path: str, *, noise: bool = False, filtered: bool = False)
         raise ValueError("filtered=True needs noise=True: with exact sensing there is "
                          "nothing to filter")
     realism = paper_sensor_noise() if noise else None
-    where = None if path == "shipped" else path
+    where = resolve_policy(path)
     try:
         ctrl = load_policy(where, sensors=realism if filtered else None)
     except (OSError, ValueError, KeyError) as err:
         detail = err.strerror if isinstance(err, OSError) and err.strerror else err
         raise UsageError(
             f"--policy {path!r} cannot be loaded ({_flat(detail)}); allowed: "
-            "'shipped' or a directory/prefix written by `python -m jaxpole.rl.pair` "
+            "'builtin:shipped' or a directory written by `python -m jaxpole.rl.pair` "
             "or `jaxpole train`"
         ) from err
     return ctrl, realism
@@ -153,10 +217,12 @@ def check_args(args) -> None:
                 f"{given[0]} shapes the model-based controller and cannot be used with "
                 f"--policy {args.policy!r}; allowed: one or the other"
             )
-        if args.policy != "shipped" and not _policy_exists(args.policy):
+        if resolve_policy(args.policy) is not None and not _policy_exists(
+                args.policy):
             raise UsageError(
                 f"--policy {args.policy!r}: no such directory or file prefix; allowed: "
-                "'shipped' or what `python -m jaxpole.rl.pair` / `jaxpole train` wrote"
+                "'builtin:shipped' or what `python -m jaxpole.rl.pair` / `jaxpole "
+                "train` wrote"
             )
     if args.f_max is not None and args.f_max > FORCE_LIMIT:
         raise UsageError(
@@ -198,14 +264,11 @@ def _policy_exists(path: str) -> bool:
 
 
 def json_safe(value):
-    """``value`` with every non-finite float replaced by None (valid JSON)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [json_safe(v) for v in value]
-    return value
+    """``value`` with every non-finite float replaced by None (valid JSON):
+    `jaxpole.files.json_safe`."""
+    from jaxpole.files import json_safe as safe
+
+    return safe(value)
 
 
 def _num(v, unit: str, digits: int = 3) -> str:
@@ -249,11 +312,9 @@ def format_table(out: dict) -> str:
 
 
 def _write_json(path: str, text: str) -> None:
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as fh:
-        fh.write(text + "\n")
-    os.replace(tmp, path)
+    from jaxpole.files import atomic_write_text
+
+    atomic_write_text(path, text + "\n")
 
 
 def _main(args) -> int:
@@ -277,7 +338,10 @@ def _main(args) -> int:
         ctrl, realism = policy_controller(args.policy, noise=args.noise,
                                           filtered=args.filter)
         batched = False
-        settings = dict(controller=f"policy {args.policy}", policy=args.policy)
+        loaded = policy_info(args.policy)
+        _log(f"jaxpole evaluate: {describe_policy(loaded)}")
+        settings = dict(controller=f"policy {args.policy}", policy=args.policy,
+                        policy_loaded=loaded)
     shard = args.n % jax.local_device_count() == 0
     _log(f"jaxpole evaluate: compiling {args.n} episodes of {args.duration:g} s ...",
          end=" ")
@@ -317,9 +381,10 @@ def register(subparsers) -> None:
                    help="number of plants (4096)")
     p.add_argument("--seed", type=seed, default=42, help="plant sample seed (42)")
     p.add_argument("--key", type=seed, default=0, help="episode PRNG seed (0)")
-    p.add_argument("--policy", metavar="DIR_OR_PREFIX", default=None,
+    p.add_argument("--policy", metavar="DIR", default=None,
                    help="score a trained DDPG pair instead of the model-based "
-                        "controller ('shipped': jaxpole/policies)")
+                        "controller ('builtin:shipped': jaxpole/policies; the bare "
+                        "'shipped' too unless ./shipped exists)")
     p.add_argument("--build", choices=("exact", "nominal"), default=None,
                    help="model-based: controller from each plant's exact parameters "
                         "(default), or from the nominal plant (mismatch)")

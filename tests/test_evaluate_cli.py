@@ -131,3 +131,46 @@ def test_policy_behind_the_filter_runs(capsys):
     got = _strict(capsys.readouterr().out)
     assert got["filtered"] and got["noise"] and got["n"] == 2
     assert np.isclose(sum(got["failure_counts"].values()), 2)
+
+
+def test_policy_names_are_unambiguous_and_the_loaded_pair_is_reported(
+        tmp_path, monkeypatch, capsys):
+    # ./shipped beside the built-in pair: the bare name is refused as ambiguous;
+    # builtin:shipped and ./shipped each load what they say, and both the stderr
+    # line and the JSON name the folder and the actors' metadata
+    from jaxpole.rl.policy import SHIPPED
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "shipped").mkdir()
+    for name in ("swingup.npz", "balance.npz", "balance.json"):
+        shutil.copy(f"{SHIPPED}/{name}", tmp_path / "shipped" / name)
+    meta = json.loads(open(f"{SHIPPED}/swingup.json").read())
+    meta["iteration"] = 123  # marks the copy
+    (tmp_path / "shipped" / "swingup.json").write_text(json.dumps(meta))
+    args = ["--n", "2", "--duration", "5", "--json", "-"]
+
+    assert main(["evaluate", "--policy", "shipped", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ambiguous" in err[0]
+    assert "builtin:shipped" in err[0] and "./shipped" in err[0]
+
+    got = {}
+    for policy in ("builtin:shipped", "./shipped"):
+        assert main(["evaluate", "--policy", policy, *args]) == 0
+        captured = capsys.readouterr()
+        got[policy] = (_strict(captured.out), captured.err)
+    (builtin, berr), (folder, ferr) = got.values()
+    assert builtin["policy_loaded"]["builtin"] is True
+    assert builtin["policy_loaded"]["path"] == str(__import__("os").path.abspath(
+        SHIPPED))
+    assert builtin["policy_loaded"]["swingup"]["iteration"] == 6000
+    assert builtin["policy_loaded"]["swingup"]["task"] == "swingup"
+    assert folder["policy_loaded"]["builtin"] is False
+    assert folder["policy_loaded"]["path"] == str(tmp_path / "shipped")
+    assert folder["policy_loaded"]["swingup"]["iteration"] == 123
+    assert "the built-in pair in" in berr and "iteration 6000" in berr
+    assert str(tmp_path / "shipped") in ferr and "iteration 123" in ferr
+    # the same weights: the same scores
+    assert builtin["failure_counts"] == folder["failure_counts"]
+    assert main(["evaluate", "--policy", "builtin:other", *args]) == 2
+    assert "no built-in pair 'other'" in capsys.readouterr().err

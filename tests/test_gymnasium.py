@@ -114,3 +114,29 @@ def test_bad_actions_and_settings():
         G.CartPoleEnv(render_mode="human")
     with pytest.raises(ValueError, match="num_envs"):
         G.CartPoleVectorEnv(num_envs=0)
+
+
+@pytest.mark.parametrize("ending", ["terminated", "truncated"])
+def test_stepping_after_the_episode_ended_warns_once_as_gymnasium_does(ending):
+    # Gymnasium's CartPole warns through gymnasium.logger.warn on the first step
+    # after terminated = True; any further step is undefined behaviour
+    env = G.CartPoleEnv("balance", episode_seconds=0.06, noise_variance=0.0)
+    env.reset(seed=0)
+    if ending == "terminated":  # a NaN action ends the episode (info["nonfinite"])
+        out = env.step(np.array([np.nan], np.float32))
+    else:
+        for _ in range(3):
+            out = env.step(np.zeros(1, np.float32))
+    assert out[2 if ending == "terminated" else 3]
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        env.step(np.zeros(1, np.float32))
+        env.step(np.zeros(1, np.float32))
+    msgs = [str(w.message) for w in seen]
+    assert len(msgs) == 1, msgs
+    assert f"already returned {ending} = True" in msgs[0] and "reset()" in msgs[0]
+    # a new episode steps without a word
+    env.reset(seed=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.step(np.zeros(1, np.float32))

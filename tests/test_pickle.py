@@ -126,3 +126,38 @@ def test_shipped_policy_pickles():
         pol = load_policy(sensors=sensors)
         for restored in (pickle.loads(pickle.dumps(pol)), copy.deepcopy(pol)):
             _same(pol, restored)
+
+
+@pytest.mark.parametrize("how", ["pickle", "deepcopy"])
+def test_gymnasium_envs_pickle_and_continue_the_episode_bit_for_bit(how):
+    pytest.importorskip("gymnasium")
+    from jaxpole.env import gymnasium as G
+
+    def restore(env):
+        if how == "pickle":
+            return pickle.loads(pickle.dumps(env))
+        return copy.deepcopy(env)
+
+    env = G.CartPoleEnv("swingup")  # with observation noise: the key must travel
+    fresh = restore(env)  # before reset too
+    assert fresh._state is None
+    env.reset(seed=3)
+    for _ in range(2):
+        env.step(np.array([0.4], np.float32))
+    twin = restore(env)
+    for _ in range(3):
+        a = env.step(np.array([-0.2], np.float32))
+        b = twin.step(np.array([-0.2], np.float32))
+        np.testing.assert_array_equal(a[0], b[0])
+        assert a[1:4] == b[1:4] and a[4] == b[4]
+    # the Gymnasium generator travels too: the next reset is the same
+    np.testing.assert_array_equal(env.reset()[0], twin.reset()[0])
+
+    venv = G.CartPoleVectorEnv(num_envs=3, task="balance")
+    venv.reset(seed=5)
+    vtwin = restore(venv)
+    act = np.linspace(-1, 1, 3, dtype=np.float32)[:, None]
+    for _ in range(2):
+        a, b = venv.step(act), vtwin.step(act)
+        for x, y in zip(a[:4], b[:4], strict=True):
+            np.testing.assert_array_equal(x, y)

@@ -19,6 +19,11 @@ env over the jitted batch.
   values are clipped. A NaN action terminates the episode (``info["nonfinite"]``).
 * The time limit (10 s, 500 steps) truncates; ``reset(seed=)`` seeds a JAX key from
   Gymnasium's ``np_random``, so a seed gives the same episode bit for bit.
+* Stepping after the episode ended (``terminated`` or ``truncated``) without
+  ``reset()`` carries on but warns once through ``gymnasium.logger.warn``, as
+  Gymnasium's own CartPole does (the steps are undefined behaviour).
+* Both environments pickle (and deep-copy): the state, key and ``np_random`` travel,
+  the jitted functions are rebuilt, so the copy continues the episode bit for bit.
 * `CartPoleVectorEnv`: ``num_envs`` environments in one jitted ``vmap`` step, with
   the core's same-step auto-reset (``metadata["autoreset_mode"]`` is ``SAME_STEP``;
   ``info["final_obs"]`` and its mask ``info["_final_obs"]`` where an episode ended).
@@ -97,28 +102,52 @@ class CartPoleEnv(gym.Env):
         self.observation_space = _observation_space(self.env)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
         self._force_limit = float(self.params.base.force_limit)
-        self._reset = jax.jit(self.env.reset_env)
-        self._step = jax.jit(self.env.step_env)
+        self._jit()
         self._key = None
         self._state = None
+        self._ended = None  # "terminated" / "truncated" once the episode ended
+        self._warned = False
+
+    def _jit(self):
+        self._reset = jax.jit(self.env.reset_env)
+        self._step = jax.jit(self.env.step_env)
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        del state["_reset"], state["_step"]  # jitted functions: rebuilt on load
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._jit()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self._key = jax.random.key(int(self.np_random.integers(0, 2**31 - 1)))
         self._key, k = jax.random.split(self._key)
         obs, self._state = self._reset(k, self.params)
+        self._ended, self._warned = None, False
         return np.asarray(obs, np.float32), {}
 
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         force = _action(action)[0] * self._force_limit
+        if self._ended is not None and not self._warned:
+            gym.logger.warn(
+                f"You are calling 'step()' even though this environment has already "
+                f"returned {self._ended} = True. You should always call 'reset()' "
+                f"once you receive '{self._ended} = True' -- any further steps are "
+                "undefined behavior.")
+            self._warned = True
         self._key, k = jax.random.split(self._key)
         obs, self._state, reward, term, trunc, info = self._step(
             k, self._state, jnp.float32(force), self.params)
         info = {key: np.asarray(info[key]).item() for key in INFO_KEYS}
-        return (np.asarray(obs, np.float32), float(reward), bool(term), bool(trunc),
-                info)
+        term, trunc = bool(term), bool(trunc)
+        if self._ended is None and (term or trunc):
+            self._ended = "terminated" if term else "truncated"
+        return np.asarray(obs, np.float32), float(reward), term, trunc, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -195,12 +224,24 @@ class CartPoleVectorEnv(VectorEnv):
             self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(
             self.single_action_space, num_envs)
+        self._jit()
+        self._key = None
+        self._state = None
+
+    def _jit(self):
         env_ = self.env
         self._reset = jax.jit(lambda keys, p: jax.vmap(env_.reset, (0, None))(keys, p))
         self._step = jax.jit(
             lambda keys, s, a, p: jax.vmap(env_.step, (0, 0, 0, None))(keys, s, a, p))
-        self._key = None
-        self._state = None
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        del state["_reset"], state["_step"]  # jitted functions: rebuilt on load
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._jit()
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
