@@ -176,6 +176,22 @@ def test_the_controller_contract_sits_below_simulate_and_the_controllers(graph):
                    graph["jaxpole.simulate"])
 
 
+def test_the_controller_contract_is_imported_from_its_one_home():
+    # `Controller` and `make_controller` live in jaxpole.controller; nothing imports
+    # them from the controllers package
+    offenders = []
+    for module, path in _modules(PACKAGE_DIR).items():
+        with open(path) as f:
+            tree = ast.parse(f.read(), filename=path)
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.ImportFrom) and node.module
+                    and node.module.startswith("jaxpole.controllers")
+                    and {a.name for a in node.names} & {"Controller",
+                                                        "make_controller"}):
+                offenders.append(module)
+    assert offenders == []
+
+
 def test_no_library_module_imports_a_cli_module(graph):
     clis = {m for m in graph if _is_cli(m)}
     assert {"jaxpole.cli", "jaxpole.experiments.cli", "jaxpole.rl.cli",

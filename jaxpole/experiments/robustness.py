@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxpole.controllers.base import Controller
+from jaxpole.controller import Controller
 from jaxpole.evaluate import DURATION, evaluate, wilson_interval
 from jaxpole.experiments import scenario
 from jaxpole.params import (
@@ -34,7 +34,7 @@ from jaxpole.params import (
     table3_ranges,
     uniform_pole_inertia,
 )
-from jaxpole.plant import Realism
+from jaxpole.plant import SAMPLE_PERIOD, Realism
 
 # fields a map may vary (pole_inertia follows pole_mass and pole_com)
 MAP_FIELDS = ("cart_mass", "pole_mass", "pole_com", "coulomb_friction",
@@ -186,7 +186,7 @@ def robustness_map(
     base: CartPoleParams | None = None,
     batched_controller: bool = False,
     duration: float = DURATION,
-    dt: float = 0.01,
+    dt: float = SAMPLE_PERIOD,
     substeps: int = 1,
     shard: bool | None = None,
 ) -> dict:

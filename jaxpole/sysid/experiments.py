@@ -18,7 +18,7 @@ from flax import struct
 
 from jaxpole.controller import Controller
 from jaxpole.params import CartPoleParams
-from jaxpole.plant import Realism, quantise
+from jaxpole.plant import SAMPLE_PERIOD, Realism, quantise
 from jaxpole.simulate import simulate
 
 PAPER_PUSH_FORCES = (3.0, 3.6, 4.2, 4.8, 5.4, 6.0)  # [N], six pushes of 3-6 N
@@ -125,7 +125,7 @@ def _constant_force_controller():
 
 
 def push_experiment(params: CartPoleParams, forces, key, *, n_steps: int = 150,
-                    dt: float = 0.01, start=None, travel=None,
+                    dt: float = SAMPLE_PERIOD, start=None, travel=None,
                     sensing: Sensing | None = None, substeps: int = 1) -> PushData:
     """The paper's friction experiment (Sec. 2.2): constant-force pushes from rest.
 
@@ -203,7 +203,8 @@ def _swing_controller():
 
 
 def swing_experiment(params: CartPoleParams, key, *, n_samples: int = 200,
-                     dt: float = 0.01, amplitude=1.0, frequency=None, coulomb=None,
+                     dt: float = SAMPLE_PERIOD, amplitude=1.0, frequency=None,
+                     coulomb=None,
                      viscous=None, theta0=jnp.pi, sensing: Sensing | None = None,
                      substeps: int = 1, friction: str = "exact") -> SwingData:
     """A swing excited by a small force for ``(n_samples-1) dt`` s (default 2 s).
@@ -334,7 +335,7 @@ def closed_loop_log(params: CartPoleParams, key, *, n_samples: int = 1000,
     if realism is None:
         realism = Realism(quantisation=jnp.stack([q[0], 0.0, q[1], 0.0]),
                           noise_std=jnp.stack([0.0, 0.5 * q[0], 0.0, 0.5 * q[1]])
-                          / 0.01)
+                          / SAMPLE_PERIOD)
     inner = model_based_from_params(params) if controller is None else controller
     ctrl = rig_drive(inner, gain, offset)
     k_state, k_sim = jax.random.split(key)
@@ -345,5 +346,5 @@ def closed_loop_log(params: CartPoleParams, key, *, n_samples: int = 1000,
     pwm = jnp.where(force != 0, (force - offset) / gain, 0.0)
     x = quantise(roll.states[:, 0], q[0])
     theta = wrap_angle(quantise(roll.states[:, 2], q[1]))
-    t = 0.01 * jnp.arange(n_samples, dtype=dtype)
+    t = SAMPLE_PERIOD * jnp.arange(n_samples, dtype=dtype)
     return RigLog(t=t, pwm=pwm, x=x, theta=theta, force=force, states=roll.states)
