@@ -265,7 +265,8 @@ class TrainConfig:
 
     def static_key(self) -> tuple:
         """The fields that shape the compiled chunk (everything but the traced
-        rates and the run length): equal keys, one program."""
+        rates and the run length): equal keys (and balancers of one architecture,
+        `jaxpole.rl.envs.Balancer`, or none), one program."""
         traced = ("gamma", "tau", "actor_lr", "critic_lr", "target_noise",
                   "noise_sigma", "iterations", "actor_cooldown")
         d = self.to_dict()
