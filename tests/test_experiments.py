@@ -109,19 +109,31 @@ def test_tiny_study_writes_a_report(tmp_path):
     from jaxpole.experiments.report import write_report
     from jaxpole.experiments.study import run_study
 
-    cfg = StudyConfig(trials=8, population=8, f_max_sweep=(3.0,), train=False)
+    cfg = StudyConfig(trials=8, population=8, f_max_sweep=(3.0,), train=False,
+                      map_size=2, map_trials=2)
     results = run_study(cfg, str(tmp_path), log=lambda s: None)
     path = write_report(results, str(tmp_path))
     text = open(path).read()
     for needle in ("Table 4", "Table 5", "Identification", "week 2, re-identified",
-                   "paper noise + EKF"):
+                   "paper noise + EKF", "integrated at 1 ms", "Robustness maps",
+                   "of 8 |"):
         assert needle in text
     filtered = scenario.FILTERED
+    columns = results["columns"]
     cells = [results["model_based"]["week1"], results["week2"]["reidentified"],
-             results["rl"]["scores"]["week2"], *results["population"].values()]
+             results["rl"]["scores"]["week2"], *results["population"].values(),
+             *(c[week] for c in columns.values() for week in
+               ("week1", "old_parameters", "reidentified"))]
     for cell in cells:
         assert set(cell) == {"lab", "paper_noise", filtered}
-        assert cell[filtered]["n"] == 8
+        assert cell[filtered]["n"] == 8 and cell["lab"]["scoring_step"] == 0.001
+    assert "coarse" in results["model_based"]["week1"]["lab"]
+    maps = results["robustness"]["maps"]
+    assert list(maps) == ["pole_com-coulomb_friction", "cart_mass-viscous_friction"]
+    for by_controller in maps.values():
+        assert {"model_based", "ddpg"} <= set(by_controller)
+        for m in by_controller.values():
+            assert np.shape(m["successes"]) == (2, 2) and m["trials"] == 2
     for fig in (
         "fig6_push.png",
         "fig8_model_based.png",
@@ -129,6 +141,8 @@ def test_tiny_study_writes_a_report(tmp_path):
         "fig11_rl.png",
         "population.png",
         "results.json",
+        "robustness_pole_com-coulomb_friction.png",
+        "robustness_cart_mass-viscous_friction.png",
     ):
         assert os.path.getsize(tmp_path / fig) > 0
 
@@ -321,3 +335,86 @@ def test_tiny_study_reports_the_paper_pair(monkeypatch, tmp_path):
     assert saved["rl"]["paper"]["scores"] == saved["rl"]["scores"]
     assert saved["population"]["rl_paper_table2"] == saved["population"]["rl_composite"]
     assert os.path.getsize(tmp_path / "fig10_paper_training.png") > 0
+
+
+def test_rates_carry_their_wilson_interval_and_count():
+    from jaxpole.evaluate import wilson_interval
+    from jaxpole.experiments.report import _pct
+
+    # 8 of 10: Wilson 95 % = (0.4902, 0.9433) by hand (centre 0.7163, half 0.2266)
+    cell = {"success_rate": 0.8, "success_ci95": list(wilson_interval(8, 10)), "n": 10}
+    assert _pct(cell) == "80.0 % [49.0, 94.3] of 10"
+    coarse = {"step": 0.01, "successes": 7, "success_rate": 0.7}
+    assert _pct({**cell, "coarse": coarse}) == ("80.0 % [49.0, 94.3] of 10 "
+                                                "(10 ms: 70.0 %)")
+    same = {**coarse, "successes": 8, "success_rate": 0.8}
+    assert _pct({**cell, "coarse": same}) == "80.0 % [49.0, 94.3] of 10"
+    edge = {"success_rate": 0.0, "success_ci95": list(wilson_interval(0, 10)), "n": 10}
+    assert _pct(edge) == "0.0 % [0.0, 27.8] of 10"
+
+
+def test_study_config_refuses_bad_map_settings():
+    with pytest.raises(ValueError, match="map_size = 1 must be an int >= 2"):
+        StudyConfig(map_size=1)
+    with pytest.raises(ValueError, match="map_trials = 0 must be an int >= 1"):
+        StudyConfig(map_trials=0)
+
+
+def test_the_mpc_column_is_absent_without_the_module(monkeypatch):
+    import sys
+
+    from jaxpole.experiments import study
+
+    ident = {"kp": [1.18, 2.04, 4.26], "xi": [1.18, 0.0264, 0.007744]}
+    monkeypatch.setitem(sys.modules, "jaxpole.controllers.mpc", None)
+    assert study.mpc_controller(CartPoleParams()) is None
+    assert list(study.model_controllers(ident)) == ["model_based"]
+    maps = study.map_controllers(CartPoleParams(), study.model_based_from_params(
+        CartPoleParams()))
+    assert list(maps) == ["model_based", "ddpg"] and maps["ddpg"][1] is None
+
+
+def test_the_mpc_column_plans_on_the_identified_model():
+    pytest.importorskip("jaxpole.controllers.mpc")
+    from jaxpole.experiments import study
+
+    ident = {"kp": [1.18, 2.04, 4.26], "xi": [1.18, 0.0264, 0.007744]}
+    columns = study.model_controllers(ident)
+    assert list(columns) == ["model_based", "mpc"]
+    ctrl, model = columns["mpc"]
+    plant = study._identified_plant(ident)
+    assert ctrl.period == pytest.approx(0.02)
+    for name, value in plant.asdict().items():
+        assert float(getattr(model, name)) == pytest.approx(float(value))
+
+
+def _cells(rate):
+    one = {"success_rate": rate, "success_ci95": [rate, rate], "n": 10}
+    return {"lab": one, "paper_noise": one, scenario.FILTERED: one}
+
+
+def test_table4_has_a_row_per_week_and_controller():
+    from jaxpole.experiments.report import _table4
+
+    results = {
+        "model_based": {"week1": _cells(0.1)},
+        "week2": {"old_parameters": _cells(0.2), "reidentified": _cells(0.3)},
+        "columns": {"mpc": {"week1": _cells(0.4), "old_parameters": _cells(0.5),
+                            "reidentified": _cells(0.6)}},
+        "rl": {"scores": {"week1": _cells(0.7), "week2": _cells(0.8)}},
+    }
+    rows = _table4(results)[2:]
+    assert len(rows) == 9
+    expect = [("week 1", "model-based", 10), ("week 1", "MPC", 40),
+              ("week 1", "DDPG", 70), ("week 2, old parameters", "model-based", 20),
+              ("week 2, old parameters", "MPC", 50),
+              ("week 2, old parameters", "DDPG", 80),
+              ("week 2, re-identified", "model-based", 30),
+              ("week 2, re-identified", "MPC", 60),
+              ("week 2, re-identified", "DDPG", 80)]
+    for row, (week, who, pct) in zip(rows, expect, strict=True):
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert cells[0] == week and cells[1].startswith(who)
+        assert cells[2] == f"{pct:.1f} % [{pct:.1f}, {pct:.1f}] of 10"
+    del results["columns"]
+    assert len(_table4(results)) == 2 + 6

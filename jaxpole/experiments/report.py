@@ -37,13 +37,82 @@ def _percent(fraction) -> str:
 
 
 def _pct(summary: dict) -> str:
-    return f"{100 * summary['success_rate']:.0f} %"
+    """A success rate with its 95 % Wilson interval and the trial count, e.g.
+    ``99.6 % [98.9, 99.9] of 1000``; with the coarse step's figure beside it where
+    its success count differs (``scoring.score``'s ``coarse``)."""
+    lo, hi = summary["success_ci95"]
+    text = (f"{100 * summary['success_rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] "
+            f"of {summary['n']}")
+    coarse = summary.get("coarse")
+    if coarse and coarse["successes"] != round(summary["success_rate"] * summary["n"]):
+        text += f" ({1e3 * coarse['step']:g} ms: {100 * coarse['success_rate']:.1f} %)"
+    return text
+
+
+MAP_TITLES = {
+    "pole_com-coulomb_friction": "pole length x Coulomb friction",
+    "cart_mass-viscous_friction": "cart mass x viscous friction",
+}
+
+
+def map_figures(maps: dict, out_dir: str) -> dict[str, str]:
+    """One heat map per pair of parameters of ``maps`` (`study.robustness_stage`'s
+    results), the controllers side by side, Table 3's range dashed, each model's
+    values crossed; returns map name -> PNG path."""
+    from jaxpole.experiments.robustness import table3_span
+
+    out = {}
+    for name, by_controller in maps["maps"].items():
+        first = next(iter(by_controller.values()))
+        spans = {f: table3_span(f) for f in (first["x"], first["y"])}
+        out[name] = figures.robustness_maps(
+            by_controller, os.path.join(out_dir, f"robustness_{name}.png"),
+            spans=spans, models=maps["models"],
+            title=(f"Success over {MAP_TITLES.get(name, name)} ({maps['trials']} "
+                   f"trials a cell, lab sensing, plant at "
+                   f"{1e3 * maps['scoring_step']:g} ms)"))
+    return out
+
+
+def robustness_lines(maps: dict, fig: dict[str, str]) -> list[str]:
+    """The robustness maps' section: each map's overall success per controller
+    (with its interval) and its figure."""
+    names = list(next(iter(maps["maps"].values())))
+    lines = [
+        f"Each cell: {maps['trials']} episodes from the hanging pole (own start and "
+        f"noise), lab sensing, the plant integrated at "
+        f"{1e3 * maps['scoring_step']:g} ms; the other parameters nominal. Dashed: "
+        "Table 3's range; x: the values of the model the controller was built from "
+        "(the DDPG pair has none: it was trained on Table 3's plants). The same "
+        "plants, starts and noise draws for every controller "
+        "(`jaxpole.experiments.robustness`).",
+        "",
+        "| map | cells | " + " | ".join(names) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in names) + " |",
+    ]
+    for name, by_controller in maps["maps"].items():
+        first = by_controller[names[0]]
+        cells = f"{len(first['y_values'])} x {len(first['x_values'])}"
+        row = []
+        for c in names:
+            o = by_controller[c]["overall"]
+            row.append(_pct({"success_rate": o["success_rate"],
+                              "success_ci95": o["success_ci95"], "n": o["n"]}))
+        lines.append(f"| {MAP_TITLES.get(name, name)} | {cells} | "
+                     + " | ".join(row) + " |")
+    lines.append("")
+    lines += [f"![robustness {name}]({os.path.basename(path)})" for name, path in
+              fig.items()]
+    return lines
 
 
 def _conds(cell: dict) -> str:
     """Success under lab sensing, paper noise and paper noise + EKF, as table cells."""
     names = (*scenario.sensing_conditions(), scenario.FILTERED)
     return " | ".join(_pct(cell[name]) for name in names)
+
+
+COLUMN_LABELS = {"model_based": "model-based (Sec. 3)", "mpc": "MPC"}
 
 
 def _vec(values, digits=4) -> str:
@@ -159,6 +228,47 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
     return lines
 
 
+def _scoring_sentence(results: dict) -> str:
+    """Which integration step scored the figures (`scoring.SCORING_STEP`)."""
+    from jaxpole.experiments.scoring import DT, SCORING_STEP
+
+    return (f"Scoring: every figure below was scored on a plant integrated at "
+            f"{1e3 * SCORING_STEP:g} ms (RK4 with exact stick-slip friction, "
+            f"{round(DT / SCORING_STEP)} sub-steps of the {1e3 * DT:g} ms sensor "
+            "sample; `jaxpole.experiments.scoring.SCORING_STEP`), whatever step a "
+            "policy was trained at. Where the same trials integrated at "
+            f"{1e3 * DT:g} ms give another success count, that figure follows in "
+            f"brackets as *({1e3 * DT:g} ms: rate)*; the MPC has none (its cost is "
+            "the planner's, not the plant's). A rate reads *success % [95 % Wilson "
+            "interval] of trials*.")
+
+
+def _table4(results: dict) -> list[str]:
+    """Table 4 with one row per week and controller: the paper's model-based
+    controller and the other `study.model_controllers` columns (the MPC), each
+    built from the week's identification; the DDPG pair's rows of Table 5 beside
+    them (no identification: week 2's two rows are the same policy)."""
+    mb, wk2 = results["model_based"], results["week2"]
+    columns = {"model_based": {"week1": mb["week1"],
+                               "old_parameters": wk2["old_parameters"],
+                               "reidentified": wk2["reidentified"]},
+               **results.get("columns", {})}
+    rl = results["rl"]["scores"]
+    ddpg = {"week1": rl["week1"], "old_parameters": rl["week2"],
+            "reidentified": rl["week2"]}
+    weeks = (("week1", "week 1"), ("old_parameters", "week 2, old parameters"),
+             ("reidentified", "week 2, re-identified"))
+    lines = ["| | controller | lab sensing | paper noise | paper noise + EKF |",
+             "| --- | --- | --- | --- | --- |"]
+    for key, label in weeks:
+        for name, cells in columns.items():
+            if key in cells:
+                lines.append(f"| {label} | {COLUMN_LABELS.get(name, name)} | "
+                             f"{_conds(cells[key])} |")
+        lines.append(f"| {label} | DDPG pair (Table 5) | {_conds(ddpg[key])} |")
+    return lines
+
+
 def write_report(results: dict, out_dir: str) -> str:
     """Write figures, ``results.json`` and ``report.md``; returns the report's path."""
     os.makedirs(out_dir, exist_ok=True)
@@ -205,6 +315,8 @@ def write_report(results: dict, out_dir: str) -> str:
     fig["pop"] = figures.population_bars(
         results["population"], os.path.join(out_dir, "population.png")
     )
+    if results.get("robustness"):
+        fig["maps"] = map_figures(results["robustness"], out_dir)
     with open(os.path.join(out_dir, "results.json"), "w") as f:
         json.dump(_jsonable(results), f, indent=2)
 
@@ -236,6 +348,8 @@ def write_report(results: dict, out_dir: str) -> str:
         "*+ EKF* = the same noise, seen through an extended Kalman filter on the "
         "controller's model (`jaxpole.controllers.make_filtered`: the identified "
         "plant for the model-based controller, the nominal plant for the DDPG pair).",
+        "",
+        _scoring_sentence(results),
         "",
         "## 1. Identification (Sec. 2.2-2.3, simulated rig with lab sensing)",
         "",
@@ -275,11 +389,7 @@ def write_report(results: dict, out_dir: str) -> str:
     lines += [
         "## 2. Model-based control (Sec. 3; Table 4)",
         "",
-        "| | lab sensing | paper noise | paper noise + EKF |",
-        "| --- | --- | --- | --- |",
-        f"| week 1 | {_conds(mb['week1'])} |",
-        f"| week 2, old parameters | {_conds(wk2['old_parameters'])} |",
-        f"| week 2, re-identified | {_conds(wk2['reidentified'])} |",
+        *_table4(results),
         "",
         "Paper (10 trials each on the real rig): 50 %, 0 %, 60 %.",
         "",
@@ -310,7 +420,7 @@ def write_report(results: dict, out_dir: str) -> str:
         + " |",
         "| --- | " + " | ".join("---" for _ in mb["f_max_sweep"]) + " |",
         "| success | "
-        + " | ".join(f"{100 * r['success_rate']:.0f} %" for r in mb["f_max_sweep"])
+        + " | ".join(_pct(r) for r in mb["f_max_sweep"])
         + " |",
         "",
         f"![F_max sweep]({os.path.basename(fig['fmax'])})",
@@ -340,10 +450,18 @@ def write_report(results: dict, out_dir: str) -> str:
         "model_based_exact, the nominal plant for _nominal and the DDPG pair, the "
         "week-1 identification for _identified."
         + (" rl_paper_table2: Table 2 as written (`paper_config`), at the paper's "
-           "episode counts." if "rl_paper_table2" in results["population"] else ""),
+           "episode counts." if "rl_paper_table2" in results["population"] else "")
+        + (" mpc_identified: the MPC (`jaxpole.controllers.mpc`) planning on the "
+           "week-1 identification, the EKF on the same model."
+           if "mpc_identified" in results["population"] else ""),
         "",
         f"![population]({os.path.basename(fig['pop'])})",
         "",
+    ]
+    if results.get("robustness"):
+        lines += ["## 5. Robustness maps: success over plant mismatch", "",
+                  *robustness_lines(results["robustness"], fig["maps"]), ""]
+    lines += [
         "## Timings",
         "",
         "| stage | wall time |",

@@ -15,10 +15,17 @@ Stages, each a function of its own:
    or the shipped pair), scored the same way (Table 5); with ``paper_ddpg`` also the
    paper's Table 2 pair as written.
 5. `population`: every controller on a batch of Table 3 plants (robustness).
+6. `robustness_stage`: each controller's success over 2-D grids of plant mismatch
+   against its model (`jaxpole.experiments.robustness`; `map_controllers`).
 
 Every controller is scored under lab sensing, under the paper's noise, and under that
 noise behind the extended Kalman filter on the controller's own model
-(`scenario.FILTERED`, `jaxpole.controllers.make_filtered`).
+(`scenario.FILTERED`, `jaxpole.controllers.make_filtered`), on a plant integrated at
+`jaxpole.experiments.scoring.SCORING_STEP`; the model-based controller and the DDPG
+pair also at 10 ms (``coarse``), for the report to show beside it. The controllers
+built from an identified model are `model_controllers`' columns: the paper's
+model-based controller and, where `jaxpole.controllers.mpc` is installed, the MPC
+(`mpc_controller`), on the same trials.
 """
 
 from __future__ import annotations
@@ -36,8 +43,16 @@ import numpy as np
 from jaxpole import sysid
 from jaxpole.controller import Controller
 from jaxpole.controllers import make_model_based, model_based_from_params
-from jaxpole.experiments import scenario
-from jaxpole.experiments.scoring import score, score_conditions, trajectory
+from jaxpole.experiments import robustness, scenario
+from jaxpole.experiments.scoring import (
+    DT,
+    DURATION,
+    SCORING_STEP,
+    score,
+    score_conditions,
+    scoring_substeps,
+    trajectory,
+)
 from jaxpole.params import (
     CartPoleParams,
     nominal,
@@ -69,6 +84,9 @@ class StudyConfig:
       seed: the study's root seed.
       data_dir: where the real lab pushes are (None: ``../shared/data`` beside the
         repository, skipped when absent).
+      map_size: grid points along each axis of the robustness maps
+        (`robustness.default_maps`; int >= 2).
+      map_trials: episodes per cell of the robustness maps (int >= 1).
     """
 
     trials: int = 100
@@ -79,8 +97,16 @@ class StudyConfig:
     paper_ddpg: bool = False
     seed: int = 0
     data_dir: str | None = None
+    map_size: int = 6
+    map_trials: int = 4
 
     def __post_init__(self):
+        for name, low in (("map_size", 2), ("map_trials", 1)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+                raise ValueError(
+                    f"StudyConfig.{name} = {value!r} must be an int >= {low}"
+                )
         for name in ("trials", "population"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 2 or value % 2:
@@ -229,22 +255,56 @@ def _identified_plant(ident: dict) -> CartPoleParams:
     return plant_from_xi(jnp.asarray(ident["xi"]), coulomb, viscous)
 
 
+def mpc_controller(model: CartPoleParams) -> Controller | None:
+    """The MPC planning on ``model`` (`jaxpole.controllers.mpc.make_mpc`, its
+    defaults), or None where that module is not installed: the one place the study
+    builds its third controller."""
+    try:
+        from jaxpole.controllers.mpc import make_mpc
+    except ModuleNotFoundError as err:
+        if err.name != "jaxpole.controllers.mpc":
+            raise
+        return None
+    return make_mpc(model)
+
+
+def model_controllers(ident: dict) -> dict[str, tuple[Controller, CartPoleParams]]:
+    """The controllers built from one identification (``ident``: `identify_rig`'s
+    ``kp`` and ``xi``), by column: ``"model_based"`` (Sec. 3) and ``"mpc"``
+    (`mpc_controller`, when installed), each with the model it was built from (the
+    EKF's model in front of it)."""
+    plant = _identified_plant(ident)
+    out = {"model_based": (_model_based(ident), plant)}
+    mpc = mpc_controller(plant)
+    if mpc is not None:
+        out["mpc"] = (mpc, plant)
+    return out
+
+
+def _score_columns(ident: dict, trials: scenario.Trials) -> dict[str, dict]:
+    """Every `model_controllers` column on ``trials`` under every sensing condition
+    (the model-based controller with its 10 ms figures)."""
+    return {
+        name: score_conditions(ctrl, trials, model, own_model=True,
+                               coarse=name == "model_based")
+        for name, (ctrl, model) in model_controllers(ident).items()
+    }
+
+
 def model_based(ident: dict, plant, cfg: StudyConfig, key) -> dict:
-    """Table 4 week 1, the F_max sweep and the barrier ablation (Fig. 9)."""
+    """Table 4 week 1, the F_max sweep and the barrier ablation (Fig. 9); the other
+    `model_controllers` columns on the same trials in ``columns``."""
     k_trials, k_traj = jax.random.split(key)
     trials = scenario.trials(plant, cfg.trials, k_trials)
-    out = {"week1": score_conditions(_model_based(ident), trials,
-                                      _identified_plant(ident), own_model=True)}
+    columns = _score_columns(ident, trials)
+    out = {"week1": columns.pop("model_based"),
+           "columns": {name: {"week1": c} for name, c in columns.items()}}
     lab = scenario.sensing_conditions()["lab"]
-    out["f_max_sweep"] = [
-        {
-            "f_max": f,
-            "success_rate": score(_model_based(ident, f_max=f), trials, lab)[
-                "success_rate"
-            ],
-        }
-        for f in cfg.f_max_sweep
-    ]
+    out["f_max_sweep"] = []
+    for f in cfg.f_max_sweep:
+        s = score(_model_based(ident, f_max=f), trials, lab)
+        out["f_max_sweep"].append({"f_max": f, **{k: s[k] for k in (
+            "success_rate", "success_ci95", "n", "scoring_step")}})
     with_b = _model_based(ident)
     without_b = _model_based(ident, barriers=False)
     out["barriers"] = {
@@ -257,15 +317,19 @@ def model_based(ident: dict, plant, cfg: StudyConfig, key) -> dict:
 
 
 def week_two(ident_week1: dict, cfg: StudyConfig, key) -> dict:
-    """Table 4 week 2: old parameters versus parameters identified anew."""
+    """Table 4 week 2: old parameters versus parameters identified anew; the other
+    `model_controllers` columns on the same trials in ``columns``."""
     plant = scenario.week2_plant()
     k_id, k_trials = jax.random.split(key)
     ident2 = identify_rig(plant, k_id)
     trials = scenario.trials(plant, cfg.trials, k_trials)
-    out = {"identification": {k: v for k, v in ident2.items() if k != "push_plot"}}
+    out = {"identification": {k: v for k, v in ident2.items() if k != "push_plot"},
+           "columns": {}}
     for label, ident in (("old_parameters", ident_week1), ("reidentified", ident2)):
-        out[label] = score_conditions(_model_based(ident), trials,
-                                       _identified_plant(ident), own_model=True)
+        columns = _score_columns(ident, trials)
+        out[label] = columns.pop("model_based")
+        for name, c in columns.items():
+            out["columns"].setdefault(name, {})[label] = c
     return out
 
 
@@ -292,7 +356,8 @@ def population(
     cfg: StudyConfig, key, rl_controllers: dict[str, Controller], ident: dict
 ) -> dict:
     """Success over Table 3 plants: model-based with exact / nominal / identified
-    parameters, and the RL composite."""
+    parameters, the RL composite, and the MPC from the identified model
+    (`mpc_controller`, when installed); all but the MPC with their 10 ms figures."""
     k_p, k_trial = jax.random.split(key)
     plants = sample_params(k_p, table3_ranges(), n=cfg.population)
     trials = scenario.trials(CartPoleParams(), cfg.population, k_trial)
@@ -307,10 +372,69 @@ def population(
     }
     for name, ctrl in rl_controllers.items():
         controllers[name] = (ctrl, nominal(), False, False)
+    mpc = mpc_controller(_identified_plant(ident))
+    if mpc is not None:
+        controllers["mpc_identified"] = (mpc, _identified_plant(ident), False, False)
     return {
-        name: score_conditions(ctrl, trials, model, own_model=own, batched=batched)
+        name: score_conditions(ctrl, trials, model, own_model=own, batched=batched,
+                               coarse=not name.startswith("mpc"))
         for name, (ctrl, model, own, batched) in controllers.items()
     }
+
+
+# ---------------------------------------------------------------------------------
+# 6. robustness maps
+# ---------------------------------------------------------------------------------
+
+
+def map_controllers(model: CartPoleParams, policy: Controller, *, mpc: bool = True
+                    ) -> dict[str, tuple[Controller, CartPoleParams | None]]:
+    """The controllers of the robustness maps, each with the model it was built from
+    (None for the DDPG pair, trained on Table 3's plants): the paper's model-based
+    controller and, when installed and ``mpc``, the MPC (`mpc_controller`), both
+    from ``model``, and ``policy``."""
+    out: dict[str, tuple[Controller, CartPoleParams | None]] = {
+        "model_based": (model_based_from_params(model), model),
+        "ddpg": (policy, None),
+    }
+    built = mpc_controller(model) if mpc else None
+    if built is not None:
+        out["mpc"] = (built, model)
+    return out
+
+
+def robustness_stage(
+    controllers: dict[str, tuple[Controller, CartPoleParams | None]],
+    key: jax.Array,
+    maps=None,
+    trials: int = 4,
+) -> dict:
+    """Every controller of ``controllers`` (`map_controllers`) on every map of
+    ``maps`` (default `robustness.default_maps`), ``trials`` episodes per cell with
+    lab sensing, the plant integrated at `SCORING_STEP`; the same plants, starts and
+    noise draws for every controller (one key per map).
+
+    Returns ``{"maps": {map name: {controller: robustness.robustness_map result}},
+    "models": {controller: {field: value} of its model, or None}, "trials",
+    "sensing", "scoring_step"}``.
+    """
+    maps = robustness.default_maps() if maps is None else tuple(maps)
+    out: dict[str, Any] = {"trials": trials, "sensing": "lab",
+                           "scoring_step": SCORING_STEP, "maps": {}, "models": {}}
+    for name, (_, model) in controllers.items():
+        out["models"][name] = (None if model is None else
+                               {f: float(getattr(model, f))
+                                for f in robustness.MAP_FIELDS})
+    lab = scenario.sensing_conditions()["lab"]
+    for i, axes in enumerate(maps):
+        k = jax.random.fold_in(key, i)
+        out["maps"][axes.name] = {
+            name: robustness.robustness_map(
+                ctrl, axes, k, trials=trials, realism=lab, dt=DT,
+                substeps=scoring_substeps(), duration=DURATION)
+            for name, (ctrl, _) in controllers.items()
+        }
+    return out
 
 
 # ---------------------------------------------------------------------------------
@@ -385,6 +509,21 @@ def run_study(
         keys["pop"],
         _rl_controllers(rl),
         results["identification"],
+    )
+    # the other columns of Table 4, gathered by controller
+    results["columns"] = {}
+    for part in (results["model_based"], results["week2"]):
+        for name, cells in part.pop("columns").items():
+            results["columns"].setdefault(name, {}).update(cells)
+    maps = robustness.default_maps(cfg.map_size, cfg.map_size)
+    results["robustness"] = stage(
+        "robustness maps",
+        robustness_stage,
+        map_controllers(_identified_plant(results["identification"]),
+                        rl["controller"]),
+        jax.random.fold_in(keys["pop"], 1),
+        maps,
+        cfg.map_trials,
     )
     for name in ("controller", "shipped_controller", "paper_controller"):
         rl.pop(name, None)
