@@ -39,6 +39,7 @@ _COMMANDS = {
     "evaluate": "jaxpole.evaluate_cli",
     "train": "jaxpole.rl.cli",
     "study": "jaxpole.experiments.cli",
+    "robustness": "jaxpole.experiments.robustness_cli",
 }
 
 SEED_MAX = 2**32 - 1  # jax.random.PRNGKey keeps 32 bits of a seed without x64
