@@ -4,7 +4,6 @@ Every misuse: one line on stderr naming the option, its value and what is allowe
 exit status 2, no traceback, and nothing computed before the check.
 """
 
-import argparse
 import os
 import subprocess
 import sys
@@ -13,15 +12,15 @@ import jax
 import numpy as np
 import pytest
 
-from jaxpole.sysid import cli, identify_friction, status
+from jaxpole.cli import main
+from jaxpole.sysid import identify_friction, status
 from jaxpole.sysid import io as sio
 from tests import test_sysid_reference as ref
 
 
 def _cli(argv):
-    parser = argparse.ArgumentParser()
-    cli.register(parser.add_subparsers(dest="command"))
-    return cli.run(parser.parse_args(["identify", *argv]))
+    """``jaxpole identify ARGV`` in this process, through the common handler."""
+    return main(["identify", *argv])
 
 
 @pytest.fixture
@@ -71,12 +70,12 @@ def test_json_and_out_paths_refused_before_any_work(pushes_csv, tmp_path, no_wor
                                                     capsys):
     assert _cli([pushes_csv, "--json", str(tmp_path)]) == 2
     assert "--json" in capsys.readouterr().err
-    assert _cli([pushes_csv, "--json", str(tmp_path / "no" / "e.json")]) == 2
-    assert "does not exist" in capsys.readouterr().err
     afile = tmp_path / "f.txt"
     afile.write_text("x")
+    assert _cli([pushes_csv, "--json", str(afile / "e.json")]) == 2
+    assert "is not a directory" in capsys.readouterr().err
     assert _cli([pushes_csv, "--out", str(afile)]) == 2
-    assert "not a directory" in capsys.readouterr().err
+    assert "is a file; allowed: a directory" in capsys.readouterr().err
     assert _cli([pushes_csv, "--validate"]) == 2
     assert "--validate needs --out" in capsys.readouterr().err
     if os.geteuid() != 0:  # root may write anywhere
@@ -84,7 +83,7 @@ def test_json_and_out_paths_refused_before_any_work(pushes_csv, tmp_path, no_wor
         ro.mkdir()
         ro.chmod(0o500)
         assert _cli([pushes_csv, "--json", str(ro / "e.json")]) == 2
-        assert "not writable" in capsys.readouterr().err
+        assert "cannot write in" in capsys.readouterr().err
 
 
 def test_ragged_row_reported_with_line_and_counts(tmp_path, capsys):

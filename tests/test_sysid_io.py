@@ -7,9 +7,9 @@ import re
 import numpy as np
 import pytest
 
+from jaxpole.cli import main
 from jaxpole.sysid import identify_friction, status
 from jaxpole.sysid import io as sio
-from jaxpole.sysid.cli import run as cli_run
 from tests import test_sysid_reference as ref
 
 FILES = ("Beschl006.csv", "Beschl008.csv", "Beschl.csv", "Beschl012.csv")
@@ -25,14 +25,8 @@ def rig(shared_data_dir):
 
 
 def _cli(argv):
-    import argparse
-
-    from jaxpole.sysid import cli
-
-    parser = argparse.ArgumentParser()
-    cli.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["identify", *argv])
-    return cli_run(args)
+    """``jaxpole identify ARGV`` in this process, through the common handler."""
+    return main(["identify", *argv])
 
 
 # ---------------------------------------------------------------------------- CSV

@@ -6,7 +6,6 @@ the rig's affine drive with its offset, 100 Hz, encoder quantisation 5.7e-5 m /
 complexpendulum rig (FreeFall.csv: cart free; FreeFallHold.csv: cart held).
 """
 
-import argparse
 import json
 import os
 import shutil
@@ -16,9 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxpole.cli import main
 from jaxpole.dynamics import wrap_angle
 from jaxpole.params import CartPoleParams, xi
-from jaxpole.sysid import cli as sysid_cli
 from jaxpole.sysid import (
     closed_loop_log,
     identify_free_swing,
@@ -101,9 +100,8 @@ def test_all_rows_with_quantisation_noise_are_worse_and_flagged(logs):
 
 
 def _cli(argv):
-    parser = argparse.ArgumentParser()
-    sysid_cli.register(parser.add_subparsers(dest="command"))
-    return sysid_cli.run(parser.parse_args(["identify", *argv]))
+    """``jaxpole identify ARGV`` in this process, through the common handler."""
+    return main(["identify", *argv])
 
 
 def test_cli_on_a_rig_format_log_and_its_rewrapped_copy(logs, tmp_path, capsys,

@@ -6,9 +6,12 @@
 * `make_gradient_fit`: all parameters through the differentiable simulator (optax).
 * `identify_free_swing`: a free swing (no drive): ``(J+ml^2)/ml``, ``d/ml``,
   ``ml/(M+m)`` from the pendulum equation alone (`jaxpole.sysid.free`).
-* `validate`, `plant_for`, `derivative_ls`: multi-step prediction error of an
-  identified model by jaxpole's simulator; the derivative + least-squares baseline
+* `validate`, `plant_for`, `derivative_ls`, `identify_derivative_ls`: multi-step
+  prediction error of an identified model by jaxpole's simulator; the derivative +
+  least-squares baseline, judged by the filter route's status rule
   (`jaxpole.sysid.validate`).
+* `jaxpole.sysid.pipeline`: logs -> frozen reports (`identify_logs`,
+  `IdentifyOptions`), what ``jaxpole identify`` prints and writes.
 * `push_experiment`, `swing_experiment`, `closed_loop_log`: the identification
   experiments, simulated (the last a swing-up + balancing log as the rig writes it).
 * `jaxpole.sysid.io`: CSV readers (jaxpole and complexpendulum formats).
@@ -16,7 +19,7 @@
 Traced problems are int32 status codes (`jaxpole.sysid.status`, `status_message`).
 """
 
-from jaxpole.sysid import io, status
+from jaxpole.sysid import io, pipeline, status
 from jaxpole.sysid.experiments import (
     PAPER_PUSH_FORCES,
     PushData,
@@ -55,7 +58,14 @@ from jaxpole.sysid.inertial import (
     identify_inertial_arrays,
 )
 from jaxpole.sysid.status import status_message
-from jaxpole.sysid.validate import Validation, derivative_ls, plant_for, validate
+from jaxpole.sysid.pipeline import IdentifyOptions, identify_logs
+from jaxpole.sysid.validate import (
+    Validation,
+    derivative_ls,
+    identify_derivative_ls,
+    plant_for,
+    validate,
+)
 
 __all__ = [
     "PAPER_PUSH_FORCES",
@@ -63,6 +73,7 @@ __all__ = [
     "FreeSwingResult",
     "FrictionRoute",
     "GradientFit",
+    "IdentifyOptions",
     "InertialResult",
     "PushData",
     "RigLog",
@@ -75,15 +86,18 @@ __all__ = [
     "derivative_ls",
     "fit_push",
     "fit_result_params",
+    "identify_derivative_ls",
     "identify_free_swing",
     "identify_friction",
     "identify_friction_arrays",
     "identify_inertial",
     "identify_inertial_arrays",
+    "identify_logs",
     "initial_guess",
     "io",
     "make_gradient_fit",
     "pad_pushes",
+    "pipeline",
     "plant_for",
     "prediction_loss",
     "push_experiment",

@@ -62,6 +62,12 @@ class FreeSwingResult:
       cart_status: int32 status of ``[r, f_c, f_v]``; NOT_AVAILABLE for a held cart.
       cart_travel: range of the cart position [m].
       n_rows: pole regression rows used.
+      pole_relative_std: ``(2,)`` relative standard errors of ``[L, c]``
+        (`jaxpole.sysid.status.relative_std_error`); L's above
+        ``max_relative_std`` makes the pole UNCERTAIN (c, often near 0, is not
+        judged).
+      cart_relative_std: ``(3,)`` the same of ``[r, f_c, f_v]``; r's above the
+        threshold makes the cart UNCERTAIN (NaN when the cart did not move).
     """
 
     length: jax.Array
@@ -77,6 +83,8 @@ class FreeSwingResult:
     cart_status: jax.Array
     cart_travel: jax.Array
     n_rows: jax.Array
+    pole_relative_std: jax.Array
+    cart_relative_std: jax.Array
 
     @property
     def status(self):
@@ -107,12 +115,13 @@ def _lstsq(a, b, w):
     res = (a @ coef - b) * w
     terms = jnp.concatenate([a * coef, b[:, None]], axis=1) * w[:, None]
     rel = jnp.linalg.norm(res) / jnp.maximum(jnp.linalg.norm(terms), 1e-300)
-    return coef, rel, st.scaled_condition(a, w)
+    return coef, rel, st.scaled_condition(a, w), st.relative_std_error(a, b, coef, w)
 
 
 def identify_free_swing_arrays(t, x, theta, *, gravity=9.81, lam=10.0,
                                transient=None, weight=None, min_travel=2e-3,
-                               max_relative_residual=0.1, max_condition=1e4):
+                               max_relative_residual=0.1, max_condition=1e4,
+                               max_relative_std=0.05):
     """Jittable core of `identify_free_swing`: positions ``(N,)`` only (the angle is
     unwrapped and both velocities are central differences of the positions).
     ``weight`` ``(N,)``: rows with 0 are left out (default all used)."""
@@ -136,7 +145,7 @@ def identify_free_swing_arrays(t, x, theta, *, gravity=9.81, lam=10.0,
     use = (age >= transient) & on & ~first
     w = use.astype(dtype)
     a_pole = jnp.stack([H[:, 1, 2], i_thd], axis=1)
-    (length, damping), rel_p, cond_p = _lstsq(a_pole, -H[:, 1, 1], w)
+    (length, damping), rel_p, cond_p, sd_p = _lstsq(a_pole, -H[:, 1, 1], w)
     # a damping ratio c / (2 sqrt(g L)) below -1e-3 is an energy gain: non-physical
     # (an undamped pivot gives |ratio| ~ 1e-4 of noise either side of 0)
     phys = (length > 0) & (damping >= -2e-3 * jnp.sqrt(gravity * jnp.abs(length)))
@@ -148,6 +157,7 @@ def identify_free_swing_arrays(t, x, theta, *, gravity=9.81, lam=10.0,
         jnp.where(phys, st.OK, st.NONPHYSICAL),
         jnp.where(rel_p > max_relative_residual, st.POOR_FIT, st.OK),
         jnp.where(cond_p > max_condition, st.ILL_CONDITIONED, st.OK),
+        jnp.where(sd_p[0] <= max_relative_std, st.OK, st.UNCERTAIN),
     )
     # cart: restart at reversals and rests (Coulomb friction switches there)
     sgn = jnp.sign(xd)
@@ -162,7 +172,7 @@ def identify_free_swing_arrays(t, x, theta, *, gravity=9.81, lam=10.0,
     w_c = use_c.astype(dtype)
     # H_00 (M+m) + H_01 ml = -F_c I[sgn] - k I[x_d]; divided by M+m:
     a_cart = jnp.stack([Hc[:, 0, 1], i_sgn, i_xd], axis=1)
-    coef_c, rel_c, cond_c = _lstsq(a_cart, -Hc[:, 0, 0], w_c)
+    coef_c, rel_c, cond_c, sd_c = _lstsq(a_cart, -Hc[:, 0, 0], w_c)
     travel = jnp.max(x) - jnp.min(x)
     moved = travel >= min_travel
     cart_status = st.worst(
@@ -173,6 +183,7 @@ def identify_free_swing_arrays(t, x, theta, *, gravity=9.81, lam=10.0,
                   st.NONPHYSICAL),
         jnp.where(rel_c > max_relative_residual, st.POOR_FIT, st.OK),
         jnp.where(cond_c > max_condition, st.ILL_CONDITIONED, st.OK),
+        jnp.where(sd_c[0] <= max_relative_std, st.OK, st.UNCERTAIN),
     )
     cart_status = jnp.where(moved, cart_status, st.NOT_AVAILABLE)
     nan = jnp.asarray(jnp.nan, dtype)
@@ -184,7 +195,8 @@ def identify_free_swing_arrays(t, x, theta, *, gravity=9.81, lam=10.0,
         cart_friction=jnp.where(moved, coef_c[1:], nan),
         cart_residual=jnp.where(moved, rel_c, nan),
         cart_condition=jnp.where(moved, cond_c, nan), cart_status=cart_status,
-        cart_travel=travel, n_rows=jnp.sum(w))
+        cart_travel=travel, n_rows=jnp.sum(w), pole_relative_std=sd_p,
+        cart_relative_std=jnp.where(moved, sd_c, nan))
 
 
 _jitted = jax.jit(identify_free_swing_arrays)
@@ -193,7 +205,8 @@ _jitted = jax.jit(identify_free_swing_arrays)
 def identify_free_swing(t, x, theta, *, gravity=9.81, lam=10.0, transient=None,
                         min_excitation=20.0, min_travel=2e-3,
                         max_relative_residual=0.1, max_condition=1e4,
-                        min_samples=20, time_rtol=1e-3) -> FreeSwingResult:
+                        max_relative_std=0.05, min_samples=20,
+                        time_rtol=1e-3) -> FreeSwingResult:
     """Identify a free swing (no force on the cart) from the logged positions.
 
     Args:
@@ -206,29 +219,38 @@ def identify_free_swing(t, x, theta, *, gravity=9.81, lam=10.0, transient=None,
         None keeps every row.
       min_travel: a cart that moves less [m] counts as held (cart row NOT_AVAILABLE).
       max_relative_residual: POOR_FIT threshold of each equation (default 0.1).
+      max_condition, max_relative_std: ILL_CONDITIONED and UNCERTAIN thresholds.
     Returns:
       `FreeSwingResult` (concrete). Only ratios are identifiable (module doc).
     Raises:
       ValueError for a bad time grid, NaN or mismatched lengths (naming them), or
-      out-of-range options.
+      out-of-range options; TypeError for a non-numeric array or option.
     """
     st.check_time_grid(t, "t", min_samples=min_samples, rtol=time_rtol)
     n = np.asarray(t).shape[0]
     xs = st.check_signal(x, "x", n)
     th = st.check_signal(theta, "theta", n)
-    for name, v in (("lam", lam), ("max_relative_residual", max_relative_residual)):
-        if not float(v) > 0 or not np.isfinite(float(v)):
-            raise ValueError(f"{name} = {v!r} must be a finite number > 0")
+    opts = dict(
+        gravity=st.check_number(gravity, "gravity", low=0.0, strict=True,
+                                unit="m/s^2"),
+        lam=st.check_number(lam, "lam", low=0.0, strict=True, unit="1/s"),
+        min_travel=st.check_number(min_travel, "min_travel", low=0.0, unit="m"),
+        max_relative_residual=st.check_number(
+            max_relative_residual, "max_relative_residual", low=0.0, strict=True),
+        max_condition=st.check_number(max_condition, "max_condition", low=1.0),
+        max_relative_std=st.check_number(max_relative_std, "max_relative_std",
+                                         low=0.0, strict=True))
+    if transient is not None:
+        opts["transient"] = st.check_number(transient, "transient", low=0.0,
+                                            unit="s")
     t_j = jnp.asarray(np.asarray(t, float))
     weight = None
     if min_excitation:
+        exc = st.check_number(min_excitation, "min_excitation", low=0.0, strict=True,
+                              unit="angle quanta")
         weight = informative(np.asarray(t, float), jnp.asarray(th),
-                             min_excitation=float(min_excitation)).astype(t_j.dtype)
-    return _jitted(t_j, jnp.asarray(xs), jnp.asarray(th), gravity=gravity,
-                   lam=float(lam), transient=transient, weight=weight,
-                   min_travel=min_travel,
-                   max_relative_residual=float(max_relative_residual),
-                   max_condition=max_condition)
+                             min_excitation=exc).astype(t_j.dtype)
+    return _jitted(t_j, jnp.asarray(xs), jnp.asarray(th), weight=weight, **opts)
 
 
 def free_swing_derivative_ls(t, x, theta, *, gravity=9.81, weight=None, window=11,
@@ -243,5 +265,5 @@ def free_swing_derivative_ls(t, x, theta, *, gravity=9.81, weight=None, window=1
                                               window=window, order=order)
     a = jnp.stack([thdd, thd], axis=1)
     b = gravity * jnp.sin(theta) - jnp.cos(theta) * xdd
-    (length, damping), rel, _ = _lstsq(a, b, w)
+    (length, damping), rel, _, _ = _lstsq(a, b, w)
     return length, damping, rel

@@ -45,7 +45,7 @@ All array functions are written for one push or one experiment; batch with vmap.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -543,18 +543,10 @@ def pad_pushes(pushes: Sequence, *, min_samples: int = 8, time_rtol: float = 1e-
       ValueError naming the push and the problem (too few samples, non-uniform or
       non-increasing time, NaN, mismatched lengths, mixed theta/no-theta).
     """
-    pushes = list(pushes)
-    if not pushes:
-        raise ValueError("pushes is empty: give at least two (t, x, force) pushes")
+    pushes = _check_structure(pushes)
     lens, parts = [], []
     has_theta = None
     for i, push in enumerate(pushes):
-        if not isinstance(push, Sequence) or len(push) not in (3, 4):
-            raise ValueError(
-                f"pushes[{i}] must be a (t, x, force) or (t, x, force, theta) tuple, "
-                f"got {type(push).__name__}"
-                + (f" of length {len(push)}" if isinstance(push, Sequence) else "")
-            )
         this_theta = len(push) == 4 and push[3] is not None
         if has_theta is None:
             has_theta = this_theta
@@ -606,6 +598,29 @@ def pad_pushes(pushes: Sequence, *, min_samples: int = 8, time_rtol: float = 1e-
     return out
 
 
+def _check_structure(pushes) -> list:
+    """``pushes`` as a list of 3- or 4-tuples, else ValueError saying what a push
+    must be (before any array is touched)."""
+    if isinstance(pushes, str | bytes) or not isinstance(pushes, Iterable):
+        raise ValueError(f"pushes must be a sequence of pushes, got "
+                         f"{type(pushes).__name__}")
+    pushes = list(pushes)
+    if not pushes:
+        raise ValueError("pushes is empty: give at least two (t, x, force) pushes")
+    for i, push in enumerate(pushes):
+        if (isinstance(push, str | bytes) or not isinstance(push, Sequence)
+                or len(push) not in (3, 4)):
+            what = type(push).__name__ + (f" of length {len(push)}"
+                                          if isinstance(push, Sequence) else "")
+            if hasattr(push, "shape"):
+                what += f" of shape {tuple(push.shape)}"
+            raise ValueError(
+                f"pushes[{i}] must be a push: a (t, x, force) or (t, x, force, theta) "
+                f"tuple of 1-D arrays (force may be a scalar), got {what}; pushes is "
+                "a list of such tuples (one push alone: [(t, x, force)])")
+    return pushes
+
+
 _jitted_core = jax.jit(
     identify_friction_arrays, static_argnames=("n_iter",)
 )
@@ -642,12 +657,15 @@ def identify_friction(pushes, *, pole_ratio=None, use_theta=True, n_iter=40,
     Raises:
       ValueError for malformed pushes (see `pad_pushes`).
     """
+    pushes = _check_structure(pushes)
     if max_duration is not None:
-        if not float(max_duration) > 0:
-            raise ValueError(f"max_duration = {max_duration!r} must be > 0 seconds")
-        pushes = [_truncate(p, float(max_duration)) for p in pushes]
-    n_pushes = len(list(pushes))
-    longest = max(np.asarray(p[0]).shape[0] for p in pushes) if n_pushes else 0
+        duration = st.check_number(max_duration, "max_duration", low=0.0,
+                                   strict=True, unit="s")
+        pushes = [_truncate(p, duration) for p in pushes]
+    if pole_ratio is not None:
+        pole_ratio = st.check_number(pole_ratio, "pole_ratio", low=0.0, unit="m")
+    n_pushes = len(pushes)
+    longest = max(np.size(p[0]) for p in pushes)
     arrays = pad_pushes(pushes, min_samples=min_samples, time_rtol=time_rtol,
                         length=_bucket(longest, SAMPLE_BUCKET))
     arrays = _pad_push_axis(arrays, _bucket(n_pushes, PUSH_BUCKET))
@@ -716,9 +734,8 @@ def _slice_pushes(res: FrictionResult, n: int) -> FrictionResult:
 
 
 def _truncate(push, duration):
-    if not isinstance(push, Sequence) or len(push) not in (3, 4):
+    t = np.asarray(push[0])
+    if t.ndim != 1 or not t.size or t.dtype.kind not in "iuf":
         return push  # pad_pushes reports it
-    t = np.asarray(push[0], float)
-    keep = t - t[0] <= duration + 1e-9 if t.ndim == 1 and t.size else slice(None)
-    return tuple(p if (p is None or np.ndim(p) == 0) else np.asarray(p)[keep]
-                 for p in push)
+    keep = t - t[0] <= duration + 1e-9
+    return tuple(np.asarray(p)[keep] if np.shape(p) == t.shape else p for p in push)

@@ -70,6 +70,9 @@ class InertialResult:
       equation_residual: ``(2,)`` relative residual of the cart and the pole
         equation: ``||H_j xi - F_j|| / ||[H_j1 xi_1, H_j2 xi_2, H_j3 xi_3, F_j]||``
         over the rows used (0 exact; 1 when the misfit is as large as the terms).
+      relative_std: ``(3,)`` relative standard error of each xi component
+        (`jaxpole.sysid.status.relative_std_error`, cart and pole rows as two
+        groups); above ``max_relative_std`` the status is UNCERTAIN.
     """
 
     xi: jax.Array
@@ -80,6 +83,7 @@ class InertialResult:
     n_rows: jax.Array
     status: jax.Array
     equation_residual: jax.Array
+    relative_std: jax.Array
 
     @property
     def total_mass(self):
@@ -233,7 +237,7 @@ def informative(t, theta, *, min_excitation=20.0, window=0.5, quantum=None):
     if quantum is None:
         d = jnp.abs(jnp.diff(theta))
         quantum = jnp.min(jnp.where(d > 1e-12, d, jnp.inf))
-        quantum = jnp.where(jnp.isfinite(quantum), quantum, 0.0)
+        quantum = jnp.where(jnp.isfinite(quantum), quantum, jnp.inf)  # no motion
     n = theta.shape[0]
     pad_hi = jnp.concatenate([jnp.full((half,), -jnp.inf, theta.dtype), theta,
                               jnp.full((half,), -jnp.inf, theta.dtype)])
@@ -248,7 +252,8 @@ def identify_inertial_arrays(t, states, force, *, lam=10.0, gravity=9.81, coulom
                              viscous=0.0, transient=None, method="exact",
                              differentiate=False, max_condition=1e4,
                              reset_on_reversal=True, weight=None,
-                             max_relative_residual=0.1) -> InertialResult:
+                             max_relative_residual=0.1,
+                             max_relative_std=0.05) -> InertialResult:
     """Jittable core of `identify_inertial` (one experiment; vmap for a batch).
 
     ``states`` ``(N, 4)``; the angle is unwrapped first (a log wrapped to (-pi, pi]
@@ -258,9 +263,9 @@ def identify_inertial_arrays(t, states, force, *, lam=10.0, gravity=9.81, coulom
     ``reset_on_reversal`` (static) restarts it at velocity reversals when
     ``coulomb > 0`` (see `regression`). ``weight`` ``(N,)`` (traced, default all 1):
     rows with weight 0 are left out, and the filter restarts where a stretch of
-    non-zero weight begins (`informative` gives such a weight). A fit whose relative
-    residual of either equation exceeds ``max_relative_residual`` (traced) is
-    POOR_FIT. Other arguments as in `regression`.
+    non-zero weight begins (`informative` gives such a weight). Status by
+    `inertial_status` (``max_condition``, ``max_relative_residual``,
+    ``max_relative_std`` traced). Other arguments as in `regression`.
     """
     dtype = states.dtype
     states = states.at[:, 2].set(unwrap(states[:, 2]))
@@ -299,18 +304,45 @@ def identify_inertial_arrays(t, states, force, *, lam=10.0, gravity=9.81, coulom
     cond = st.scaled_condition(Hm, w)
     sv = jnp.linalg.svd(Hm * w[:, None], compute_uv=False)
     raw = jnp.where(sv[-1] > 0, sv[0] / sv[-1], jnp.inf)
-    physical = (xi[0] > 0) & (xi[1] > 0) & (xi[2] > 0) & (xi[0] * xi[2] > xi[1] ** 2)
-    status = st.worst(
-        jnp.where(finite & jnp.all(jnp.isfinite(xi)), st.OK, st.NONFINITE),
-        jnp.where(~jnp.isfinite(cond) | (cond > 1e12) | (n_rows < 6),
-                  st.RANK_DEFICIENT, st.OK),
-        jnp.where(physical, st.OK, st.NONPHYSICAL),
-        jnp.where(cond > max_condition, st.ILL_CONDITIONED, st.OK),
-        jnp.where(jnp.all(rel_eq <= max_relative_residual), st.OK, st.POOR_FIT),
-    )
+    rel_sd = st.relative_std_error(Hm, Fm, xi, w, jnp.arange(Hm.shape[0]) % 2, 2)
+    status = inertial_status(xi, finite, cond, n_rows, rel_eq, rel_sd,
+                             max_condition=max_condition,
+                             max_relative_residual=max_relative_residual,
+                             max_relative_std=max_relative_std)
     return InertialResult(xi=xi, residual=rms, relative_residual=rel, condition=cond,
                           raw_condition=raw, n_rows=n_rows, status=status,
-                          equation_residual=rel_eq)
+                          equation_residual=rel_eq, relative_std=rel_sd)
+
+
+def physical_xi(xi):
+    """True when ``xi = [M+m, ml, J+ml^2]`` (``(..., 3)``) is a physical cart-pole:
+    all positive and the mass matrix positive definite, ``(M+m)(J+ml^2) > (ml)^2``.
+    Traceable; NaN gives False."""
+    xi = jnp.asarray(xi)
+    total, ml, inertia = xi[..., 0], xi[..., 1], xi[..., 2]
+    return (total > 0) & (ml > 0) & (inertia > 0) & (total * inertia > ml**2)
+
+
+def inertial_status(xi, finite, condition, n_rows, equation_residual, relative_std,
+                    *, max_condition=1e4, max_relative_residual=0.1,
+                    max_relative_std=0.05):
+    """The int32 status of an xi estimate, the rule every inertial route shares:
+    NONFINITE (data or xi), RANK_DEFICIENT (condition > 1e12 or < 6 rows),
+    NONPHYSICAL (`physical_xi`), POOR_FIT (an equation's relative residual above
+    ``max_relative_residual``), ILL_CONDITIONED (column-scaled condition above
+    ``max_condition``), UNCERTAIN (a relative standard error above
+    ``max_relative_std``), else OK (`jaxpole.sysid.status.worst`). Traceable; NaN
+    thresholds or figures fail their check."""
+    return st.worst(
+        jnp.where(finite & jnp.all(jnp.isfinite(xi)), st.OK, st.NONFINITE),
+        jnp.where(~jnp.isfinite(condition) | (condition > 1e12) | (n_rows < 6),
+                  st.RANK_DEFICIENT, st.OK),
+        jnp.where(physical_xi(xi), st.OK, st.NONPHYSICAL),
+        jnp.where(condition > max_condition, st.ILL_CONDITIONED, st.OK),
+        jnp.where(jnp.all(equation_residual <= max_relative_residual), st.OK,
+                  st.POOR_FIT),
+        jnp.where(jnp.all(relative_std <= max_relative_std), st.OK, st.UNCERTAIN),
+    )
 
 
 _jitted = jax.jit(identify_inertial_arrays,
@@ -321,8 +353,8 @@ def identify_inertial(t, x, x_dot, theta, theta_dot, force, gravity=9.81, *,
                       lam=10.0, coulomb=0.0, viscous=0.0, transient=None,
                       method="exact", differentiate=False, max_condition=1e4,
                       reset_on_reversal=True, min_excitation=20.0,
-                      max_relative_residual=0.1, min_samples=20,
-                      time_rtol=1e-3) -> InertialResult:
+                      max_relative_residual=0.1, max_relative_std=0.05,
+                      min_samples=20, time_rtol=1e-3) -> InertialResult:
     """Estimate ``xi = [M+m, ml, J+ml^2]`` by partial state-variable filtering.
 
     Sec. 2.3, Eq. (15)-(25), with the accurate discretisation described in the module
@@ -354,46 +386,56 @@ def identify_inertial(t, x, x_dot, theta, theta_dot, force, gravity=9.81, *,
         (``InertialResult.equation_residual``) exceeds this gives POOR_FIT. Default
         0.1: measured 0.002-0.02 on simulated swings and closed-loop logs with the
         rig's quantisation, 0.04-0.06 on the rig's free swings (tests).
+      max_relative_std: a relative standard error of an xi component
+        (``InertialResult.relative_std``) above this gives UNCERTAIN (a short or
+        barely excited record).
       min_samples, time_rtol: Python-side checks.
     Returns:
       `InertialResult` (concrete). ``status`` 0 = ok; see `jaxpole.sysid.status`.
     Raises:
       ValueError for too few samples, a non-uniform or non-increasing time grid, NaN or
-      mismatched lengths (naming the argument), or an unknown method.
+      mismatched lengths, an out-of-range option (naming the argument), or an unknown
+      method; TypeError for a non-numeric array or option.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    opts = _check_options(gravity=gravity, lam=lam, coulomb=coulomb, viscous=viscous,
+                          max_condition=max_condition,
+                          max_relative_residual=max_relative_residual,
+                          max_relative_std=max_relative_std)
     h = st.check_time_grid(t, "t", min_samples=min_samples, rtol=time_rtol)
     n = np.asarray(t).shape[0]
     sig = {name: st.check_signal(v, name, n) for name, v in
            (("x", x), ("x_dot", x_dot), ("theta", theta), ("theta_dot", theta_dot))}
     f = st.check_signal(force, "force", n, allow_scalar=True)
     f = np.broadcast_to(f, (n,))
-    lam_f = float(lam)
-    if not np.isfinite(lam_f) or lam_f <= 0:
-        raise ValueError(f"lam = {lam!r} must be a finite filter constant > 0 [1/s]")
-    tr = 1.0 / lam_f if transient is None else float(transient)
+    lam_f = opts["lam"]
+    tr = 1.0 / lam_f if transient is None else st.check_number(transient,
+                                                               "transient", unit="s")
     if tr < 0 or tr > (n - 4) * h:
         raise ValueError(
             f"transient = {tr:g} s must be >= 0 and leave samples to fit "
             f"(record is {(n - 1) * h:g} s long)"
         )
-    rel_max = float(max_relative_residual)
-    if not rel_max > 0:  # NaN fails too
-        raise ValueError(f"max_relative_residual = {max_relative_residual!r} must be "
-                         "a number > 0")
     states = np.stack([sig["x"], sig["x_dot"], sig["theta"], sig["theta_dot"]], axis=1)
     t_j = jnp.asarray(np.asarray(t, float))
     weight = None
     if min_excitation:
-        exc = float(min_excitation)
-        if not (np.isfinite(exc) and exc > 0):
-            raise ValueError(f"min_excitation = {min_excitation!r} must be a finite "
-                             "number of angle quanta > 0 (or None)")
+        exc = st.check_number(min_excitation, "min_excitation", low=0.0, strict=True,
+                              unit="angle quanta")
         weight = informative(np.asarray(t, float), jnp.asarray(states[:, 2]),
                              min_excitation=exc).astype(t_j.dtype)
-    return _jitted(t_j, jnp.asarray(states), jnp.asarray(f), lam=lam_f,
-                   gravity=gravity, coulomb=coulomb, viscous=viscous,
-                   transient=tr, method=method, differentiate=differentiate,
-                   max_condition=max_condition, reset_on_reversal=reset_on_reversal,
-                   weight=weight, max_relative_residual=rel_max)
+    return _jitted(t_j, jnp.asarray(states), jnp.asarray(f), transient=tr,
+                   method=method, differentiate=differentiate,
+                   reset_on_reversal=reset_on_reversal, weight=weight, **opts)
+
+
+def _check_options(**values) -> dict:
+    """The scalar options of `identify_inertial` as floats (ValueError/TypeError
+    naming the bad one)."""
+    rules = dict(gravity=(0.0, True, "m/s^2"), lam=(0.0, True, "1/s"),
+                 coulomb=(0.0, False, "N"), viscous=(0.0, False, "N s/m"),
+                 max_condition=(1.0, False, ""), max_relative_residual=(0.0, True, ""),
+                 max_relative_std=(0.0, True, ""))
+    return {k: st.check_number(v, k, low=rules[k][0], strict=rules[k][1],
+                               unit=rules[k][2]) for k, v in values.items()}

@@ -25,8 +25,11 @@ import csv
 import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from io import StringIO
 
 import numpy as np
+
+from jaxpole.files import atomic_write_text
 
 TRAJECTORY_COLUMNS = ("t", "x", "x_dot", "theta", "theta_dot", "force")
 PUSH_REQUIRED = ("t", "x", "force")
@@ -35,7 +38,8 @@ COMPLEXPENDULUM_COLUMNS = ("Time", "PWM", "X", "Xdot", "Theta", "Thetadot")
 
 @dataclass(frozen=True)
 class Trajectory:
-    """One recorded trajectory (NumPy arrays ``(N,)``; missing columns are None)."""
+    """One recorded trajectory (NumPy arrays ``(N,)``; missing columns are None;
+    ``lines``: the CSV line of each sample, when read from a file)."""
 
     t: np.ndarray
     x: np.ndarray
@@ -45,6 +49,7 @@ class Trajectory:
     theta_dot: np.ndarray | None = None
     source: str = ""
     pwm: np.ndarray | None = None  # the rig's drive command, when logged
+    lines: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -61,9 +66,9 @@ class Trajectory:
                 f"sample(s); the log spans [{self.t[0]:g}, {self.t[-1]:g}] s"
             )
         cut = {n: (None if getattr(self, n) is None else getattr(self, n)[keep])
-               for n in ("t", "x", "force", "x_dot", "theta", "theta_dot")}
-        return Trajectory(source=self.source, pwm=None if self.pwm is None
-                          else self.pwm[keep], **cut)
+               for n in ("t", "x", "force", "x_dot", "theta", "theta_dot", "pwm",
+                         "lines")}
+        return Trajectory(source=self.source, **cut)
 
     def push(self, with_theta: bool = True):
         """``(t, x, force[, theta])`` for `jaxpole.sysid.identify_friction`."""
@@ -72,15 +77,23 @@ class Trajectory:
         return (self.t, self.x, self.force)
 
 
-def _read_table(path: str) -> tuple[list[str], np.ndarray]:
-    with open(path, newline="") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise ValueError(f"{path}: empty file (no header line)") from None
-        rows = [(reader.line_num, r) for r in reader
-                if r and any(c.strip() for c in r)]
+def _read_table(path: str) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """``(header, values (rows, columns), line number of each row)``; ValueError
+    naming the file (and line) for what is not a numeric CSV table."""
+    try:
+        with open(path, newline="") as fh:
+            reader = csv.reader(fh)
+            try:
+                header = [h.strip() for h in next(reader)]
+            except StopIteration:
+                raise ValueError(f"{path}: empty file (no header line)") from None
+            rows = [(reader.line_num, r) for r in reader
+                    if r and any(c.strip() for c in r)]
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not a text (UTF-8) CSV file: {err.reason} at "
+                         f"byte {err.start}") from None
+    except csv.Error as err:
+        raise ValueError(f"{path}: line {reader.line_num}: not CSV: {err}") from None
     if not rows:
         raise ValueError(f"{path}: no data rows after the header")
     values = []
@@ -96,7 +109,7 @@ def _read_table(path: str) -> tuple[list[str], np.ndarray]:
             bad = next(c for c in r if not _is_float(c))
             raise ValueError(
                 f"{path}: line {line}: non-numeric entry {bad!r}") from None
-    return header, np.array(values, dtype=float)
+    return header, np.array(values, dtype=float), np.array([ln for ln, _ in rows])
 
 
 def _is_float(text) -> bool:
@@ -124,8 +137,14 @@ def _columns(path, header, required, optional=()):
 
 def detect_format(path: str) -> str:
     """``"complexpendulum"``, ``"pushes"`` or ``"trajectory"`` from the header."""
-    with open(path, newline="") as fh:
-        header = [h.strip() for h in next(csv.reader(fh), [])]
+    try:
+        with open(path, newline="") as fh:
+            header = [h.strip() for h in next(csv.reader(fh), [])]
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not a text (UTF-8) CSV file: {err.reason} at "
+                         f"byte {err.start}") from None
+    except csv.Error as err:
+        raise ValueError(f"{path}: line 1: not CSV: {err}") from None
     if "PWM" in header or "Time" in header:
         return "complexpendulum"
     if "push" in header:
@@ -135,38 +154,62 @@ def detect_format(path: str) -> str:
 
 def read_trajectory(path: str) -> Trajectory:
     """Read a trajectory CSV with all of ``t, x, x_dot, theta, theta_dot, force``."""
-    header, data = _read_table(path)
+    header, data, lines = _read_table(path)
     idx = _columns(path, header, TRAJECTORY_COLUMNS)
     cols = {c: data[:, i] for c, i in idx.items()}
     cols["theta"] = unwrap_angle(cols["theta"])
-    return Trajectory(source=path, **cols)
+    return Trajectory(source=path, lines=lines, **cols)
 
 
 def read_pushes(path: str) -> list[Trajectory]:
     """Read a pushes CSV (``push`` column optional) into one `Trajectory` per push."""
-    header, data = _read_table(path)
+    header, data, lines = _read_table(path)
     optional = ("x_dot", "theta", "theta_dot", "push")
     idx = _columns(path, header, PUSH_REQUIRED, optional)
     if "push" in idx:
         ids = data[:, idx["push"]]
+        bad = ~np.isfinite(ids) | (ids != np.round(ids))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"{path}: line {lines[i]}: push id {float(ids[i])!r}; "
+                             "allowed: an integer numbering the push")
         order = list(dict.fromkeys(ids.tolist()))
     else:
         ids = np.zeros(len(data))
         order = [0.0]
     out = []
     for pid in order:
-        sel = data[ids == pid]
-        kw = {c: sel[:, i] for c, i in idx.items() if c != "push"}
+        sel = ids == pid
+        if "push" in idx:
+            first = int(np.argmax(sel))
+            gap = np.flatnonzero(~sel[first:first + int(sel.sum())])
+            if gap.size:
+                j = first + int(gap[0])
+                raise ValueError(
+                    f"{path}: line {lines[j]}: push {int(pid)} is interrupted by "
+                    f"push {int(ids[j])}; allowed: each push's rows together")
+        kw = {c: data[sel, i] for c, i in idx.items() if c != "push"}
         if "theta" in kw:
             kw["theta"] = unwrap_angle(kw["theta"])
-        out.append(Trajectory(source=f"{path}#push={int(pid)}", **kw))
+        source = f"{path}#push={int(pid)}" if "push" in idx else path
+        out.append(Trajectory(source=source, lines=lines[sel], **kw))
     return out
 
 
 def read_rig_params(path: str) -> dict[str, float]:
-    """The attributes of a complexpendulum ``params.xml`` as floats."""
-    root = ET.parse(path).getroot()
-    return {k: float(v) for k, v in root.attrib.items()}
+    """The attributes of a complexpendulum ``params.xml`` as floats (ValueError
+    naming the file for invalid XML or a non-numeric attribute)."""
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as err:
+        raise ValueError(f"{path}: invalid XML: {err}") from None
+    out = {}
+    for k, v in root.attrib.items():
+        try:
+            out[k] = float(v)
+        except ValueError:
+            raise ValueError(f"{path}: attribute {k}={v!r} is not a number") from None
+    return out
 
 
 def read_complexpendulum(path: str, *, params_xml: str | None = None,
@@ -178,7 +221,7 @@ def read_complexpendulum(path: str, *, params_xml: str | None = None,
     given, ``gain`` = M1 and ``offset`` = M0 are read from ``params_xml`` (default:
     ``params.xml`` beside the CSV).
     """
-    header, data = _read_table(path)
+    header, data, lines = _read_table(path)
     idx = _columns(path, header, COMPLEXPENDULUM_COLUMNS)
     if gain is None or offset is None:
         xml = params_xml or os.path.join(os.path.dirname(path), "params.xml")
@@ -199,7 +242,7 @@ def read_complexpendulum(path: str, *, params_xml: str | None = None,
                       theta=unwrap_angle(col["Theta"]),
                       theta_dot=_fix_wrap_artefacts(col["Time"], col["Theta"],
                                                     col["Thetadot"]),
-                      source=path, pwm=col["PWM"])
+                      source=path, pwm=col["PWM"], lines=lines)
 
 
 def _fix_wrap_artefacts(t, theta, theta_dot):
@@ -249,7 +292,7 @@ def read_any(path: str) -> list[Trajectory]:
 
 def write_trajectory(path: str, t, x, x_dot, theta, theta_dot, force,
                      push=None) -> None:
-    """Write a trajectory (or, with ``push`` ids, a pushes) CSV."""
+    """Write a trajectory (or, with ``push`` ids, a pushes) CSV, atomically."""
     cols = [np.asarray(v, float) for v in (t, x, x_dot, theta, theta_dot, force)]
     names = list(TRAJECTORY_COLUMNS)
     if push is not None:
@@ -259,18 +302,19 @@ def write_trajectory(path: str, t, x, x_dot, theta, theta_dot, force,
     for name, c in zip(names, cols, strict=True):
         if c.shape != (n,):
             raise ValueError(f"{name} must have shape ({n},), got {c.shape}")
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(names)
-        for row in np.stack(cols, axis=1):
-            w.writerow([repr(float(v)) if i < 6 else str(int(v))
-                        for i, v in enumerate(row)])
+    fh = StringIO()
+    w = csv.writer(fh)
+    w.writerow(names)
+    for row in np.stack(cols, axis=1):
+        w.writerow([repr(float(v)) if i < 6 else str(int(v))
+                    for i, v in enumerate(row)])
+    atomic_write_text(path, fh.getvalue())
 
 
 def write_complexpendulum(path: str, t, pwm, x, theta) -> None:
     """Write a log in the complexpendulum format (``Time, PWM, X, Xdot, Theta,
     Thetadot``): the velocities are backward differences as the rig logs them (the
-    angle's wrapped to (-pi, pi]), the first one 0."""
+    angle's wrapped to (-pi, pi]), the first one 0; written atomically."""
     t, pwm, x, theta = (np.asarray(v, float) for v in (t, pwm, x, theta))
     n = t.shape[0]
     for name, c in (("pwm", pwm), ("x", x), ("theta", theta)):
@@ -280,8 +324,9 @@ def write_complexpendulum(path: str, t, pwm, x, theta) -> None:
     xd = np.concatenate([[0.0], np.diff(x) / h])
     dth = np.remainder(np.diff(theta) + np.pi, 2 * np.pi) - np.pi
     thd = np.concatenate([[0.0], dth / h])
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(COMPLEXPENDULUM_COLUMNS)
-        for row in zip(t, pwm, x, xd, theta, thd, strict=True):
-            w.writerow([repr(float(v)) for v in row])
+    fh = StringIO()
+    w = csv.writer(fh)
+    w.writerow(COMPLEXPENDULUM_COLUMNS)
+    for row in zip(t, pwm, x, xd, theta, thd, strict=True):
+        w.writerow([repr(float(v)) for v in row])
+    atomic_write_text(path, fh.getvalue())

@@ -29,6 +29,8 @@ from flax import struct
 
 from jaxpole.integrate import step
 from jaxpole.params import CartPoleParams
+from jaxpole.sysid import status as st
+from jaxpole.sysid.inertial import InertialResult, inertial_status, scaled_lstsq
 
 DEFAULT_HORIZONS = (0.2, 0.5, 1.0)  # [s]
 
@@ -145,19 +147,29 @@ def validate(plant: CartPoleParams, t, states, force, *, horizons=DEFAULT_HORIZO
 
 def plot_validation(path, t, states, force, plants: dict, *, horizon=1.0,
                     title="") -> None:
-    """Write a predicted-vs-measured figure (PNG): the log's x and theta, and each
-    model's open-loop predictions restarted from the log every ``horizon`` s."""
-    import matplotlib
+    """Write `validation_png` to ``path`` atomically (`jaxpole.files`)."""
+    from jaxpole.files import atomic_write_bytes
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    atomic_write_bytes(path, validation_png(t, states, force, plants,
+                                            horizon=horizon, title=title))
+
+
+def validation_png(t, states, force, plants: dict, *, horizon=1.0,
+                   title="") -> bytes:
+    """A predicted-vs-measured figure as PNG bytes: the log's x, theta and force
+    ``(N,)``, and each model's open-loop predictions restarted from the log every
+    ``horizon`` s (``plants``: name -> `CartPoleParams`)."""
+    import io
+
+    from matplotlib.figure import Figure
 
     t = np.asarray(t, float)
     dt = float(t[1] - t[0])
     n_steps = max(1, int(round(horizon / dt)))
     starts = np.arange(0, t.shape[0] - n_steps - 1, n_steps)
     states_j = jnp.asarray(states)
-    fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
+    fig = Figure(figsize=(11, 8))
+    axes = fig.subplots(3, 1, sharex=True)
     axes[0].plot(t, np.asarray(states)[:, 0], "k", lw=1.2, label="measured")
     axes[1].plot(t, np.asarray(states)[:, 2], "k", lw=1.2, label="measured")
     axes[2].plot(t, np.asarray(force), "k", lw=0.8)
@@ -179,8 +191,9 @@ def plot_validation(path, t, states, force, plants: dict, *, horizon=1.0,
     axes[0].legend(loc="upper right", fontsize=8)
     axes[0].set_title(title or f"open-loop predictions restarted every {horizon:g} s")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    return buf.getvalue()
 
 
 # --------------------------------------------------------------------------------------
@@ -226,15 +239,8 @@ def savgol_rows(t, x, theta, *, weight=None, window=11, order=3):
     return theta, xd, xdd, thd, thdd, w
 
 
-def derivative_ls(t, x, theta, force, *, coulomb=0.0, viscous=0.0, gravity=9.81,
-                  weight=None, window=11, order=3):
-    """The plain baseline: Savitzky-Golay derivatives + least squares of Eq. (4).
-
-    Rows (every sample with weight > 0, ends excluded): cart
-    ``[x_dd, cos th th_dd - sin th th_d^2, 0] xi = F - F_c sgn(x_d) - k x_d`` and pole
-    ``[0, cos th x_dd - g sin th, th_dd] xi = 0``. Returns ``(xi (3,),
-    relative residual per equation (2,))``. Jittable (window, order static).
-    """
+def _derivative_ls_fit(t, x, theta, force, coulomb, viscous, gravity, weight, window,
+                       order):
     theta, xd, xdd, thd, thdd, w = savgol_rows(t, x, theta, weight=weight,
                                                window=window, order=order)
     c, s = jnp.cos(theta), jnp.sin(theta)
@@ -245,13 +251,58 @@ def derivative_ls(t, x, theta, force, *, coulomb=0.0, viscous=0.0, gravity=9.81,
     a = jnp.concatenate([cart, pole])
     b = jnp.concatenate([rhs_c, zero])
     ww = jnp.concatenate([w, w])
-    aw = a * ww[:, None]
-    norms = jnp.where(jnp.linalg.norm(aw, axis=0) > 0, jnp.linalg.norm(aw, axis=0), 1)
-    coef, _, _, _ = jnp.linalg.lstsq(aw / norms, b * ww)
-    xi = coef / norms
+    xi = scaled_lstsq(a, b, ww)
     rel = []
     for rows, rhs in ((cart, rhs_c), (pole, zero)):
         r = (rows @ xi - rhs) * w
         terms = jnp.concatenate([rows * xi, rhs[:, None]], axis=1) * w[:, None]
         rel.append(jnp.linalg.norm(r) / jnp.maximum(jnp.linalg.norm(terms), 1e-300))
-    return xi, jnp.stack(rel)
+    return xi, jnp.stack(rel), a, b, ww
+
+
+def derivative_ls(t, x, theta, force, *, coulomb=0.0, viscous=0.0, gravity=9.81,
+                  weight=None, window=11, order=3):
+    """The plain baseline: Savitzky-Golay derivatives + least squares of Eq. (4).
+
+    Rows (every sample with weight > 0, ends excluded): cart
+    ``[x_dd, cos th th_dd - sin th th_d^2, 0] xi = F - F_c sgn(x_d) - k x_d`` and pole
+    ``[0, cos th x_dd - g sin th, th_dd] xi = 0``. Returns ``(xi (3,),
+    relative residual per equation (2,))``. Jittable (window, order static).
+    """
+    xi, rel, _, _, _ = _derivative_ls_fit(t, x, theta, force, coulomb, viscous,
+                                          gravity, weight, window, order)
+    return xi, rel
+
+
+def identify_derivative_ls(t, x, theta, force, *, coulomb=0.0, viscous=0.0,
+                           gravity=9.81, weight=None, window=11, order=3,
+                           max_condition=1e4, max_relative_residual=0.1,
+                           max_relative_std=0.05) -> InertialResult:
+    """`derivative_ls` as an `InertialResult`, its status by the rule of the
+    filter route (`jaxpole.sysid.inertial.inertial_status`: finite, rank,
+    physical, residual per equation, condition, relative standard error), so both
+    routes are judged alike. ``residual`` and ``relative_residual`` are over both
+    equations' rows; ``raw_condition`` of the unscaled rows. Jittable (window,
+    order static); inputs ``(N,)`` arrays, finite.
+    """
+    xi, rel_eq, a, b, ww = _derivative_ls_fit(t, x, theta, force, coulomb, viscous,
+                                              gravity, weight, window, order)
+    res = (a @ xi - b) * ww
+    n_rows = jnp.sum(ww > 0).astype(a.dtype)
+    n = x.shape[0]
+    groups = jnp.concatenate([jnp.zeros((n,), jnp.int32), jnp.ones((n,), jnp.int32)])
+    rel_sd = st.relative_std_error(a, b, xi, ww, groups, 2)
+    cond = st.scaled_condition(a, ww)
+    sv = jnp.linalg.svd(a * ww[:, None], compute_uv=False)
+    finite = (jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(theta))
+              & jnp.all(jnp.isfinite(force)))
+    status = inertial_status(xi, finite, cond, n_rows, rel_eq, rel_sd,
+                             max_condition=max_condition,
+                             max_relative_residual=max_relative_residual,
+                             max_relative_std=max_relative_std)
+    return InertialResult(
+        xi=xi, residual=jnp.linalg.norm(res) / jnp.sqrt(jnp.maximum(n_rows, 1.0)),
+        relative_residual=jnp.linalg.norm(res) / jnp.maximum(
+            jnp.linalg.norm(b * ww), 1e-300),
+        condition=cond, raw_condition=jnp.where(sv[-1] > 0, sv[0] / sv[-1], jnp.inf),
+        n_rows=n_rows, status=status, equation_residual=rel_eq, relative_std=rel_sd)
