@@ -14,7 +14,9 @@ directory: then it is refused as ambiguous (write ``builtin:shipped`` or
 ``./shipped``). The loaded pair (its folder and each actor's task, seed, iteration
 and command) is printed on stderr and written to the JSON as ``policy_loaded``.
 Plants are sampled from Table 3 (``--seed``); each episode starts hanging, lasts
-``--duration`` (20 s) at dt = 0.01 s with exact stick-slip friction, and success is
+``--duration`` (20 s), sensors at dt = 0.01 s, the plant at the study's scoring step
+(`jaxpole.experiments.scoring.SCORING_STEP`, 1 ms) with exact stick-slip friction;
+success is
 `jaxpole.evaluate`'s. ``--noise``: the paper's sensor noise (variance 0.01);
 ``--filter``: the controller acts on an extended Kalman filter's estimate (model: the
 controller's own for the model-based one, the nominal plant for a policy).
@@ -322,6 +324,7 @@ def _main(args) -> int:
     import jax
 
     from jaxpole.evaluate import compile_evaluation, summarize
+    from jaxpole.experiments.scoring import scoring_substeps
     from jaxpole.params import sample_params
 
     plants = sample_params(jax.random.PRNGKey(args.seed), n=args.n)
@@ -348,7 +351,8 @@ def _main(args) -> int:
     t0 = time.perf_counter()
     run = compile_evaluation(ctrl, plants, jax.random.PRNGKey(args.key),
                              duration=args.duration, dt=DT, realism=realism,
-                             batched_controller=batched, shard=shard)
+                             batched_controller=batched, shard=shard,
+                             substeps=scoring_substeps())
     t_compile = time.perf_counter() - t0
     _log(f"{t_compile:.1f} s; running ...", end=" ")
     t0 = time.perf_counter()

@@ -44,7 +44,8 @@ def test_cli_runs_prints_a_table_and_writes_strict_json(tmp_path, capsys):
 
     plants = sample_params(jax.random.PRNGKey(42), n=2)
     want = summarize(evaluate(model_based_from_params(CartPoleParams()), plants,
-                              jax.random.PRNGKey(0), duration=5.0, shard=True))
+                              jax.random.PRNGKey(0), duration=5.0, shard=True,
+                              substeps=10))  # the plant at 1 ms (SCORING_STEP)
     assert summary["failure_counts"] == want["failure_counts"]
     assert summary["max_abs_x"]["max"] == pytest.approx(want["max_abs_x"]["max"])
     assert summary["effort"]["mean"] == pytest.approx(want["effort"]["mean"])
