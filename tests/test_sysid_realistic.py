@@ -22,6 +22,7 @@ from jaxpole.sysid import (
     closed_loop_log,
     identify_free_swing,
     identify_inertial,
+    pipeline,
     status,
 )
 from jaxpole.sysid import io as sio
@@ -97,6 +98,50 @@ def test_all_rows_with_quantisation_noise_are_worse_and_flagged(logs):
                                  min_excitation=None)
     assert int(full.n_rows) > int(sel.n_rows)
     assert float(full.equation_residual[0]) > 1.5 * float(sel.equation_residual[0])
+
+
+def _trajectory(log):
+    return sio.Trajectory(t=log.t, x=log.x, force=log.force, theta=log.theta,
+                          source="log.csv")
+
+
+def test_a_short_barely_excited_window_is_not_ok(logs):
+    """Issue 32: 0.3 s of the swing-up, every row (no excitation selection). The
+    relative standard error of xi (status.relative_std_error) tells: measured
+    (float64, seeds 0-2) ml 15-21 % for psvf (ml 21-34 % low), 11-31 % for
+    derivative_ls (17-34 % low; it used to report ok), against 0.26-0.28 % on
+    the full logs (xi within 1.1 %). A window where psvf passes every other
+    check (seed 2, 0.5-0.8 s: ml 22 % low, 12 % standard error) is UNCERTAIN."""
+    truth = np.asarray(xi(PLANT))
+    short = pipeline.IdentifyOptions(coulomb=2.04, viscous=4.26, start=0.0, end=0.3,
+                                     min_excitation=0.0)
+    with jax.enable_x64(True):
+        for log in logs:
+            rep = pipeline.identify_log(_trajectory(log), short)
+            assert rep.status != status.OK and rep.estimate is None
+            dls = rep.routes["derivative_ls"]
+            assert dls.status == status.UNCERTAIN and max(dls.relative_std) > 0.05
+            assert "relative standard error" in pipeline.route_reason(dls, short)
+            assert abs(dls.xi[1] / truth[1] - 1) > 0.1  # why it must not be ok
+        tr = _trajectory(logs[2])
+        opts = short.__class__(**{**short.__dict__, "start": 0.5, "end": 0.8})
+        rep = pipeline.identify_log(tr, opts)
+        psvf = rep.routes["psvf"]
+        assert psvf.status == status.UNCERTAIN and rep.status == status.UNCERTAIN
+        assert psvf.relative_std[1] > 0.05 and abs(psvf.xi[1] / truth[1] - 1) > 0.1
+        assert "relative standard error" in rep.reason
+        # the library call on the same samples says the same
+        w = tr.window(0.5, 0.8)
+        lib = identify_inertial(w.t, w.x, w.x, w.theta, w.theta, w.force,
+                                coulomb=2.04, viscous=4.26, differentiate=True,
+                                min_excitation=None)
+        assert int(lib.status) == status.UNCERTAIN
+        np.testing.assert_allclose(np.asarray(lib.relative_std), psvf.relative_std,
+                                   rtol=1e-9)
+        full = pipeline.identify_log(tr, pipeline.IdentifyOptions(coulomb=2.04,
+                                                                  viscous=4.26))
+        assert full.status == status.OK
+        assert max(full.routes["psvf"].relative_std) < 0.01
 
 
 def _cli(argv):
@@ -278,3 +323,7 @@ def test_cli_window_options_and_an_empty_window(logs, tmp_path, capsys,
     assert _cli([*base, "--window", "10:15"]) == 1
     out = capsys.readouterr().out
     assert "FAILED: cannot identify" in out and "estimate:" not in out
+    # 0.3 s, every row: no route is ok (issue 32), the standard error is printed
+    assert _cli([*base, "--window", "0:0.3", "--min-excitation", "0"]) == 1
+    out = capsys.readouterr().out
+    assert "uncertain estimate" in out and "estimate: xi" not in out
