@@ -418,3 +418,18 @@ def test_table4_has_a_row_per_week_and_controller():
         assert cells[2] == f"{pct:.1f} % [{pct:.1f}, {pct:.1f}] of 10"
     del results["columns"]
     assert len(_table4(results)) == 2 + 6
+
+
+def test_study_flags_set_the_mpc_column_and_the_maps():
+    from jaxpole.cli import build_parser
+    from jaxpole.experiments.cli import _config
+
+    def cfg(*argv):
+        return _config(build_parser().parse_args(["study", *argv]))
+
+    default = cfg()
+    assert default.mpc and (default.map_size, default.map_trials) == (6, 4)
+    changed = cfg("--no-mpc", "--map-size", "3", "--map-trials", "2")
+    assert not changed.mpc and (changed.map_size, changed.map_trials) == (3, 2)
+    with pytest.raises(ValueError, match="map_size = 1"):
+        cfg("--map-size", "1")

@@ -18,6 +18,7 @@ from jaxpole.cli import (
     check_memory,
     check_output_dir,
     even_int,
+    positive_int,
     seed,
 )
 
@@ -41,6 +42,11 @@ def _config(args):
         changes["seed"] = args.seed
     if args.data_dir is not None:
         changes["data_dir"] = args.data_dir
+    for name in ("map_size", "map_trials"):
+        if getattr(args, name) is not None:
+            changes[name] = getattr(args, name)
+    if args.no_mpc:
+        changes["mpc"] = False
     return dataclasses.replace(cfg, **changes)
 
 
@@ -136,4 +142,11 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=seed, help="root seed (default 0)")
     p.add_argument("--data-dir", help="folder holding complexpendulum/ (real pushes); "
                                       "default ../shared/data, skipped when absent")
+    p.add_argument("--no-mpc", action="store_true",
+                   help="leave the MPC column out (jaxpole.controllers.mpc)")
+    p.add_argument("--map-size", type=positive_int,
+                   help="grid points per axis of the robustness maps (>= 2, "
+                   "default 6)")
+    p.add_argument("--map-trials", type=positive_int,
+                   help="episodes per cell of the robustness maps (default 4)")
     p.set_defaults(func=_main)

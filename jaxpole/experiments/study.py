@@ -87,6 +87,7 @@ class StudyConfig:
       map_size: grid points along each axis of the robustness maps
         (`robustness.default_maps`; int >= 2).
       map_trials: episodes per cell of the robustness maps (int >= 1).
+      mpc: score the MPC column too (`mpc_controller`, where installed).
     """
 
     trials: int = 100
@@ -99,6 +100,7 @@ class StudyConfig:
     data_dir: str | None = None
     map_size: int = 6
     map_trials: int = 4
+    mpc: bool = True
 
     def __post_init__(self):
         for name, low in (("map_size", 2), ("map_trials", 1)):
@@ -114,7 +116,7 @@ class StudyConfig:
                     f"StudyConfig.{name} = {value!r} must be an even int >= 2 "
                     "(batches are split over the CPU devices)"
                 )
-        for name in ("train", "paper_ddpg"):
+        for name in ("train", "paper_ddpg", "mpc"):
             value = getattr(self, name)
             if not isinstance(value, bool):
                 raise ValueError(
@@ -268,26 +270,28 @@ def mpc_controller(model: CartPoleParams) -> Controller | None:
     return make_mpc(model)
 
 
-def model_controllers(ident: dict) -> dict[str, tuple[Controller, CartPoleParams]]:
+def model_controllers(ident: dict, *, mpc: bool = True
+                      ) -> dict[str, tuple[Controller, CartPoleParams]]:
     """The controllers built from one identification (``ident``: `identify_rig`'s
     ``kp`` and ``xi``), by column: ``"model_based"`` (Sec. 3) and ``"mpc"``
-    (`mpc_controller`, when installed), each with the model it was built from (the
-    EKF's model in front of it)."""
+    (`mpc_controller`, when installed and ``mpc``), each with the model it was
+    built from (the EKF's model in front of it)."""
     plant = _identified_plant(ident)
     out = {"model_based": (_model_based(ident), plant)}
-    mpc = mpc_controller(plant)
+    mpc = mpc_controller(plant) if mpc else None
     if mpc is not None:
         out["mpc"] = (mpc, plant)
     return out
 
 
-def _score_columns(ident: dict, trials: scenario.Trials) -> dict[str, dict]:
+def _score_columns(ident: dict, trials: scenario.Trials, cfg: StudyConfig
+                   ) -> dict[str, dict]:
     """Every `model_controllers` column on ``trials`` under every sensing condition
     (the model-based controller with its 10 ms figures)."""
     return {
         name: score_conditions(ctrl, trials, model, own_model=True,
                                coarse=name == "model_based")
-        for name, (ctrl, model) in model_controllers(ident).items()
+        for name, (ctrl, model) in model_controllers(ident, mpc=cfg.mpc).items()
     }
 
 
@@ -296,7 +300,7 @@ def model_based(ident: dict, plant, cfg: StudyConfig, key) -> dict:
     `model_controllers` columns on the same trials in ``columns``."""
     k_trials, k_traj = jax.random.split(key)
     trials = scenario.trials(plant, cfg.trials, k_trials)
-    columns = _score_columns(ident, trials)
+    columns = _score_columns(ident, trials, cfg)
     out = {"week1": columns.pop("model_based"),
            "columns": {name: {"week1": c} for name, c in columns.items()}}
     lab = scenario.sensing_conditions()["lab"]
@@ -326,7 +330,7 @@ def week_two(ident_week1: dict, cfg: StudyConfig, key) -> dict:
     out = {"identification": {k: v for k, v in ident2.items() if k != "push_plot"},
            "columns": {}}
     for label, ident in (("old_parameters", ident_week1), ("reidentified", ident2)):
-        columns = _score_columns(ident, trials)
+        columns = _score_columns(ident, trials, cfg)
         out[label] = columns.pop("model_based")
         for name, c in columns.items():
             out["columns"].setdefault(name, {})[label] = c
@@ -372,7 +376,7 @@ def population(
     }
     for name, ctrl in rl_controllers.items():
         controllers[name] = (ctrl, nominal(), False, False)
-    mpc = mpc_controller(_identified_plant(ident))
+    mpc = mpc_controller(_identified_plant(ident)) if cfg.mpc else None
     if mpc is not None:
         controllers["mpc_identified"] = (mpc, _identified_plant(ident), False, False)
     return {
@@ -520,7 +524,7 @@ def run_study(
         "robustness maps",
         robustness_stage,
         map_controllers(_identified_plant(results["identification"]),
-                        rl["controller"]),
+                        rl["controller"], mpc=cfg.mpc),
         jax.random.fold_in(keys["pop"], 1),
         maps,
         cfg.map_trials,
