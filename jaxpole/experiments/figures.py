@@ -160,7 +160,7 @@ def robustness_maps(maps: dict, path: str, *, spans: dict | None = None,
 
     ``maps``: controller name -> `jaxpole.experiments.robustness.robustness_map`
     result (the same axes in every one). ``spans``: field -> ``(low, high)`` drawn
-    as a dashed box (Table 3's range). ``models``: controller name -> ``{field:
+    as a dashed magenta box (Table 3's range). ``models``: controller name -> ``{field:
     value}`` of the model it was built from, drawn as a cross.
     """
     names = list(maps)
@@ -180,7 +180,7 @@ def robustness_maps(maps: dict, path: str, *, spans: dict | None = None,
                         fontsize=7, color="w" if rate[i, j] < 60 else "k")
         if spans and m["x"] in spans and m["y"] in spans:
             (x0, x1), (y0, y1) = spans[m["x"]], spans[m["y"]]
-            ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "w--", lw=1.2)
+            ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "m--", lw=1.4)
         point = (models or {}).get(name)
         if point and m["x"] in point and m["y"] in point:
             ax.plot(point[m["x"]], point[m["y"]], "rx", ms=9, mew=2)
