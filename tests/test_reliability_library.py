@@ -305,3 +305,17 @@ def test_study_data_dir_with_a_malformed_push_is_named_before_any_work(
                      str(out)]) == 2
         err = capsys.readouterr().err
         assert "Beschl008.csv" in err and what in err, err
+
+
+def test_make_filtered_with_a_batch_of_models_needs_a_controller_per_plant():
+    from jaxpole.controllers import make_filtered
+    from jaxpole.plant import paper_sensor_noise
+
+    plants = sample_params(KEY, n=8)
+    with pytest.raises(ValueError, match=r"make_filtered: model is a batch of 8 "
+                                         r"plants .* got leaves of shape \[\(4,\)\]"):
+        make_filtered(LQR, plants, paper_sensor_noise())
+    # one controller per plant: accepted, and evaluate runs it per plant
+    per_plant = make_filtered(model_based_from_params(plants), plants,
+                              paper_sensor_noise())
+    assert per_plant.data.process_covariance.shape == (8, 4, 4)

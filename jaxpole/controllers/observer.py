@@ -408,6 +408,13 @@ def make_filtered(
             f"{tuple(batch)}"
         )
     if batch:  # one filter per plant: every leaf carries the batch axis
+        inner = [tuple(jnp.shape(x))
+                 for x in jax.tree_util.tree_leaves(controller.data)]
+        if any(not s or s[0] != batch[0] for s in inner):
+            raise ValueError(
+                f"make_filtered: model is a batch of {batch[0]} plants (one filter "
+                "each), so controller must be one per plant too: every leaf of its "
+                f"data with leading axis {batch[0]}; got leaves of shape {inner[:3]}")
         q, r = (jnp.broadcast_to(c, (*batch, 4, 4)) for c in (q, r))
     data = FilterData(inner=controller, model=model, process_covariance=q,
                       measurement_covariance=r)
