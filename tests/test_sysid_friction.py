@@ -282,7 +282,8 @@ def test_structural_errors():
     with pytest.raises(ValueError, match="pushes is empty"):
         identify_friction([])
     t = np.arange(20) * 0.01
-    with pytest.raises(ValueError, match=r"pushes\[0\] must be a \(t, x, force\)"):
+    with pytest.raises(ValueError,
+                       match=r"pushes\[0\] must be a push: a \(t, x, force\)"):
         identify_friction([(t, t)])
     with pytest.raises(ValueError, match="every push or none must carry theta"):
         identify_friction([(t, t, 3.0, t), (t, t, 4.0)])

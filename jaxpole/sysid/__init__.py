@@ -57,8 +57,8 @@ from jaxpole.sysid.inertial import (
     identify_inertial,
     identify_inertial_arrays,
 )
-from jaxpole.sysid.status import status_message
 from jaxpole.sysid.pipeline import IdentifyOptions, identify_logs
+from jaxpole.sysid.status import status_message
 from jaxpole.sysid.validate import (
     Validation,
     derivative_ls,

@@ -11,10 +11,9 @@ drive: ``L = (J+ml^2)/ml``, ``d/ml`` and, when the cart moved, ``ml/(M+m)``).
 multi-step prediction error (adding the gradient route in inertial mode and
 heading with the best) and writes ``STEM_validation.png`` per log into ``--out``.
 
-This module parses, calls `jaxpole.sysid.pipeline`, prints and writes (atomically;
-no output may be an input). Exit status 0 when every headline estimate has status
-ok, 1 otherwise (the reason printed), 2 on misuse or unreadable input (one line,
-by `jaxpole.cli`'s handler; ``--debug`` shows the traceback).
+This module parses, calls `jaxpole.sysid.pipeline`, prints and writes atomically
+(no output may be an input). Exit status 0 when every headline is ok, 1 otherwise,
+2 on misuse or bad input (one line by `jaxpole.cli`; ``--debug``: traceback).
 """
 
 from __future__ import annotations

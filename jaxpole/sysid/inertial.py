@@ -21,18 +21,7 @@ integrals ``I_B`` and ``I_C`` from samples every h:
   ``a = lambda h``, and ``W = (1 - e^{-a})/lambda`` for the held force. The local error
   is O(h^3) (trapezoidal accuracy with exact exponential weights), global O(h^2).
 
-Measured (tests/test_sysid_inertial.py), h = 0.01 s, lambda = 10:
-
-* filter integral of ``sin(6 t)`` against quadrature (max error / max |I|): exact
-  3.0e-4 (the O(h^2) hold error ``(w h)^2/12``), paper's rule 1.1e-1;
-* xi from the clean 200-sample swing of `jaxpole.sysid.swing_experiment` (RK4,
-  stick-slip friction, friction feed-forward): exact within 1.4e-4 relative
-  ([-0.014, +0.006, -0.011] %), the paper's rule [+5.7, +59.5, +64.0] %; lambda in
-  2..30 changes the exact estimate by < 0.2 % (frictionless swing);
-* realistic sensing (encoder quantisation, one-count noise, backward-difference
-  velocities) with ``differentiate=True``: within 1.9 % (3 seeds; 2.8 % over 6
-  in an earlier sweep); the lagging
-  backward differences used as they are: about -10 % in ``ml`` and ``J+ml^2``.
+Accuracy (h = 0.01 s, lambda = 10) is measured in tests/test_sysid_inertial.py.
 
 Rows with ``t_k - t_0 < transient`` are discarded: they carry the filter's start-up
 (short integration windows, dominated by the initial-state term). Friction: ``force``
@@ -355,47 +344,20 @@ def identify_inertial(t, x, x_dot, theta, theta_dot, force, gravity=9.81, *,
                       reset_on_reversal=True, min_excitation=20.0,
                       max_relative_residual=0.1, max_relative_std=0.05,
                       min_samples=20, time_rtol=1e-3) -> InertialResult:
-    """Estimate ``xi = [M+m, ml, J+ml^2]`` by partial state-variable filtering.
+    """Estimate ``xi = [M+m, ml, J+ml^2]`` by partial state-variable filtering
+    (Sec. 2.3, Eq. 15-25; ``method="paper"``: Eq. 22 as printed).
 
-    Sec. 2.3, Eq. (15)-(25), with the accurate discretisation described in the module
-    docstring (``method="paper"`` gives Eq. 22 as printed).
-
-    Args:
-      t: ``(N,)`` sample times [s], uniform and strictly increasing.
-      x, x_dot, theta, theta_dot: ``(N,)`` measured states [m, m/s, rad, rad/s]
-        (theta = 0 upright, jaxpole's convention).
-      force: ``(N,)`` or scalar force on the cart [N]; ``force[k]`` acts over
-        ``[t_k, t_{k+1})``.
-      gravity: g [m/s^2].
-      lam: filter constant lambda [1/s] (the paper does not give it; 10 by default,
-        see the tests for the measured effect).
-      coulomb, viscous: friction model [N], [N s/m] subtracted from the force.
-      transient: seconds of start-up rows to discard (default ``1/lam``).
-      method: ``"exact"`` (default) or ``"paper"`` (Eq. 22).
-      differentiate: recompute the velocities from the positions (second-order
-        differences) instead of using ``x_dot``, ``theta_dot`` (e.g. when those are
-        lagging backward differences).
-      max_condition: column-scaled condition number above which the status is
-        ILL_CONDITIONED.
-      reset_on_reversal: restart the filter where the cart reverses (when
-        ``coulomb > 0``), see `regression`.
-      min_excitation: leave out the rows where the pole moves by fewer than this
-        many angle quanta within 0.5 s (`informative`; closed-loop logs: the
-        balancing part); None or 0 keeps every row.
-      max_relative_residual: an equation (cart or pole) whose relative residual
-        (``InertialResult.equation_residual``) exceeds this gives POOR_FIT. Default
-        0.1: measured 0.002-0.02 on simulated swings and closed-loop logs with the
-        rig's quantisation, 0.04-0.06 on the rig's free swings (tests).
-      max_relative_std: a relative standard error of an xi component
-        (``InertialResult.relative_std``) above this gives UNCERTAIN (a short or
-        barely excited record).
-      min_samples, time_rtol: Python-side checks.
-    Returns:
-      `InertialResult` (concrete). ``status`` 0 = ok; see `jaxpole.sysid.status`.
-    Raises:
-      ValueError for too few samples, a non-uniform or non-increasing time grid, NaN or
-      mismatched lengths, an out-of-range option (naming the argument), or an unknown
-      method; TypeError for a non-numeric array or option.
+    Args: ``t (N,)`` uniform increasing times [s]; ``x, x_dot, theta, theta_dot
+    (N,)`` [m, m/s, rad, rad/s] (theta = 0 upright); ``force (N,)`` or scalar [N],
+    ``force[k]`` over ``[t_k, t_{k+1})``; gravity [m/s^2]; lam [1/s]; coulomb,
+    viscous [N], [N s/m] subtracted; transient [s] (default ``1/lam``);
+    ``differentiate``: velocities from the positions instead; ``min_excitation``:
+    rows kept where the pole moves >= that many angle quanta within 0.5 s
+    (`informative`; None or 0: all). Status (`inertial_status`): ILL_CONDITIONED
+    above ``max_condition``, POOR_FIT above ``max_relative_residual`` per
+    equation, UNCERTAIN above ``max_relative_std`` (relative standard error).
+    Returns a concrete `InertialResult`. Raises ValueError (bad grid, NaN, lengths,
+    range, method) or TypeError (non-numeric), naming the argument.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")

@@ -1,20 +1,15 @@
-"""The ``jaxpole identify`` pipeline: logs in, frozen reports out (no printing, no
-files written).
+"""The ``jaxpole identify`` pipeline: logs in, frozen reports out (nothing printed
+or written).
 
-* `identify_pushes`: constant-force pushes -> `FrictionReport` (Sec. 2.2).
-* `identify_log`: a driven log -> `InertialReport` (Sec. 2.3): routes ``psvf``
-  (`identify_inertial`), ``derivative_ls`` (`identify_derivative_ls`) and, when
-  validating, ``gradient`` (`make_gradient_fit` from psvf), every route judged by
-  the same status rule (`jaxpole.sysid.inertial.inertial_status`).
-* `identify_free`: a free swing (no drive) -> `FreeReport` (ratios only).
-* `identify_logs`: the mode from the force (`log_kind`, `choose_mode`) and one
-  report per log, as an `IdentifyReport`; ``report.as_dict()`` is the JSON record.
-
-Headline: without validation the filter route (psvf); with validation, the route
-of lowest multi-step prediction error (`score`) among those with status ok. Figures
-come as `FigureData`, rendered to PNG bytes by `render_figure`; `output_stems`
-gives every log a distinct file stem. Bad data raise ``ValueError`` naming the log
-(and its line where known).
+`identify_pushes` (constant-force pushes, Sec. 2.2) -> `FrictionReport`;
+`identify_log` (a driven log, Sec. 2.3: routes psvf, derivative_ls and, validating,
+gradient, all judged by `jaxpole.sysid.inertial.inertial_status`) ->
+`InertialReport`; `identify_free` (no drive: ratios only) -> `FreeReport`;
+`identify_logs`: the mode from the force (`choose_mode`), one report per log, as an
+`IdentifyReport` (``as_dict()``: the JSON record). The headline is psvf, or with
+validation the ok route of lowest prediction error (`score`). Figures are
+`FigureData` (`render_figure`: PNG bytes), `output_stems` a distinct file stem per
+log. Bad data raise ``ValueError`` naming the log (and line where known).
 """
 
 from __future__ import annotations
