@@ -8,9 +8,13 @@ User errors. `main` runs the chosen sub-command and turns what a user can cause 
 ``jaxpole <command>: error: <one line>`` on stderr with exit status 2, no traceback:
 `UsageError` and any ``ValueError`` (a bad option or config value; multi-line messages
 are joined), ``OSError`` on a path (the path is named), a ``json.JSONDecodeError``
-(the file is named), ``OverflowError`` (a huge number), and XLA running out of memory.
-Anything else is a bug and keeps its traceback (rc 1). ``--debug`` (anywhere on the
-line) or ``JAXPOLE_DEBUG=1`` prints the traceback of a user error too. Argument
+(the file is named), ``OverflowError`` (a huge number), a ``FloatingPointError`` (a
+training run that diverged: the iteration, the loss and what to change), and XLA
+running out of memory. Anything else is a bug and keeps its traceback (rc 1).
+``--debug`` (anywhere on the line) or ``JAXPOLE_DEBUG=1`` prints the traceback of a
+user error too, and the logs of the libraries underneath, which are otherwise
+silenced (`quiet_library_logs`: stderr holds jaxpole's own lines). `run_reporting`
+is that handling for any command line (``python -m jaxpole.rl.pair`` uses it). Argument
 errors of every parser are one line as well (`OneLineParser`), and integer seeds
 (``--seed``, ``--seeds``, ``--key``) of every sub-command are checked to be 32-bit
 PRNG seeds before it runs (a larger one would wrap onto a smaller seed or overflow).
@@ -32,6 +36,9 @@ import os
 import sys
 import tempfile
 import traceback
+
+from jaxpole import memory
+from jaxpole.memory import available_memory, format_bytes  # noqa: F401 (re-export)
 
 # sub-command name -> module providing register(subparsers)
 _COMMANDS = {
@@ -179,33 +186,12 @@ def check_output_dir(option: str, path: str) -> None:
     _probe_writable(option, path, _nearest_existing(path))
 
 
-def available_memory() -> int:
-    """Memory [bytes] the process may still use: ``MemAvailable`` of /proc/meminfo
-    (Linux), else the physical memory."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
-def format_bytes(n: float) -> str:
-    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
-        if abs(n) < 1000 or unit == "PB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1000.0
-    raise AssertionError("unreachable")
-
-
 def check_memory(option: str, value, needed: int, *, limit: int | None = None,
                  per_unit: int | None = None) -> None:
     """UsageError when ``needed`` bytes (an estimate for ``option value``) exceed
     ``limit`` (default `available_memory`); ``per_unit``: bytes per unit of
     ``value``, to say the largest value that fits."""
-    limit = available_memory() if limit is None else limit
+    limit = memory.available_memory() if limit is None else limit
     if needed <= limit:
         return
     hint = ""
@@ -268,12 +254,76 @@ def describe_user_error(err: BaseException, args=None) -> str | None:
     if isinstance(err, OverflowError):
         return (f"a number is too large ({_one_line(err)}); integer options such as "
                 f"--seed must be in [0, {SEED_MAX}]")
-    if isinstance(err, ValueError):
+    if isinstance(err, ValueError | FloatingPointError):  # FloatingPointError: a
+        # training run that diverged (`jaxpole.rl.driver`: what to change)
         return _one_line(err) or type(err).__name__
     if "RESOURCE_EXHAUSTED" in str(err) or "Out of memory" in str(err):
         return (f"out of memory ({_one_line(err)[:200]}); use a smaller batch "
                 "(e.g. --n) or a shorter run")
     return None
+
+
+QUIET_LOGGERS = ("absl", "orbax", "asyncio")
+
+
+def quiet_library_logs() -> None:
+    """Keep a user's stderr to jaxpole's own lines: the loggers of the libraries
+    underneath (`QUIET_LOGGERS`: orbax's and asyncio's tracebacks of a damaged
+    checkpoint or a full disk, hundreds of lines) hear only CRITICAL records, and
+    the storage layer's teardown errors after a failed save are not printed
+    (`_quiet_unraisable`; the command meets the error itself where it waits for
+    the save). The command lines call it unless ``--debug``."""
+    import logging
+
+    for name in QUIET_LOGGERS:
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+    try:
+        from absl import logging as absl_logging
+
+        absl_logging.set_verbosity(absl_logging.FATAL)
+    except ImportError:
+        pass
+    if not getattr(sys.unraisablehook, "jaxpole_quiet", False):
+        sys.unraisablehook = _quiet_unraisable(sys.unraisablehook)
+
+
+def _quiet_unraisable(previous):
+    """``previous`` (``sys.unraisablehook``) but silent for the asyncio teardown
+    errors that the C++ threads of orbax's storage layer report when a save failed
+    (``RuntimeError: Event loop is closed``, one traceback per pending write)."""
+
+    def hook(unraisable):
+        value = unraisable.exc_value
+        if isinstance(value, RuntimeError) and str(value) == "Event loop is closed":
+            return
+        previous(unraisable)
+
+    hook.jaxpole_quiet = True
+    return hook
+
+
+def debug_requested(argv) -> bool:
+    """``--debug`` on the command line (anywhere) or ``JAXPOLE_DEBUG`` set."""
+    return "--debug" in argv or os.environ.get("JAXPOLE_DEBUG", "") not in ("", "0")
+
+
+def run_reporting(prog: str, call, *, debug: bool = False, args=None) -> int:
+    """``call()``'s exit status, a user error (`describe_user_error`) turned into
+    ``<prog>: error: <one line>`` on stderr and exit status 2 (its traceback too
+    with ``debug``); anything else is a bug and propagates. Without ``debug`` the
+    libraries' logs are quiet (`quiet_library_logs`)."""
+    if not debug:
+        quiet_library_logs()
+    try:
+        return int(call() or 0)
+    except Exception as err:  # noqa: BLE001 - sorted into user errors and bugs
+        message = describe_user_error(err, args)
+        if message is None:
+            raise
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
+        return 2
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -306,27 +356,23 @@ def main(argv: list[str] | None = None) -> int:
 
     use_all_cpu_cores()
     argv = list(sys.argv[1:] if argv is None else argv)
-    debug = "--debug" in argv or os.environ.get("JAXPOLE_DEBUG", "") not in ("", "0")
+    debug = debug_requested(argv)
     argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return 2
-    try:
+
+    def call():
         _check_seeds(args)
         from jaxpole.cache import enable_compilation_cache
 
         enable_compilation_cache()
-        return int(args.func(args) or 0)
-    except Exception as err:  # noqa: BLE001 - sorted into user errors and bugs
-        message = describe_user_error(err, args)
-        if message is None:
-            raise
-        if debug:
-            traceback.print_exc()
-        print(f"jaxpole {args.jaxpole_command}: error: {message}", file=sys.stderr)
-        return 2
+        return args.func(args)
+
+    return run_reporting(f"jaxpole {args.jaxpole_command}", call, debug=debug,
+                         args=args)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,10 @@ the last complete checkpoint. Only orbax's own step directories count (`steps`: 
 directory named by an integer that holds orbax's ``_CHECKPOINT_METADATA``); a stray
 ``checkpoints/999`` is ignored.
 
+Each checkpoint's record also holds the SHA-256 of the state's leaves
+(`state_digest`, key ``state_sha256``), verified when it is restored: damaged
+array data that orbax still reads is caught as well.
+
 `Checkpointer` saves in the background (orbax's asynchronous save, the same atomic
 commit) while the next chunk trains. `restore_latest` restores the newest step that
 reads back intact, falling back to older ones, and says which it used and why the
@@ -20,6 +24,8 @@ parameters in ``<name>.npz`` and the architecture in ``<name>.json``.
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 import shutil
@@ -31,7 +37,10 @@ import numpy as np
 import orbax.checkpoint as ocp
 from flax import traverse_util
 
+from jaxpole.files import atomic_write_bytes, atomic_write_text, json_safe
+
 MAX_TO_KEEP = 3
+CHECKSUM = "state_sha256"  # the record's key holding `state_digest` of the state
 
 
 def _to_saveable(ts):
@@ -72,12 +81,25 @@ def _prune(directory: str) -> None:
         shutil.rmtree(os.path.join(directory, str(s)))
 
 
+def state_digest(saveable) -> str:
+    """SHA-256 (hex) of a saveable state's leaves: each leaf's dtype, shape and
+    bytes, in tree order."""
+    h = hashlib.sha256()
+    for leaf in jax.tree_util.tree_leaves(jax.device_get(saveable)):
+        a = np.ascontiguousarray(leaf)
+        h.update(f"{a.dtype.str}{a.shape};".encode())
+        h.update(a.reshape(-1).view(np.uint8).data if a.size else b"")
+    return h.hexdigest()
+
+
 def _save(mgr, ts, record: dict) -> int:
     step = int(np.max(jax.device_get(ts.iteration)))
     if os.path.isdir(os.path.join(str(mgr.directory), str(step))):
         shutil.rmtree(os.path.join(str(mgr.directory), str(step)))  # stray or stale
+    saveable = _to_saveable(ts)
+    record = dict(record, **{CHECKSUM: state_digest(saveable)})
     saved = mgr.save(step, force=True, args=ocp.args.Composite(
-        state=ocp.args.StandardSave(_to_saveable(ts)),
+        state=ocp.args.StandardSave(saveable),
         record=ocp.args.JsonSave(record),
     ))
     if not saved:
@@ -121,7 +143,7 @@ class Checkpointer:
         self._mgr = _manager(directory, asynchronous=True)
 
     def save(self, ts, record: dict) -> int:
-        with _SAVING:
+        with _SAVING, _naming(self._dir):
             if _in_flight[0] is not None:
                 _in_flight[0].wait_until_finished()
             self._mgr.wait_until_finished()
@@ -135,11 +157,31 @@ class Checkpointer:
 
     def __exit__(self, *exc):
         with _SAVING:
-            self._mgr.wait_until_finished()
-            self._mgr.close()
-            if _in_flight[0] is self._mgr:
-                _in_flight[0] = None
+            try:
+                with _naming(self._dir):
+                    self._mgr.wait_until_finished()
+            finally:
+                self._mgr.close()
+                if _in_flight[0] is self._mgr:
+                    _in_flight[0] = None
         _prune(self._dir)
+        return False
+
+
+class _naming:
+    """Re-raise an ``OSError`` without a file name (a full disk, a file-size
+    limit: orbax's writers name none) as one naming the checkpoint directory."""
+
+    def __init__(self, directory: str):
+        self.directory = directory
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, err, tb):
+        if isinstance(err, OSError) and err.filename is None and err.errno:
+            raise OSError(err.errno, f"cannot write the checkpoint "
+                          f"({err.strerror or err})", self.directory) from err
         return False
 
 
@@ -159,7 +201,17 @@ def restore(directory: str, step: int, like):
             f"checkpoint {os.path.join(directory, str(step))!r} is corrupt or does "
             f"not match this training state ({type(err).__name__}: "
             f"{str(err).splitlines()[0][:200] if str(err) else ''})") from err
-    return _from_saveable(out["state"]), out["record"]
+    record = out["record"]
+    if not isinstance(record, dict):
+        raise ValueError(f"checkpoint {os.path.join(directory, str(step))!r} is "
+                         "corrupt: its record is not a JSON object")
+    record = dict(record)
+    want = record.pop(CHECKSUM, None)
+    if want is not None and state_digest(out["state"]) != want:
+        raise ValueError(
+            f"checkpoint {os.path.join(directory, str(step))!r} is corrupt: its "
+            "data do not match the checksum written with it")
+    return _from_saveable(out["state"]), record
 
 
 def restore_latest(directory: str, like, log=None):
@@ -201,15 +253,11 @@ def export_policy(path_prefix: str, actor_params, meta: dict) -> None:
     hidden, layer_norm, obs_scale, obs_history, task, force_limit, ...), each
     atomically (written beside, then renamed)."""
     flat = traverse_util.flatten_dict(jax.device_get(actor_params), sep="/")
-    d = os.path.dirname(path_prefix)
-    if d:
-        os.makedirs(d, exist_ok=True)
-    tmp = path_prefix + ".tmp.npz"
-    np.savez(tmp, **{k: np.asarray(v) for k, v in flat.items()})
-    os.replace(tmp, path_prefix + ".npz")
-    with open(path_prefix + ".json.tmp", "w") as f:
-        json.dump(meta, f, indent=2, sort_keys=True)
-    os.replace(path_prefix + ".json.tmp", path_prefix + ".json")
+    npz = io.BytesIO()
+    np.savez(npz, **{k: np.asarray(v) for k, v in flat.items()})
+    atomic_write_bytes(path_prefix + ".npz", npz.getvalue())
+    atomic_write_text(path_prefix + ".json", json.dumps(
+        json_safe(meta), indent=2, sort_keys=True, allow_nan=False))
 
 
 def load_actor(path_prefix: str):
@@ -222,10 +270,19 @@ def load_actor(path_prefix: str):
     try:
         with np.load(path_prefix + ".npz") as z:
             flat = {k: jnp.asarray(z[k]) for k in z.files}
+    except Exception as err:  # noqa: BLE001 - zip, pickle and array errors alike
+        raise ValueError(f"policy {path_prefix + '.npz'!r} is corrupt: "
+                         f"{type(err).__name__}: {err}") from err
+    try:
         with open(path_prefix + ".json") as f:
             meta = json.load(f)
-    except Exception as err:
-        raise ValueError(f"policy {path_prefix!r} is corrupt: {err}") from err
+    except json.JSONDecodeError as err:
+        raise ValueError(f"policy {path_prefix + '.json'!r} is corrupt: invalid "
+                         f"JSON: {err.msg} at line {err.lineno} column "
+                         f"{err.colno}") from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise ValueError(f"policy {path_prefix + '.json'!r} cannot be read: "
+                         f"{err}") from err
     if not isinstance(meta, dict):
         raise ValueError(f"policy {path_prefix + '.json'!r} must hold a JSON object")
     return traverse_util.unflatten_dict(flat, sep="/"), meta

@@ -3,9 +3,15 @@
     ts, rows = run_training(config, [0], "runs/su0")                  # a new run
     ts, rows = run_training(config, [0], "runs/su0", resume=True)     # continue it
 
-`run_training` checks everything it can before compiling (the seeds, that ``out_dir``
-is a writable directory and ``out_dir/checkpoints`` is not a file, that ``out_dir``
-holds no other run), prints ``compiling ...``, then runs
+`run_training` checks everything before it writes or deletes anything and before
+it compiles: the seeds, the options, the `Validation`, that ``out_dir`` is (or can
+be created as) a writable directory, ``out_dir/checkpoints`` is not a file and
+``out_dir`` holds no other run and is not in use by one, on ``resume`` the run's
+``config.json`` and ``curves.csv`` (`read_curves`: errors name the file and line),
+and that the training state fits in memory (`check_training_memory`). Then it
+takes the folder (`OutDirLock`, for the run's life), deletes the old run with
+``overwrite``, restores and verifies the checkpoint with ``resume``, prints
+``compiling ...``, and runs
 `jaxpole.rl.train.make_train`'s ``chunk`` (compiled once) chunk by chunk. Several
 seeds are separate runs of that one program, side by side in a thread per CPU core
 (each seed's bits are those of its run alone; on 2 cores two seeds train in about
@@ -13,11 +19,13 @@ the time of one, where vmapping them into one program costs 1.7x one seed,
 ``benchmarks/bench_train.py --seeds-side-by-side``). After each chunk it checks the
 losses, saves a checkpoint in the background (`jaxpole.rl.checkpoint.Checkpointer`),
 appends a row per seed to ``curves.csv`` and prints a progress line with the time
-left. At the end
+left; a non-finite loss stops the run with a one-line ``FloatingPointError``
+(the iteration, the loss, what to change; the chunk is not saved). At the end
 it writes ``curves.png`` (Fig. 10: return and success per episode, with the greedy
 validation where there is one) and exports each seed's **last** actor to
 ``policy_seed<k>/<task>.npz/.json``. ``config.json`` records the run (config,
-seeds, command, where it resumed).
+seeds, command, where it resumed). Every file is written atomically
+(`jaxpole.files`).
 
 A directory that holds any run (``config.json``, ``curves.csv``, a policy or a
 checkpoint) is refused unless ``resume`` (the same seeds and configuration; only
@@ -361,7 +369,7 @@ def check_training_memory(trainer, n_seeds: int, *, limit: int | None = None) ->
     output) on a CPU and once (the checkpoints' host copy) on an accelerator, whose
     own memory must then hold twice the states. ``limit`` replaces the memory
     available (bytes). Returns the bytes needed on the host."""
-    from jaxpole.cli import available_memory, format_bytes
+    from jaxpole.memory import available_memory, format_bytes
     from jaxpole.rl.train import state_bytes
 
     total, per_entry = state_bytes(trainer)

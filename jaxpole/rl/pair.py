@@ -16,7 +16,10 @@ balancer's (None: after its end, behind the final balancer).
 
 ``python -m jaxpole.rl.pair SEED OUT [--recipe NAME] [--n 1000]`` does the same,
 copies both actors to ``OUT/policy/`` and scores them (`evaluate_pair`) into
-``OUT/policy/evaluation.json``. Every argument is checked before training.
+``OUT/policy/evaluation.json``. Every argument is checked before training; a user
+error is one line, exit status 2. ``--resume`` continues an interrupted pair (both
+agents, the side-by-side schedule exactly: `resume_point`), with the bits of a
+pair never interrupted.
 """
 
 from __future__ import annotations
@@ -46,7 +49,8 @@ def train_pair(seed: int, out_dir: str, *, recipe: str | recipes.Recipe =
                recipes.DEFAULT, progress: bool = True, overwrite: bool = False,
                configs: dict[str, TrainConfig] | None = None,
                handover: bool | None = None, lag="recipe",
-               validation=None) -> dict:
+               validation=None, resume: bool = False,
+               max_steps: int | None = None) -> dict | None:
     """Train the ``recipe``'s balance agent and swing-up agent (a name in
     `jaxpole.rl.recipes.RECIPES`, or a `Recipe`), both with ``seed``, under
     ``out_dir/balance`` and ``out_dir/swingup`` (`jaxpole.rl.driver.TrainingRun`:
@@ -71,7 +75,13 @@ def train_pair(seed: int, out_dir: str, *, recipe: str | recipes.Recipe =
     ``wall_s`` each run's own time (its compile and its training, validation
     included), ``total_s`` the pair's from the call to its end. Raises
     ``ValueError`` on a bad seed, recipe or lag or an ``out_dir`` that holds a run
-    (unless ``overwrite``).
+    (unless ``overwrite`` or ``resume``).
+
+    ``resume``: continue an interrupted pair (the same seed, recipe and configs)
+    exactly, from the newest checkpoints of its two runs that fit the side-by-side
+    schedule (`resume_point`; the rest are discarded and trained again): the same
+    bits as a pair never interrupted. ``max_steps``: stop after that many steps of
+    the schedule, as an interrupted pair (returns None; for tests).
     """
     from jaxpole.rl.driver import (
         TrainingRun,
@@ -92,21 +102,31 @@ def train_pair(seed: int, out_dir: str, *, recipe: str | recipes.Recipe =
     configs = rec.configs() if configs is None else configs
     check_seeds([seed])
     dirs = {task: os.path.join(out_dir, task) for task in TASKS}
-    for task in TASKS:
-        prepare_out_dir(dirs[task], resume=False, overwrite=overwrite)
+    bc, sc = configs["balance"], configs["swingup"]
+    lag_chunks = 0 if not handover else (bc.num_chunks if lag is None else lag)
+    if resume:
+        if overwrite:
+            raise ValueError("--resume and --overwrite exclude each other")
+        done, t0 = resume_point(dirs, configs, lag_chunks)
+        opened = {task: _resume_args(dirs[task], configs[task], done[task])
+                  for task in TASKS}
+    else:
+        for task in TASKS:
+            prepare_out_dir(dirs[task], resume=False, overwrite=overwrite)
+        opened, t0 = {task: dict(overwrite=overwrite) for task in TASKS}, 0
     prefix = {task: os.path.join(dirs[task], f"policy_seed{seed}", task)
               for task in TASKS}
     command = f"jaxpole.rl.train_pair({seed}, recipe={rec.name!r})"
-    common = dict(progress=progress, command=command, overwrite=overwrite)
+    common = dict(progress=progress, command=command)
     start = time.perf_counter()
-    bc, sc = configs["balance"], configs["swingup"]
     runs: dict = {}
 
     def hand_over(t):  # the balancer as it is now, to the swing-up's next chunk
         runs["swingup"].set_balancer(runs["balance"].states[0].agent.actor)
 
     try:
-        runs["balance"] = TrainingRun(bc, [seed], dirs["balance"], **common)
+        runs["balance"] = TrainingRun(bc, [seed], dirs["balance"], **common,
+                                      **opened["balance"])
         link = {}
         if handover:
             _, params = make_env(bc.task, bc.env)
@@ -118,11 +138,14 @@ def train_pair(seed: int, out_dir: str, *, recipe: str | recipes.Recipe =
                     handed_over="the balancer's actor at each chunk" if lag
                     is not None else "the balancer's final actor"))
         runs["swingup"] = TrainingRun(sc, [seed], dirs["swingup"],
-                                      validation=validation, **common, **link)
-        lag = 0 if not handover else (runs["balance"].config.num_chunks
-                                      if lag is None else lag)
+                                      validation=validation, **common, **link,
+                                      **opened["swingup"])
+        lag = lag_chunks
         run_side_by_side([runs["balance"], runs["swingup"]], lags=[0, lag],
-                         before_step=hand_over if handover else None)
+                         before_step=hand_over if handover else None, start=t0,
+                         max_steps=max_steps)
+        if not all(run.done for run in runs.values()):
+            return None  # stopped by max_steps: an interrupted pair
         for task in TASKS:
             runs[task].finish()
     finally:
@@ -135,6 +158,48 @@ def train_pair(seed: int, out_dir: str, *, recipe: str | recipes.Recipe =
         out["wall_s"][task] = runs[task].compile_s + out["curves"][task]["wall_s"][-1]
         out[task] = prefix[task]
     return out
+
+
+def resume_point(dirs: dict, configs: dict, lag: int) -> tuple[dict, int]:
+    """Where an interrupted pair continues: ``({task: chunks done}, step)``, the
+    newest complete checkpoints of the two runs (under ``dirs[task]``) that the
+    side-by-side schedule can have produced together: at step ``t`` the balancer
+    has done ``min(t, num_chunks)`` chunks and the swing-up run ``max(t - lag,
+    0)`` (its chunk ``j`` trained behind the balancer after ``j + lag`` chunks), so
+    a checkpoint one run wrote before the other's (a process killed between the
+    two saves) is not used. 0 chunks: that run starts afresh. Raises
+    ``ValueError`` when there is nothing to resume."""
+    from jaxpole.rl import checkpoint as ck
+    from jaxpole.rl.driver import prepare_out_dir
+
+    bc, sc = configs["balance"], configs["swingup"]
+    for task in TASKS:
+        prepare_out_dir(dirs[task], resume=False, overwrite=True)  # usable at all
+    have = {task: {s // configs[task].chunk_iterations for s in ck.steps(
+        os.path.join(dirs[task], "checkpoints"))
+        if s % configs[task].chunk_iterations == 0} | {0} for task in TASKS}
+    if have["balance"] == {0}:
+        raise ValueError(
+            f"nothing to resume: {os.path.join(dirs['balance'], 'checkpoints')!r} "
+            "holds no complete checkpoint; run without --resume to start afresh")
+    for t in range(bc.num_chunks + sc.num_chunks + lag, -1, -1):
+        b, s = min(t, bc.num_chunks), min(max(t - lag, 0), sc.num_chunks)
+        if b in have["balance"] and s in have["swingup"]:
+            if b == 0:
+                break
+            return {"balance": b, "swingup": s}, t
+    raise ValueError(
+        f"nothing to resume: the checkpoints under {os.path.dirname(dirs['balance'])!r}"
+        " do not fit the pair's schedule; run without --resume to start afresh")
+
+
+def _resume_args(out_dir: str, config: TrainConfig, chunks: int) -> dict:
+    """`TrainingRun`'s arguments for a run of an interrupted pair that has done
+    ``chunks`` chunks: resumed at that checkpoint, or (0) started afresh over what
+    its folder holds."""
+    if chunks == 0:
+        return dict(overwrite=True)
+    return dict(resume=True, resume_step=chunks * config.chunk_iterations)
 
 
 def time_to_95(info: dict, target: float = 0.95) -> float | None:
@@ -161,14 +226,21 @@ MAX_SCORING_PLANTS = 100_000
 
 
 def main(argv=None) -> int:
-    """``python -m jaxpole.rl.pair SEED OUT [--recipe NAME] [--n 1000]``: train the
-    recipe's pair (`train_pair`), copy both actors to ``OUT/policy/`` and score
-    them (none/lab/paper sensing) into ``OUT/policy/evaluation.json``."""
-    import argparse
-    import shutil
+    """``python -m jaxpole.rl.pair SEED OUT [--recipe NAME] [--n 1000] [--resume]``:
+    train the recipe's pair (`train_pair`; ``--resume`` continues an interrupted
+    one), copy both actors to ``OUT/policy/`` and score them (none/lab/paper
+    sensing) into ``OUT/policy/evaluation.json``. A user error is one line on
+    stderr, exit status 2 (`jaxpole.cli.run_reporting`; ``--debug`` adds its
+    traceback and the libraries' logs)."""
+    import sys
 
-    ap = argparse.ArgumentParser(prog="python -m jaxpole.rl.pair")
-    ap.add_argument("seed", type=int)
+    from jaxpole.cli import OneLineParser, debug_requested, run_reporting, seed
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = debug_requested(argv)
+    argv = [x for x in argv if x != "--debug"]
+    ap = OneLineParser(prog="python -m jaxpole.rl.pair")
+    ap.add_argument("seed", type=seed)
     ap.add_argument("out")
     ap.add_argument("--recipe", "--budget", dest="recipe", choices=recipes.NAMES,
                     default=recipes.DEFAULT,
@@ -179,28 +251,36 @@ def main(argv=None) -> int:
                     help="score the swing-up run's composite on PLANTS validation "
                          "plants (lab sensing) after every chunk, into its curves "
                          "(0: no validation)")
-    ap.add_argument("--overwrite", action="store_true")
+    again = ap.add_mutually_exclusive_group()
+    again.add_argument("--overwrite", action="store_true",
+                       help="delete the pair in OUT and start afresh")
+    again.add_argument("--resume", action="store_true",
+                       help="continue the interrupted pair in OUT exactly")
+    ap.add_argument("--debug", action="store_true",
+                    help="show the traceback of a user error")
     a = ap.parse_args(argv)
     if not 0 <= a.n <= MAX_SCORING_PLANTS:
         ap.error(f"--n {a.n} is invalid: must be in [0, {MAX_SCORING_PLANTS}]")
     if not 0 <= a.validate <= MAX_SCORING_PLANTS:
         ap.error(f"--validate {a.validate} is invalid: must be in "
                  f"[0, {MAX_SCORING_PLANTS}]")
+    return run_reporting(ap.prog, lambda: _main(a), debug=debug, args=a)
+
+
+def _main(a) -> int:
     from jaxpole.cache import enable_compilation_cache
+    from jaxpole.files import atomic_write_bytes, write_json
     from jaxpole.rl.driver import Validation
 
     enable_compilation_cache()
     validation = Validation(a.validate, "lab") if a.validate else None
-    try:
-        info = train_pair(a.seed, a.out, recipe=a.recipe, overwrite=a.overwrite,
-                          validation=validation)
-    except ValueError as err:
-        ap.error(str(err))
+    info = train_pair(a.seed, a.out, recipe=a.recipe, overwrite=a.overwrite,
+                      resume=a.resume, validation=validation)
     pol = os.path.join(a.out, "policy")
-    os.makedirs(pol, exist_ok=True)
     for task in TASKS:
         for ext in (".npz", ".json"):
-            shutil.copyfile(info[task] + ext, os.path.join(pol, task + ext))
+            with open(info[task] + ext, "rb") as f:
+                atomic_write_bytes(os.path.join(pol, task + ext), f.read())
     summary = {"seed": a.seed, "recipe": recipes.get(a.recipe).name,
                "wall_s": info["wall_s"],
                "total_s": info["total_s"], "lag": info["lag"]}
@@ -213,8 +293,7 @@ def main(argv=None) -> int:
                             os.path.join(pol, "balance"), n=a.n)
         summary["success"] = {k: v["success_rate"] for k, v in res.items()}
         summary["failures"] = {k: v["failure_counts"] for k, v in res.items()}
-    with open(os.path.join(pol, "evaluation.json"), "w") as f:
-        json.dump(summary, f, indent=2)
+    write_json(os.path.join(pol, "evaluation.json"), summary)
     print(json.dumps(summary))
     return 0
 

@@ -11,6 +11,9 @@ the rollout holds the force between samples.
 positive ``force_limit`` and ``period``, ``hidden``, ``layer_norm``, ``obs_history``,
 ``obs_scale``) against its weights before anything runs: a wrong ``hidden`` or a
 ``force_limit: -6`` is a ``ValueError`` naming the file and the field at load time.
+Loaded for a role (``task="balance"``: a hand-over balancer, the composite's
+balancing half; ``task="swingup"``), an actor whose metadata names another task is
+refused the same way.
 
 `load_policy(path=None)` returns the composite controller of Sec. 4.2.2: the swing-up
 policy, switching to the balancing policy at ``abs(theta) < 0.17`` rad
@@ -38,6 +41,7 @@ from jaxpole.env.history import push, view
 from jaxpole.rl.checkpoint import load_actor
 from jaxpole.rl.networks import DEFAULT_OBS_SCALE, Actor, actor_force
 
+POLICY_TASKS = ("swingup", "balance")
 SHIPPED = os.path.join(os.path.dirname(os.path.dirname(__file__)), "policies")
 POLICY_PERIOD = 0.02  # [s]
 
@@ -140,12 +144,32 @@ def _check_meta(path_prefix: str, meta: dict) -> dict:
     return out
 
 
-def load_actor_checked(path_prefix: str):
+def check_task(path_prefix: str, meta: dict, task: str | None) -> None:
+    """Raise ``ValueError`` naming the file when the metadata's ``task`` is not
+    ``task`` (the role the actor is loaded for: ``"swingup"`` or ``"balance"``);
+    a ``task`` absent from the metadata contradicts nothing. ``task`` None: any."""
+    if task is None:
+        return
+    if task not in POLICY_TASKS:
+        raise ValueError(f"task = {task!r} is invalid: must be one of "
+                         f"{POLICY_TASKS} or None")
+    found = meta.get("task", task)
+    if found != task:
+        raise ValueError(
+            f"policy {path_prefix + '.json'!r}: task = {found!r}, but it is loaded "
+            f"as the {task} actor: a {found!r} actor cannot play that role (check "
+            "which file goes where)")
+
+
+def load_actor_checked(path_prefix: str, task: str | None = None):
     """``(params, meta, net)``: an exported actor, its checked metadata (the six
     architecture fields filled with their defaults where absent) and the flax
-    `Actor` it runs in. Raises ``FileNotFoundError`` for missing files and
-    ``ValueError`` for metadata that is invalid or does not fit the weights."""
+    `Actor` it runs in. ``task`` (``"swingup"`` / ``"balance"``): the role it is
+    loaded for, which its metadata's ``task`` must not contradict (`check_task`).
+    Raises ``FileNotFoundError`` for missing files and ``ValueError`` for metadata
+    that is invalid, of another task, or does not fit the weights."""
     params, raw = load_actor(path_prefix)
+    check_task(path_prefix, raw, task)
     meta = _check_meta(path_prefix, raw)
     net = Actor(hidden=tuple(meta["hidden"]), layer_norm=meta["layer_norm"],
                 obs_scale=tuple(float(s) for s in meta["obs_scale"])
@@ -166,10 +190,11 @@ def load_actor_checked(path_prefix: str):
     return params, dict(raw, **meta), net
 
 
-def controller_from_files(path_prefix: str, name: str | None = None) -> Controller:
+def controller_from_files(path_prefix: str, name: str | None = None, *,
+                          task: str | None = None) -> Controller:
     """The exported actor at ``path_prefix`` as a `Controller` (checked at load,
-    `load_actor_checked`)."""
-    params, meta, _ = load_actor_checked(path_prefix)
+    `load_actor_checked`, against ``task`` when given)."""
+    params, meta, _ = load_actor_checked(path_prefix, task)
     return make_policy_controller(
         params, hidden=tuple(meta["hidden"]), layer_norm=meta["layer_norm"],
         obs_scale=tuple(meta["obs_scale"]), force_limit=float(meta["force_limit"]),
@@ -276,8 +301,10 @@ def load_policy(path: str | None = None, *, threshold: float = SWITCH_ANGLE,
     path = SHIPPED if path is None else path
     if not os.path.isdir(path):
         raise FileNotFoundError(f"policy directory {path!r} not found")
-    swing = controller_from_files(os.path.join(path, "swingup"), "ddpg_swingup")
-    bal = controller_from_files(os.path.join(path, "balance"), "ddpg_balance")
+    swing = controller_from_files(os.path.join(path, "swingup"), "ddpg_swingup",
+                                  task="swingup")
+    bal = controller_from_files(os.path.join(path, "balance"), "ddpg_balance",
+                                task="balance")
     composite = make_composite(swing, bal, threshold, latch, release)
     if sensors is None:
         return composite
