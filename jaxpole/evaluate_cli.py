@@ -5,6 +5,7 @@
     jaxpole evaluate --noise --filter                  # behind the EKF (own model)
     jaxpole evaluate --policy builtin:shipped --noise --filter # the shipped pair
     jaxpole evaluate --policy runs/pair0 --json s.json # a pair trained by jaxpole
+    jaxpole evaluate --controller mpc --noise --filter # MPC, nominal model, EKF
 
 The controller is the model-based one (default; ``--build``, ``--f-max``, ... shape
 it) or a trained DDPG pair (``--policy DIR``, loaded with `jaxpole.rl.load_policy`).
@@ -112,6 +113,20 @@ def run_model_based(plants, *, build: str = "exact", noise: bool = False, seed: 
     return metrics, time.perf_counter() - t0
 
 
+def mpc_controller(*, noise: bool = False, filtered: bool = False):
+    """`jaxpole.controllers.make_mpc` on the nominal plant: ``(controller, realism)``;
+    ``filtered``: behind the EKF on the nominal plant told of the paper's noise."""
+    from jaxpole.controllers import make_filtered, make_mpc
+    from jaxpole.params import nominal
+    from jaxpole.plant import paper_sensor_noise
+
+    realism = paper_sensor_noise() if noise else None
+    ctrl = make_mpc(nominal())
+    if filtered:
+        ctrl = make_filtered(ctrl, nominal(), realism)
+    return ctrl, realism
+
+
 BUILTIN_PREFIX = "builtin:"
 BUILTIN_NAMES = ("shipped",)  # builtin:shipped: the pair in jaxpole/policies
 
@@ -211,6 +226,14 @@ def check_args(args) -> None:
     """Every input checked (UsageError naming the option) before anything runs."""
     from jaxpole.evaluate import HOLD_TIME, rollout_bytes
 
+    if getattr(args, "controller", "model_based") == "mpc":
+        given = (["--policy"] if args.policy is not None else []) + [
+            flag for name, flag in _MODEL_OPTIONS.items()
+            if getattr(args, name) not in (None, False)]
+        if given:
+            raise UsageError(
+                f"{given[0]} cannot be used with --controller mpc; allowed: "
+                "--controller mpc with --noise, --filter and the common options")
     if args.policy is not None:
         given = [flag for name, flag in _MODEL_OPTIONS.items()
                  if getattr(args, name) not in (None, False)]
@@ -328,7 +351,11 @@ def _main(args) -> int:
     from jaxpole.params import sample_params
 
     plants = sample_params(jax.random.PRNGKey(args.seed), n=args.n)
-    if args.policy is None:
+    if args.controller == "mpc":
+        ctrl, realism = mpc_controller(noise=args.noise, filtered=args.filter)
+        batched = False
+        settings = dict(controller="mpc (nominal model)")
+    elif args.policy is None:
         kwargs = dict(f_max=2.0 if args.f_max is None else args.f_max,
                       barriers=not args.no_barriers,
                       friction_compensation=not args.no_friction_ff, latch=args.latch)
@@ -385,6 +412,10 @@ def register(subparsers) -> None:
                    help="number of plants (4096)")
     p.add_argument("--seed", type=seed, default=42, help="plant sample seed (42)")
     p.add_argument("--key", type=seed, default=0, help="episode PRNG seed (0)")
+    p.add_argument("--controller", choices=("model_based", "mpc"),
+                   default="model_based",
+                   help="model_based (default) or mpc: jaxpole.controllers.make_mpc "
+                        "on the nominal plant (behind the EKF on it with --filter)")
     p.add_argument("--policy", metavar="DIR", default=None,
                    help="score a trained DDPG pair instead of the model-based "
                         "controller ('builtin:shipped': jaxpole/policies; the bare "

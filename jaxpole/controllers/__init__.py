@@ -16,6 +16,7 @@ from jaxpole.controllers.lqr import (
     solve_care,
 )
 from jaxpole.controllers.model_based import make_model_based, model_based_from_params
+from jaxpole.controllers.mpc import make_mpc
 from jaxpole.controllers.observer import (
     acceleration_covariance,
     make_filtered,
@@ -44,6 +45,7 @@ __all__ = [
     "make_linear_feedback",
     "make_lqr",
     "make_model_based",
+    "make_mpc",
     "make_swing_up",
     "measurement_covariance",
     "make_switching",

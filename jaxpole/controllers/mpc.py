@@ -1,0 +1,691 @@
+"""Model-predictive control through the differentiable model: swing-up and balance.
+
+At every sample (``period``, 0.02 s) the controller plans ``horizon`` piecewise-constant
+forces of ``plan_dt`` (= ``period`` by default) on its internal model (`CartPoleParams`,
+the smooth Coulomb term of `jaxpole.dynamics` with ``smoothing``, RK4 with ``substeps``)
+from the measured state, applies the first one and keeps the plan, shifted by one
+sample, as the next sample's warm start (`MPCState.plan`).
+
+The cost of a plan ``u_0..u_{N-1}`` from ``s_0`` (``h = plan_dt``, ``s_{k+1} =
+f(s_k, u_k)`` one model step):
+
+    J = sum_k h [ z_k^T diag(q) z_k + r u_k^2 + w_e e_k^2 + w_rail rail(s_k) ]
+        + z_N^T P z_N + w_E e_N^2 + w_rail T rail(s_N)
+
+with ``z = [x, x_dot, 2 sin(theta / 2), theta_dot]`` (so ``|z_2|^2 = 2 (1 - cos
+theta)``: smooth, periodic, ``theta^2`` near upright), ``P`` the continuous-time
+Riccati solution of the upright linearisation (Eq. 34) for the same ``q``, ``r``
+(`jaxpole.controllers.lqr.solve_care`) scaled by ``terminal_weight``, ``E_p`` the
+pseudo-energy of Eq. (28) as ``e = E_p / (2 mgl)`` (0 upright at rest, -1 hanging),
+which makes a short horizon pump energy towards upright, ``T = horizon plan_dt``, and
+``rail(s) = relu(|x| - (L - rail_margin))^2`` the rail penalty (``L`` the model's
+``rail_half_length``). Forces are bounded to
+``+- force_limit`` (the model's, by default) inside the plan.
+
+The pole's length is the model error that matters most at the catch (a wrong length
+makes the pole arrive with the wrong energy), so by default (static ``adapt=True``) the
+controller estimates it online from its own measurements: the pole row of Eq. (4),
+``th_dd = c (g sin th - cos th x_dd)`` with ``c = ml / (J + ml^2)``, is one linear
+regression ``y = c phi`` whose samples are the finite differences of the measured
+velocities between two samples (`pole_regression`); the sums ``sum phi y``,
+``sum phi^2`` (started with ``pole_prior`` samples of the model's own ``c``) live in
+the controller state, and each plan uses the model with its pole scaled to the
+estimate (`pole_scale`, `scaled_model`: ``l -> s l``, ``J -> s^2 J``).
+
+Two solvers (static ``method``), each a fixed number of ``iterations`` per sample (no
+data-dependent loops, so a batch vectorises):
+
+* ``"ilqr"`` (default): iterative LQR (Li and Todorov 2004) with the box constraint of
+  a scalar control handled as in box-DDP (Tassa, Mansard and Todorov 2014: a clamped
+  step has no feedback), the dynamics linearised by ``jax.jacfwd`` through
+  `jaxpole.integrate.step` and the cost's derivatives by ``jax.grad`` /
+  ``jax.hessian`` (no hand-derived Jacobians); a line search over the fixed step
+  sizes `LINE_SEARCH` (and 0: the nominal plan) keeps the best, so the cost never
+  increases.
+* ``"gradient"``: projected gradient steps on the shooting objective ``J(u)``
+  (``jax.grad`` back through the rollout), each with the same line search, the step
+  scaled by ``1 / (2 r h + curvature of the force on the terminal cost)``.
+
+Near upright with a long horizon and no active constraint the iLQR plan's first force
+is the discrete-time LQR law of the linearised model, which tends to the
+continuous-time gain ``-K X`` of `jaxpole.controllers.lqr` as ``plan_dt -> 0``.
+
+Everything numeric is data: the model, ``q``, ``r``, ``P``, the weights, the
+smoothing and the force limit are pytree leaves (`MPCData`), so new values reuse the
+compiled program; ``horizon``, ``iterations``, ``method``, ``substeps``, ``period`` and
+``plan_dt`` are static. Data built under a trace cannot be checked in Python: if they
+are invalid (`valid_data`) the controller commands NaN (failure ``nonfinite`` in
+`jaxpole.evaluate`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jaxpole.controller import Controller
+from jaxpole.controllers.lqr import PAPER_R, linearize, solve_care
+from jaxpole.dynamics import pseudo_energy
+from jaxpole.integrate import step
+from jaxpole.params import CartPoleParams, is_valid
+from jaxpole.params import xi as xi_of
+
+METHODS = ("ilqr", "gradient")
+LINE_SEARCH = (1.0, 0.5, 0.25, 0.1)  # step sizes tried per iteration (0 always kept)
+DEFAULT_Q = (20.0, 5.0, 10.0, 1.0)  # running weights on z
+DEFAULT_HORIZON = 40  # plan steps (0.8 s at 0.02 s)
+DEFAULT_ITERATIONS = 3
+DEFAULT_PERIOD = 0.02  # [s]
+DEFAULT_SMOOTHING = 0.2  # [m/s], the plan model's Coulomb tanh scale
+DEFAULT_ENERGY_WEIGHT = 200.0
+DEFAULT_ENERGY_RATE = 100.0  # [1/s]
+DEFAULT_RAIL_WEIGHT = 2.0e4  # [1/(m^2 s)]
+DEFAULT_RAIL_MARGIN = 0.1  # [m]
+DEFAULT_POLE_PRIOR = 5.0
+DEFAULT_INIT_AMPLITUDE = 2.0  # [N], first plan: a sine at the pole's frequency
+_QUU_MIN = 1e-6
+_UNROLL = 1
+
+
+@struct.dataclass
+class MPCData:
+    """Data of an MPC controller (every field a pytree leaf; batch them together).
+
+    Attributes:
+      model: the internal model, `CartPoleParams` (scalar leaves).
+      q: ``(4,)`` running weights on ``z = [x, x_d, 2 sin(th/2), th_d]`` [per s].
+      r: running force weight [1/(N^2 s)], > 0.
+      terminal: ``(4, 4)`` terminal weight P on ``z_N`` (symmetric PSD).
+      energy_weight: w_E, terminal weight on ``(E_p / 2mgl)^2``, >= 0.
+      energy_rate: running weight on ``(E_p / 2mgl)^2`` [per s], >= 0.
+      rail_weight: w_rail, running rail penalty [1/(m^2 s)], >= 0 (the terminal one
+        is ``rail_weight * plan_dt * horizon``).
+      rail_margin: [m] the penalty starts at ``|x| = L - rail_margin`` (>= 0, < L).
+      smoothing: [m/s] scale of the model's Coulomb tanh, > 0.
+      force_limit: [N] bound of the planned forces, > 0.
+      init_amplitude: [N] amplitude of the first plan (a sine at the pole's natural
+        frequency), which breaks the symmetry of the hanging rest state.
+      pole_prior: weight (>= 0, in samples of unit regressor) of the model's own
+        pole length in the online estimate (`pole_scale`; ``adapt=True`` only).
+    """
+
+    model: CartPoleParams
+    q: jax.Array
+    r: jax.Array
+    terminal: jax.Array
+    energy_weight: jax.Array
+    energy_rate: jax.Array
+    rail_weight: jax.Array
+    rail_margin: jax.Array
+    smoothing: jax.Array
+    force_limit: jax.Array
+    init_amplitude: jax.Array
+    pole_prior: jax.Array
+
+
+@struct.dataclass
+class MPCState:
+    """Controller state.
+
+    Attributes:
+      plan: ``(horizon,)`` [N], the warm start of the next sample (the last plan
+        shifted by one sample, its last force repeated).
+      last_obs: ``(4,)`` the previous sample's measurement.
+      started: bool, False before the first sample.
+      pole_stats: ``(2,)`` the pole-length estimate's sums ``[sum phi y, sum phi^2]``
+        (`pole_scale`), prior included.
+    """
+
+    plan: jax.Array
+    last_obs: jax.Array
+    started: jax.Array
+    pole_stats: jax.Array
+
+
+# ---------------------------------------------------------------------------------
+# checks
+# ---------------------------------------------------------------------------------
+
+
+def _concrete(tree) -> bool:
+    return not any(isinstance(v, jax.core.Tracer)
+                   for v in jax.tree_util.tree_leaves(tree))
+
+
+def _check_scalar(name, value, *, positive=False):
+    if not _concrete(value):
+        return
+    v = np.asarray(value, dtype=float)
+    if v.shape != ():
+        raise ValueError(f"make_mpc: {name} must be a scalar, got shape {v.shape}")
+    ok = np.isfinite(v) and (v > 0 if positive else v >= 0)
+    if not ok:
+        rule = "> 0" if positive else ">= 0"
+        raise ValueError(f"make_mpc: {name} = {float(v)!r} must be finite and {rule}")
+
+
+def valid_data(data: MPCData) -> jax.Array:
+    """Traceable form of `make_mpc`'s checks on one controller's data: the model a
+    physical plant (`jaxpole.params.is_valid`) with ``ml`` > 0, ``q`` finite >= 0,
+    ``r``, ``smoothing``, ``force_limit`` finite > 0, ``terminal`` finite and
+    symmetric, the weights finite >= 0, ``0 <= rail_margin < L``."""
+    d = jax.tree_util.tree_map(lambda v: jnp.asarray(v, float), data)
+    ok = is_valid(d.model)
+    ok = ok & jnp.all(jnp.isfinite(d.q)) & jnp.all(d.q >= 0)
+    for v in (d.r, d.smoothing, d.force_limit):
+        ok = ok & jnp.isfinite(v) & (v > 0)
+    for v in (d.pole_prior, d.energy_weight, d.energy_rate, d.rail_weight,
+              d.rail_margin, d.init_amplitude):
+        ok = ok & jnp.isfinite(v) & (v >= 0)
+    ok = ok & (d.rail_margin < d.model.rail_half_length)
+    p = d.terminal
+    finite = jnp.all(jnp.isfinite(p))
+    p0 = jnp.where(finite, p, 0.0)
+    tol = 1e-5 * jnp.maximum(1.0, jnp.max(jnp.abs(p0)))
+    return ok & finite & jnp.all(jnp.abs(p0 - p0.T) <= tol)
+
+
+def _check_data(data: MPCData) -> None:
+    """ValueError naming the field for concrete invalid data (make_mpc's checks)."""
+    if not _concrete(data.model):
+        return
+    try:
+        data.model.validate()
+    except ValueError as err:
+        raise ValueError(f"make_mpc: model is invalid: {err}") from err
+    q = np.asarray(data.q, dtype=float) if _concrete(data.q) else None
+    if q is not None and (q.shape != (4,) or not np.all(np.isfinite(q))
+                          or np.any(q < 0)):
+        raise ValueError(
+            f"make_mpc: q = {q.tolist()} must be 4 finite weights >= 0 on "
+            "[x, x_dot, 2 sin(theta/2), theta_dot]")
+    _check_scalar("r", data.r, positive=True)
+    _check_scalar("smoothing", data.smoothing, positive=True)
+    _check_scalar("force_limit", data.force_limit, positive=True)
+    _check_scalar("energy_weight", data.energy_weight)
+    _check_scalar("energy_rate", data.energy_rate)
+    _check_scalar("rail_weight", data.rail_weight)
+    _check_scalar("rail_margin", data.rail_margin)
+    _check_scalar("init_amplitude", data.init_amplitude)
+    _check_scalar("pole_prior", data.pole_prior)
+    if _concrete((data.rail_margin, data.model)) and not (
+            float(data.rail_margin) < float(data.model.rail_half_length)):
+        raise ValueError(
+            f"make_mpc: rail_margin = {float(data.rail_margin)!r} m must be below the "
+            f"model's rail_half_length = {float(data.model.rail_half_length)!r} m")
+    if _concrete(data.terminal):
+        p = np.asarray(data.terminal, dtype=float)
+        if (p.shape != (4, 4) or not np.all(np.isfinite(p))
+                or not np.allclose(p, p.T, rtol=1e-5, atol=1e-8)):
+            raise ValueError(
+                f"make_mpc: terminal = {p.tolist()} must be a finite symmetric (4, 4) "
+                "matrix")
+
+
+# ---------------------------------------------------------------------------------
+# the plan's model and cost
+# ---------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _Settings:
+    """Static settings of one MPC (hashable: equal settings share compilations)."""
+
+    horizon: int
+    iterations: int
+    method: str
+    plan_dt: float
+    substeps: int
+    shift: int
+    adapt: bool = False
+
+
+def _model_step(data: MPCData, s, u, cfg: _Settings):
+    return step(data.model, s, u, cfg.plan_dt, method="rk4", substeps=cfg.substeps,
+                friction="smooth", smoothing=data.smoothing)
+
+
+def _z(s):
+    return jnp.stack([s[0], s[1], 2.0 * jnp.sin(0.5 * s[2]), s[3]])
+
+
+def _rail(data: MPCData, s):
+    soft = data.model.rail_half_length - data.rail_margin
+    return jnp.maximum(jnp.abs(s[0]) - soft, 0.0) ** 2
+
+
+def _energy(data: MPCData, s):
+    model = data.model
+    mgl = model.pole_mass * model.gravity * model.pole_com
+    return pseudo_energy(model, s) / (2.0 * mgl)
+
+
+def _stage_cost(data: MPCData, s, u, h):
+    z = _z(s)
+    e = _energy(data, s)
+    return h * (jnp.sum(data.q * z * z) + data.r * u * u + data.energy_rate * e * e
+                + data.rail_weight * _rail(data, s))
+
+
+def _terminal_cost(data: MPCData, s, cfg: _Settings):
+    z = _z(s)
+    e = _energy(data, s)
+    t = cfg.plan_dt * cfg.horizon
+    return (z @ data.terminal @ z + data.energy_weight * e * e
+            + data.rail_weight * t * _rail(data, s))
+
+
+def _rollout(data: MPCData, s0, plan, cfg: _Settings):
+    """Open-loop rollout of ``plan`` (bounded) from ``s0``: states ``(N+1, 4)``,
+    forces ``(N,)``, cost."""
+    lim = data.force_limit
+    h = jnp.asarray(cfg.plan_dt, s0.dtype)
+
+    def body(s, u):
+        u = jnp.clip(u, -lim, lim)
+        return _model_step(data, s, u, cfg), (s, u, _stage_cost(data, s, u, h))
+
+    s_n, (states, forces, costs) = jax.lax.scan(body, s0, plan, unroll=_UNROLL)
+    states = jnp.concatenate([states, s_n[None]])
+    return states, forces, jnp.sum(costs) + _terminal_cost(data, s_n, cfg)
+
+
+def plan_cost(data: MPCData, state0, plan, *, horizon: int, plan_dt: float,
+              substeps: int = 1):
+    """The cost J (module docstring) of ``plan`` ``(horizon,)`` [N] from ``state0``
+    on the model of ``data``. Pure; jit/vmap/grad."""
+    cfg = _Settings(horizon=horizon, iterations=0, method="ilqr",
+                    plan_dt=float(plan_dt), substeps=substeps, shift=1)
+    return _rollout(data, jnp.asarray(state0, float), plan, cfg)[2]
+
+
+# ---------------------------------------------------------------------------------
+# solvers
+# ---------------------------------------------------------------------------------
+
+
+def _mm(a, b):
+    """``a @ b`` for tiny matrices as broadcast multiply-and-sum (fuses under vmap)."""
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
+def _mv(a, v):
+    return jnp.sum(a * v[..., None, :], axis=-1)
+
+
+def _backward(data, states, forces, cfg):
+    """iLQR backward pass: feed-forward steps ``k`` ``(N,)`` and gains ``K``
+    ``(N, 4)`` (box-DDP clamping for the scalar force)."""
+    h = jnp.asarray(cfg.plan_dt, states.dtype)
+    lim = data.force_limit
+    xs, xn = states[:-1], states[-1]
+
+    def f(s, u):
+        return _model_step(data, s, u, cfg)
+
+    jac = jax.vmap(jax.jacfwd(f, argnums=(0, 1)))(xs, forces)
+    a_mat, b_vec = jac  # (N, 4, 4), (N, 4)
+
+    def lc(s, u):
+        return _stage_cost(data, s, u, h)
+
+    l_s, l_u = jax.vmap(jax.grad(lc, argnums=(0, 1)))(xs, forces)
+    hess = jax.vmap(jax.hessian(lc, argnums=(0, 1)))(xs, forces)
+    l_ss, l_su, l_uu = hess[0][0], hess[0][1], hess[1][1]
+
+    def tc(s):
+        return _terminal_cost(data, s, cfg)
+
+    v_s = jax.grad(tc)(xn)
+    v_ss = jax.hessian(tc)(xn)
+
+    def body(carry, inp):
+        v_s, v_ss = carry
+        a, b, ls, lu, lss, lsu, luu, u = inp
+        q_s = ls + _mv(a.T, v_s)
+        q_u = lu + jnp.sum(b * v_s)
+        vb = _mv(v_ss, b)  # V_ss B (4,)
+        q_ss = lss + _mm(_mm(a.T, v_ss), a)
+        q_uu = luu + jnp.sum(b * vb)
+        q_us = lsu + _mv(a.T, vb)  # (4,)
+        q_uu = jnp.maximum(q_uu, _QUU_MIN)
+        k = -q_u / q_uu
+        gain = -q_us / q_uu
+        target = u + k
+        clamped = jnp.abs(target) > lim
+        k = jnp.where(clamped, jnp.clip(target, -lim, lim) - u, k)
+        gain = jnp.where(clamped, 0.0, gain)
+        v_s = q_s + gain * q_uu * k + gain * q_u + q_us * k
+        v_ss = (q_ss + q_uu * jnp.outer(gain, gain) + jnp.outer(gain, q_us)
+                + jnp.outer(q_us, gain))
+        v_ss = 0.5 * (v_ss + v_ss.T)
+        return (v_s, v_ss), (k, gain)
+
+    _, (k, gain) = jax.lax.scan(
+        body, (v_s, v_ss), (a_mat, b_vec, l_s, l_u, l_ss, l_su, l_uu, forces),
+        reverse=True, unroll=_UNROLL)
+    return k, gain
+
+
+def _forward(data, states, forces, k, gain, alpha, cfg):
+    """Closed-loop forward pass with step ``alpha``: new states, forces and cost."""
+    h = jnp.asarray(cfg.plan_dt, states.dtype)
+    lim = data.force_limit
+
+    def body(s, inp):
+        s_ref, u_ref, kk, kg = inp
+        u = jnp.clip(u_ref + alpha * kk + jnp.sum(kg * (s - s_ref)), -lim, lim)
+        return _model_step(data, s, u, cfg), (s, u, _stage_cost(data, s, u, h))
+
+    s_n, (new_states, new, costs) = jax.lax.scan(
+        body, states[0], (states[:-1], forces, k, gain), unroll=_UNROLL)
+    new_states = jnp.concatenate([new_states, s_n[None]])
+    return new_states, new, jnp.sum(costs) + _terminal_cost(data, s_n, cfg)
+
+
+def _pick(candidates, costs, nominal, cost):
+    """The lowest-cost candidate (a pytree with a leading candidate axis), or the
+    nominal one if none is lower. Selection by masks (no gather, no cond)."""
+    best = jnp.argmin(costs)
+    better = costs[best] < cost
+    mask = jnp.arange(costs.shape[0]) == best
+
+    def sel(c, n):
+        m = mask.reshape((-1,) + (1,) * n.ndim)
+        return jnp.where(better, jnp.sum(jnp.where(m, c, 0.0), axis=0), n)
+
+    return (jax.tree_util.tree_map(sel, candidates, nominal),
+            jnp.where(better, costs[best], cost))
+
+
+def _ilqr_iteration(data, s0, nominal, cfg):
+    states, forces, cost = nominal
+    k, gain = _backward(data, states, forces, cfg)
+    alphas = jnp.asarray(LINE_SEARCH, states.dtype)
+    cand_s, cand_u, costs = jax.vmap(
+        lambda a: _forward(data, states, forces, k, gain, a, cfg))(alphas)
+    (states, forces), cost = _pick((cand_s, cand_u), costs, (states, forces), cost)
+    return states, forces, cost
+
+
+def _gradient_iteration(data, s0, nominal, cfg):
+    states, plan, cost = nominal
+    lim = data.force_limit
+
+    def objective(u):
+        return _rollout(data, s0, u, cfg)[2]
+
+    grad = jax.grad(objective)(plan)
+    # diagonal scale: the force's own weight plus its effect through the terminal P
+    h = jnp.asarray(cfg.plan_dt, plan.dtype)
+    scale = 2.0 * data.r * h + 2.0 * jnp.max(jnp.abs(data.terminal)) * h * h
+    direction = -grad / scale
+    alphas = jnp.asarray(LINE_SEARCH, plan.dtype)
+    cand = jnp.clip(plan[None] + alphas[:, None] * direction[None], -lim, lim)
+    cand_s, cand_u, costs = jax.vmap(lambda u: _rollout(data, s0, u, cfg))(cand)
+    (states, plan), cost = _pick((cand_s, cand_u), costs, (states, plan), cost)
+    return states, plan, cost
+
+
+def solve(data: MPCData, state0, plan, *, horizon: int, iterations: int,
+          plan_dt: float, method: str = "ilqr", substeps: int = 1):
+    """Improve ``plan`` ``(horizon,)`` [N] from ``state0`` by ``iterations`` steps of
+    ``method``. Returns ``(plan, costs)``: the improved plan (bounded) and the cost
+    before and after each iteration, ``(iterations + 1,)`` (non-increasing). Pure;
+    jit/vmap (every argument but the static ones may be batched)."""
+    cfg = _Settings(horizon=horizon, iterations=iterations, method=method,
+                    plan_dt=float(plan_dt), substeps=substeps, shift=1)
+    return _solve(data, jnp.asarray(state0, float), plan, cfg)
+
+
+def _solve(data, s0, plan, cfg):
+    it = _ilqr_iteration if cfg.method == "ilqr" else _gradient_iteration
+    nominal = _rollout(data, s0, plan, cfg)
+
+    def body(nom, _):
+        nom = it(data, s0, nom, cfg)
+        return nom, nom[2]
+
+    (_, plan, _), costs = jax.lax.scan(body, nominal, None, length=cfg.iterations)
+    return plan, jnp.concatenate([nominal[2][None], costs])
+
+
+# ---------------------------------------------------------------------------------
+# the controller
+# ---------------------------------------------------------------------------------
+
+
+def _pole_constant(model: CartPoleParams):
+    """``c = ml / (J + ml^2)`` [1/m]: ``th_dd = c (g sin th - cos th x_dd)`` (the
+    pole row of Eq. 4)."""
+    ml = model.pole_mass * model.pole_com
+    return ml / (model.pole_inertia + ml * model.pole_com)
+
+
+def pole_regression(model: CartPoleParams, prev_obs, obs, period):
+    """One sample of the pole-length regression ``y = c phi`` (pole row of Eq. 4,
+    divided by g): ``phi = sin th - cos th x_dd / g``, ``y = th_dd / g`` with the
+    accelerations the finite differences of the measured velocities over ``period``
+    and the angle the two samples' mean. Returns ``(phi * y, phi^2)``."""
+    g = model.gravity
+    x_dd = (obs[1] - prev_obs[1]) / period
+    th_dd = (obs[3] - prev_obs[3]) / period
+    th = 0.5 * (obs[2] + prev_obs[2])
+    phi = jnp.sin(th) - jnp.cos(th) * x_dd / g
+    y = th_dd / g
+    return jnp.stack([phi * y, phi * phi])
+
+
+POLE_SCALE_RANGE = (0.7, 1.4)
+
+
+def pole_scale(model: CartPoleParams, pole_stats):
+    """The estimated pole-length factor ``s = c_model / c_hat`` (``c_hat = sum phi y
+    / sum phi^2``, `pole_regression`), clipped to `POLE_SCALE_RANGE`: the plan's
+    model is ``model`` with ``l -> s l`` and ``J -> s^2 J`` (the same pole, scaled)."""
+    c_hat = pole_stats[0] / pole_stats[1]
+    lo, hi = POLE_SCALE_RANGE
+    return jnp.clip(_pole_constant(model) / c_hat, lo, hi)
+
+
+def scaled_model(model: CartPoleParams, scale) -> CartPoleParams:
+    """``model`` with its pole scaled by ``scale`` (``l -> s l``, ``J -> s^2 J``)."""
+    return model.replace(pole_com=model.pole_com * scale,
+                         pole_inertia=model.pole_inertia * scale * scale)
+
+
+@dataclasses.dataclass(frozen=True)
+class _MPCInit:
+    cfg: _Settings
+
+    def __call__(self, data: MPCData, key):
+        del key
+        model = data.model
+        omega = jnp.sqrt(_pole_constant(model) * model.gravity)
+        t = jnp.arange(self.cfg.horizon) * self.cfg.plan_dt
+        amp = jnp.asarray(data.init_amplitude, float)
+        plan = amp * jnp.sin(omega * t)
+        prior = jnp.asarray(data.pole_prior, plan.dtype)
+        return MPCState(
+            plan=plan, last_obs=jnp.zeros(4, plan.dtype),
+            started=jnp.zeros((), bool),
+            pole_stats=jnp.stack([prior * _pole_constant(model), prior]).astype(
+                plan.dtype))
+
+
+@dataclasses.dataclass(frozen=True)
+class _MPCAct:
+    cfg: _Settings
+    period: float
+
+    def __call__(self, data: MPCData, state: MPCState, obs, key):
+        del key
+        s0 = jnp.asarray(obs, dtype=state.plan.dtype)
+        stats = state.pole_stats
+        plan_data = data
+        if self.cfg.adapt:
+            new = pole_regression(data.model, state.last_obs, s0, self.period)
+            stats = stats + jnp.where(state.started & jnp.all(jnp.isfinite(new)),
+                                      new, 0.0)
+            plan_data = data.replace(
+                model=scaled_model(data.model, pole_scale(data.model, stats)))
+        plan, _ = _solve(plan_data, s0, state.plan, self.cfg)
+        n = self.cfg.shift
+        warm = jnp.concatenate([plan[n:], jnp.broadcast_to(plan[-1], (n,))])
+        force = jnp.where(valid_data(data), plan[0], jnp.nan)
+        return force, MPCState(plan=warm, last_obs=s0, started=jnp.ones((), bool),
+                               pole_stats=stats)
+
+
+def _static_int(name, value, low=1):
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or (
+            value < low):
+        raise ValueError(f"make_mpc: {name} = {value!r} must be a static int >= {low}")
+    return int(value)
+
+
+def _static_float(name, value):
+    try:
+        v = float(value)
+    except (TypeError, jax.errors.ConcretizationTypeError) as err:
+        raise ValueError(f"make_mpc: {name} must be a concrete float [s]") from err
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"make_mpc: {name} = {value!r} must be a finite period > 0 s")
+    return v
+
+
+def terminal_weight(model: CartPoleParams, q, r):
+    """The continuous-time Riccati solution P ``(4, 4)`` of the upright linearisation
+    (Eq. 34) of ``model`` for ``Q = diag(q)``, ``R = r`` (`solve_care`), the
+    cost-to-go ``X^T P X`` of the LQR law; traceable (NaN for an unstabilisable
+    model)."""
+    a, b = linearize(xi_of(model), model.gravity)
+    return solve_care(a, b, jnp.diag(jnp.asarray(q, float)),
+                      jnp.asarray(r, float).reshape(1, 1))
+
+
+def make_mpc(
+    model: CartPoleParams | None = None,
+    *,
+    horizon: int = DEFAULT_HORIZON,
+    iterations: int = DEFAULT_ITERATIONS,
+    method: str = "ilqr",
+    period: float = DEFAULT_PERIOD,
+    plan_dt: float | None = None,
+    substeps: int = 1,
+    q=DEFAULT_Q,
+    r=PAPER_R,
+    terminal=None,
+    terminal_scale=1.0,
+    energy_weight=DEFAULT_ENERGY_WEIGHT,
+    energy_rate=DEFAULT_ENERGY_RATE,
+    rail_weight=DEFAULT_RAIL_WEIGHT,
+    rail_margin=DEFAULT_RAIL_MARGIN,
+    smoothing=DEFAULT_SMOOTHING,
+    force_limit=None,
+    init_amplitude=DEFAULT_INIT_AMPLITUDE,
+    adapt: bool = True,
+    pole_prior=DEFAULT_POLE_PRIOR,
+) -> Controller:
+    """An MPC controller (swing-up and balance) planning on ``model``.
+
+    Args:
+      model: the internal model (`CartPoleParams`, one plant; default the nominal
+        `CartPoleParams()`). Its friction is the smooth law with ``smoothing``.
+      horizon: plan length in steps of ``plan_dt`` (static int >= 1; 40 = 0.8 s).
+      iterations: solver iterations per sample (static int >= 1).
+      method: static, ``"ilqr"`` or ``"gradient"`` (module docstring).
+      period: sample period [s] (static; 0.02); the rollout's step must divide it.
+      plan_dt: the plan's step [s] (static; default ``period``); ``period`` must be
+        a whole multiple of it (the warm start shifts by ``period / plan_dt``).
+      substeps: RK4 sub-steps of the model per ``plan_dt`` (static int >= 1).
+      q: ``(4,)`` running weights on ``[x, x_d, 2 sin(th/2), th_d]`` (default
+        `DEFAULT_Q`); r: force weight (> 0, default 1, the paper's R of Sec. 5.2).
+      terminal: ``(4, 4)`` terminal weight; default ``terminal_scale`` times
+        `terminal_weight` (the LQR cost-to-go of ``model`` for ``q``, ``r``).
+      energy_weight, energy_rate, rail_weight, rail_margin, smoothing,
+      force_limit, init_amplitude, pole_prior: `MPCData` (``force_limit`` default:
+        the model's).
+      adapt: static; estimate the pole's length online (`pole_regression`) and plan
+        on the model with the estimated pole (`scaled_model`).
+    Returns:
+      A `Controller` named ``"mpc"`` (data `MPCData`, state `MPCState`) with
+      ``period``. A batch of controllers (one model per plant): build inside
+      ``jax.vmap`` over the model and evaluate with ``batched_controller=True``.
+    Raises:
+      ValueError naming the argument: horizon, iterations or substeps not an int >=
+      1, an unknown method, a period or plan_dt not finite > 0 or not a whole
+      multiple, non-finite or negative weights, r <= 0, an invalid model (concrete
+      inputs; traced ones make the controller command NaN instead).
+    """
+    model = CartPoleParams() if model is None else model
+    if not isinstance(model, CartPoleParams):
+        raise TypeError(f"make_mpc: model must be CartPoleParams, got {type(model)}")
+    if model.batch_shape != ():
+        raise ValueError(
+            f"make_mpc: model must be one plant (scalar leaves), got batch shape "
+            f"{model.batch_shape}; build a batch of controllers inside jax.vmap")
+    horizon = _static_int("horizon", horizon)
+    iterations = _static_int("iterations", iterations)
+    substeps = _static_int("substeps", substeps)
+    if method not in METHODS:
+        raise ValueError(f"make_mpc: method must be one of {METHODS}, got {method!r}")
+    period = _static_float("period", period)
+    plan_dt = period if plan_dt is None else _static_float("plan_dt", plan_dt)
+    shift = int(round(period / plan_dt))
+    if shift < 1 or not math.isclose(shift * plan_dt, period, rel_tol=1e-6):
+        raise ValueError(
+            f"make_mpc: period = {period} s is not a whole multiple of plan_dt = "
+            f"{plan_dt} s")
+    if shift > horizon:
+        raise ValueError(
+            f"make_mpc: horizon = {horizon} steps of {plan_dt} s is shorter than one "
+            f"period ({period} s)")
+    q = jnp.asarray(q, float)
+    if q.shape != (4,):
+        raise ValueError(f"make_mpc: q must have shape (4,), got {q.shape}")
+    r = jnp.asarray(r, float)
+    _check_scalar("r", r, positive=True)
+    _check_scalar("terminal_scale", terminal_scale)
+    if _concrete(q) and not (np.all(np.isfinite(np.asarray(q)))
+                             and np.all(np.asarray(q) >= 0)):
+        raise ValueError(f"make_mpc: q = {np.asarray(q).tolist()} must be finite >= 0")
+    if _concrete(model):
+        try:
+            model.validate()
+        except ValueError as err:
+            raise ValueError(f"make_mpc: model is invalid: {err}") from err
+    if terminal is None:
+        terminal = terminal_scale * terminal_weight(model, q, r)
+    terminal = jnp.asarray(terminal, float)
+    if terminal.shape != (4, 4):
+        raise ValueError(f"make_mpc: terminal must have shape (4, 4), got "
+                         f"{terminal.shape}")
+    data = MPCData(
+        model=model, q=q, r=r, terminal=0.5 * (terminal + terminal.T),
+        energy_weight=jnp.asarray(energy_weight, float),
+        energy_rate=jnp.asarray(energy_rate, float),
+        rail_weight=jnp.asarray(rail_weight, float),
+        rail_margin=jnp.asarray(rail_margin, float),
+        smoothing=jnp.asarray(smoothing, float),
+        force_limit=jnp.asarray(model.force_limit if force_limit is None
+                                else force_limit, float),
+        init_amplitude=jnp.asarray(init_amplitude, float),
+        pole_prior=jnp.asarray(pole_prior, float),
+    )
+    if _concrete(terminal) and not np.all(np.isfinite(np.asarray(terminal))):
+        raise ValueError(
+            f"make_mpc: terminal = {np.asarray(terminal).tolist()} must be finite (the "
+            "default is the LQR cost-to-go: is the model stabilisable?)")
+    _check_data(data)
+    cfg = _Settings(horizon=horizon, iterations=iterations, method=method,
+                    plan_dt=plan_dt, substeps=substeps, shift=shift,
+                    adapt=bool(adapt))
+    return Controller(data=data, init_fn=_MPCInit(cfg),
+                      act_fn=_MPCAct(cfg, period=period),
+                      period=period, name="mpc")
