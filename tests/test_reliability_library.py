@@ -291,10 +291,10 @@ def test_study_data_dir_with_a_malformed_push_is_named_before_any_work(
     out = tmp_path / "report"
     assert main(["study", "--data-dir", str(tmp_path / "data"), "--out",
                  str(out)]) == 2
+    assert not out.exists()  # refused before any work: nothing was written
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "Beschl008.csv" in err[0] and "--data-dir" in err[0]
     assert "missing column" in err[0]
-    assert not out.exists()  # nothing was written
     # a ragged row and a time grid that runs backwards: named the same way
     with open(f"{shared_data_dir}/complexpendulum/Beschl008.csv") as fh:
         good = fh.read().splitlines()
