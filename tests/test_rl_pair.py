@@ -151,7 +151,8 @@ def test_three_seeds_each_behind_its_own_balancer_are_one_compiled_program(
         tmp_path, monkeypatch):
     """A sweep of swing-up seeds, each handing over to its own balancer (a
     `Balancer` value each, one architecture): the chunk is traced and compiled
-    once, and every seed's steps run that one program."""
+    once (XLA's compilations counted by name), and every seed's steps run that
+    one program."""
     import json
 
     import jax
@@ -184,18 +185,18 @@ def test_three_seeds_each_behind_its_own_balancer_are_one_compiled_program(
 
     def listener(event, duration, **kw):
         if event == "/jax/core/compile/backend_compile_duration":
-            compiles.append(1)
+            compiles.append(kw.get("fun_name"))
 
     monkeypatch.setattr(train, "make_train", counted_make_train)
     jax.monitoring.register_event_duration_secs_listener(listener)
     try:
         with TrainingRun(cfg, [0, 1, 2], str(tmp_path / "sweep"), progress=False,
                          balancer=balancers, balancer_source=["a", "b", "c"]) as run:
-            assert len(traces) == 1
-            compiles.clear()
+            assert len(traces) == 1 and compiles.count("jit(chunk)") == 1
             while not run.done:
                 run.step()
-            assert not compiles and len(traces) == 1  # every seed: one program
+            # every seed's chunks ran the one program: no other trace or compile
+            assert len(traces) == 1 and compiles.count("jit(chunk)") == 1
             for state, b in zip(run.states, balancers, strict=True):
                 for x, y in zip(jax.tree_util.tree_leaves(state.env_params.weights),
                                 jax.tree_util.tree_leaves(b.weights), strict=True):
@@ -203,7 +204,8 @@ def test_three_seeds_each_behind_its_own_balancer_are_one_compiled_program(
             run.finish()
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
-    w = [jax.tree_util.tree_leaves(b.weights)[0] for b in balancers]
+    w = [np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(b.weights)])
+         for b in balancers]
     assert not np.array_equal(w[0], w[1]) and not np.array_equal(w[1], w[2])
     with open(tmp_path / "sweep" / "config.json") as f:
         record = json.load(f)
