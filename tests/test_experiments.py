@@ -255,9 +255,12 @@ def test_same_as_shipped_tells_one_changed_weight(tmp_path):
     assert same["swingup"] is True and same["balance"] is False
 
 
-def _cell(rate):
-    return {name: {"success_rate": rate}
-            for name in (*scenario.sensing_conditions(), scenario.FILTERED)}
+def _cell(rate, n=8):
+    from jaxpole.evaluate import wilson_interval
+
+    one = {"success_rate": rate, "n": n,
+           "success_ci95": list(wilson_interval(round(rate * n), n))}
+    return {name: one for name in (*scenario.sensing_conditions(), scenario.FILTERED)}
 
 
 def test_report_shows_the_paper_pair_beside_the_trained_and_shipped():
@@ -279,8 +282,11 @@ def test_report_shows_the_paper_pair_beside_the_trained_and_shipped():
     assert "| swingup, Table 2 as written | 2000 x 256 | 512,000 | 1,024 | 61 s |" \
         in text
     assert "| balance, Table 2 as written | 1000 x 256 | 256,000 | 512 | 33 s |" in text
-    assert f"| {PAPER_ROW} | 0 % | 0 % | 0 % | 12 % | 12 % | 12 % |" in text
-    assert "| trained in this run | 50 % | 50 % | 50 % | 25 % |" in text
+    zero, one8 = "0.0 % [0.0, 32.4] of 8", "12.5 % [2.2, 47.1] of 8"
+    assert (f"| {PAPER_ROW} | {zero} | {zero} | {zero} | {one8} | {one8} | {one8} |"
+            in text)
+    half, quarter = "50.0 % [21.5, 78.5] of 8", "25.0 % [7.1, 59.1] of 8"
+    assert f"| trained in this run | {half} | {half} | {half} | {quarter} |" in text
     assert "| shipped pair" in text
     assert "bit for bit" not in text and "differs from the shipped" not in text
     rl["same_as_shipped"] = {"swingup": True, "balance": True,
@@ -298,7 +304,7 @@ def test_report_shows_the_paper_pair_beside_the_trained_and_shipped():
     assert "1000 swing-up and 500 balancing episodes: 2000 and 1000 iterations x " \
         "256 environments, 1,024 and 512 episodes of 10 s" in text
     assert "no hand-over" in text and "![Fig. 10, Table 2 as written](p.png)" in text
-    assert "\n- swingup agent: " in text and "\n- balance agent: " in text
+    assert "\n- swingup: `" in text and "\n- balance: `" in text
     # without it: no row, no sentence
     del rl["paper"], rl["same_as_shipped"]
     text = "\n".join(_rl_lines(rl, {"10": "a/fig10.png"}))
@@ -324,7 +330,7 @@ def test_tiny_study_reports_the_paper_pair(monkeypatch, tmp_path):
 
     monkeypatch.setattr(rl_stage, "train_pair", train_pair)
     cfg = StudyConfig(trials=4, population=4, f_max_sweep=(3.0,), train=False,
-                      paper_ddpg=True)
+                      paper_ddpg=True, mpc=False, map_size=2, map_trials=1)
     results = run_study(cfg, str(tmp_path), log=lambda s: None)
     text = open(write_report(results, str(tmp_path))).read()
     assert PAPER_ROW in text and "| rl_paper_table2 |" in text
