@@ -216,16 +216,26 @@ def step(
             f"step: batch shapes do not broadcast ({given}): step takes one plant, "
             "state (4,) and a scalar force; batch them alike or use jax.vmap"
         ) from None
-    q = tuple(state[..., i] for i in range(4))
-    new = jnp.stack(
-        advance(params, q, force, dt, method=method, substeps=substeps,
-                friction=friction, smoothing=smoothing),
-        axis=-1,
-    )
+    new = step_valid(params, state, force, dt, method=method, substeps=substeps,
+                     friction=friction, smoothing=smoothing)
     if is_concrete(params) and not isinstance(dt, jax.core.Tracer):
         return new  # checked above: valid
     ok = is_valid(params) & dt_ok(dt)
     return jnp.where(ok[..., None], new, jnp.nan)
+
+
+def step_valid(params, state, force, dt, *, method: str = "rk4", substeps: int = 1,
+               friction: str = "exact", smoothing: float = DEFAULT_SMOOTHING):
+    """`step` without its checks and without the validity flag, for callers whose
+    plants and step are valid by construction (the environment core draws its
+    plants from validated ranges): the same arithmetic, and the same compiled
+    program as before the flag existed. ``state`` ``(..., 4)``."""
+    q = tuple(state[..., i] for i in range(4))
+    return jnp.stack(
+        advance(params, q, force, dt, method=method, substeps=substeps,
+                friction=friction, smoothing=smoothing),
+        axis=-1,
+    )
 
 
 def advance(params, q, force, dt, *, method, substeps, friction, smoothing):

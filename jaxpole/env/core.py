@@ -19,8 +19,7 @@ from flax import struct
 
 from jaxpole.controller import SWITCH_ANGLE
 from jaxpole.dynamics import wrap_angle
-from jaxpole.integrate import check_substeps
-from jaxpole.integrate import step as integrate_step
+from jaxpole.integrate import check_substeps, step_valid
 from jaxpole.params import (
     FIELD_NAMES,
     CartPoleParams,
@@ -357,8 +356,8 @@ class CartPole(Environment):
         subs = []
         new = s
         for _ in range(self.substeps):
-            new = integrate_step(plant, new, force, h, method="rk4", substeps=1,
-                                 friction="exact")
+            new = step_valid(plant, new, force, h, method="rk4", substeps=1,
+                             friction="exact")
             subs.append(new)
         finite = jnp.isfinite(new)  # elementwise, not a reduction (no extra kernel)
         nonfinite = ~(finite[0] & finite[1] & finite[2] & finite[3])
