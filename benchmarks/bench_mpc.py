@@ -2,7 +2,8 @@
 model-based controller and the shipped DDPG pair (`jaxpole.load_policy()`), same
 process, as ratios.
 
-Two figures per controller, all three built from the nominal plant:
+Two figures per controller, all three built from the nominal plant (and the step
+time of the MPC's gradient method, ``method="gradient"``, beside its iLQR default):
 
 * ``step``: one control step (``act``) of one plant, jitted, on one CPU device
   (median over ``--calls`` calls after a warm-up; the MPC from the hanging state,
@@ -87,11 +88,12 @@ def main():
     }
     print(device_report())
     steps = {name: step_time(c, a.calls) for name, c in ctrls.items()}
+    # the shooting alternative (make_mpc(method="gradient")): per step only
+    steps["mpc_gradient"] = step_time(make_mpc(nominal(), method="gradient"), a.calls)
     for name, t in steps.items():
         print(f"{name}: one control step of one plant {1e3 * t:.3f} ms")
     plants = sample_params(jax.random.PRNGKey(123), n=a.plants)
-    scores = {name: scoring_time(c, plants, a.repeats)
-              for name, c in ctrls.items()}
+    scores = {name: scoring_time(c, plants, a.repeats) for name, c in ctrls.items()}
     for name, (tc, tr) in scores.items():
         print(f"{name}: scoring {a.plants} plants x 20 s at {SCORING_STEP} s: "
               f"{tr:.1f} s (compile {tc:.1f} s)")
@@ -108,6 +110,9 @@ def main():
                              a.plants / scores["mpc"][1], "episodes/s",
                              f"{base} controller, same plants",
                              a.plants / scores[base][1]))
+    entries.append(entry("mpc_step_one_plant_vs_gradient_method", 1.0 / steps["mpc"],
+                         "steps/s", "make_mpc(method='gradient'), one plant",
+                         1.0 / steps["mpc_gradient"]))
     write_json(a.json, entries)
 
 

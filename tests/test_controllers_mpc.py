@@ -198,14 +198,14 @@ def test_invalid_data_under_jit_command_nan(small):
 
 
 def test_closed_loop_swing_up_of_the_nominal_plant():
-    """From hanging, with lab sensing, on the plant it models (exact stick-slip
-    friction in the plant, the smooth law in the plan) and on one whose pole is
-    10 % longer (the online estimate): upright within 5 s and held to 10 s."""
-    c = make_mpc()
-    plants = nominal().broadcast(2).replace(
-        pole_com=jnp.array([0.22, 0.242]),
-        pole_inertia=jnp.array([0.12 * 0.22**2 / 3, 0.12 * 0.242**2 / 3]))
-    m = evaluate(c, plants, jax.random.PRNGKey(0), duration=10.0, dt=H,
+    """From hanging, with lab sensing, the nominal model on Table-3 plants (exact
+    stick-slip friction in the plant, the smooth law in the plan, the pole's length
+    estimated online): upright within 5 s, held over the last 5 s of 20 s, on the
+    rail throughout (`jaxpole.evaluate`'s success)."""
+    c = make_mpc(nominal())
+    plants = jax.tree_util.tree_map(
+        lambda v: v[:3], sample_params(jax.random.PRNGKey(123), n=16))
+    m = evaluate(c, plants, jax.random.PRNGKey(0), duration=20.0, dt=H,
                  realism=lab_sensing())
     assert np.all(np.asarray(m.success)), np.asarray(m.failure)
     assert np.all(np.asarray(m.time_to_upright) < 5.0)

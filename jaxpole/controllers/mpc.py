@@ -15,12 +15,13 @@ f(s_k, u_k)`` one model step):
 with ``z = [x, x_dot, 2 sin(theta / 2), theta_dot]`` (so ``|z_2|^2 = 2 (1 - cos
 theta)``: smooth, periodic, ``theta^2`` near upright), ``P`` the continuous-time
 Riccati solution of the upright linearisation (Eq. 34) for the same ``q``, ``r``
-(`jaxpole.controllers.lqr.solve_care`) scaled by ``terminal_weight``, ``E_p`` the
+(`jaxpole.controllers.lqr.solve_care`, `terminal_weight`) times ``terminal_scale``,
+``E_p`` the
 pseudo-energy of Eq. (28) as ``e = E_p / (2 mgl)`` (0 upright at rest, -1 hanging),
 which makes a short horizon pump energy towards upright, ``T = horizon plan_dt``, and
 ``rail(s) = relu(|x| - (L - rail_margin))^2`` the rail penalty (``L`` the model's
-``rail_half_length``). Forces are bounded to
-``+- force_limit`` (the model's, by default) inside the plan.
+``rail_half_length``). Forces are bounded to ``+- force_limit`` (the model's, by
+default) inside the plan; ``w_e`` is ``energy_rate``, ``w_E`` ``energy_weight``.
 
 The pole's length is the model error that matters most at the catch (a wrong length
 makes the pole arrive with the wrong energy), so by default (static ``adapt=True``) the
@@ -44,11 +45,18 @@ data-dependent loops, so a batch vectorises):
   increases.
 * ``"gradient"``: projected gradient steps on the shooting objective ``J(u)``
   (``jax.grad`` back through the rollout), each with the same line search, the step
-  scaled by ``1 / (2 r h + curvature of the force on the terminal cost)``.
+  scaled by ``1 / (2 r h + curvature of the force on the terminal cost)``. At the
+  same iteration count it costs about as much per sample as iLQR but converges far
+  less per iteration (no second-order information, no feedback in the rollout),
+  and succeeds on far fewer plants; iLQR is the default for that reason.
 
-Near upright with a long horizon and no active constraint the iLQR plan's first force
-is the discrete-time LQR law of the linearised model, which tends to the
-continuous-time gain ``-K X`` of `jaxpole.controllers.lqr` as ``plan_dt -> 0``.
+Near upright with a long horizon, no active constraint and no energy or rail term, the
+converged iLQR plan's first force is the discrete-time LQR law of the linearised
+model, which tends to the continuous-time gain ``-K X`` of `jaxpole.controllers.lqr`
+as ``plan_dt -> 0``. The first sample's plan is a sine of ``init_amplitude`` at the
+pole's natural frequency (it breaks the symmetry of the hanging rest state, where
+the cost's gradient vanishes); the controller is built for the swing-up from
+hanging.
 
 Everything numeric is data: the model, ``q``, ``r``, ``P``, the weights, the
 smoothing and the force limit are pytree leaves (`MPCData`), so new values reuse the
