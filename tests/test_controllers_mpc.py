@@ -267,3 +267,20 @@ def test_pole_estimate_recovers_the_plants_pole_length():
         stats += np.asarray(pole_regression(model, s, new, H))
         s = new
     assert abs(float(pole_scale(model, jnp.asarray(stats))) - 1.15) < 0.02
+
+
+@pytest.mark.parametrize("extra, option", [
+    (["--policy", "builtin:shipped"], "--policy"),
+    (["--build", "exact"], "--build"),
+    (["--f-max", "2"], "--f-max"),
+])
+def test_cli_controller_mpc_refuses_the_other_controllers_options(capsys, extra,
+                                                                  option):
+    from jaxpole.cli import main
+
+    rc = main(["evaluate", "--controller", "mpc", "--n", "2", *extra])
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1, err
+    assert lines[0].startswith("jaxpole evaluate: error: ") and option in lines[0]
+    assert "--controller mpc" in lines[0] and "compiling" not in err
