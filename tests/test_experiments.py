@@ -366,22 +366,17 @@ def test_study_config_refuses_bad_map_settings():
         StudyConfig(map_trials=0)
 
 
-def test_the_mpc_column_is_absent_without_the_module(monkeypatch):
-    import sys
-
+def test_the_mpc_column_is_opt_in():
     from jaxpole.experiments import study
 
     ident = {"kp": [1.18, 2.04, 4.26], "xi": [1.18, 0.0264, 0.007744]}
-    monkeypatch.setitem(sys.modules, "jaxpole.controllers.mpc", None)
-    assert study.mpc_controller(CartPoleParams()) is None
-    assert list(study.model_controllers(ident)) == ["model_based"]
+    assert list(study.model_controllers(ident, mpc=False)) == ["model_based"]
     maps = study.map_controllers(CartPoleParams(), study.model_based_from_params(
-        CartPoleParams()))
+        CartPoleParams()), mpc=False)
     assert list(maps) == ["model_based", "ddpg"] and maps["ddpg"][1] is None
 
 
 def test_the_mpc_column_plans_on_the_identified_model():
-    pytest.importorskip("jaxpole.controllers.mpc")
     from jaxpole.experiments import study
 
     ident = {"kp": [1.18, 2.04, 4.26], "xi": [1.18, 0.0264, 0.007744]}
@@ -434,8 +429,8 @@ def test_study_flags_set_the_mpc_column_and_the_maps():
         return _config(build_parser().parse_args(["study", *argv]))
 
     default = cfg()
-    assert default.mpc and (default.map_size, default.map_trials) == (6, 4)
-    changed = cfg("--no-mpc", "--map-size", "3", "--map-trials", "2")
-    assert not changed.mpc and (changed.map_size, changed.map_trials) == (3, 2)
+    assert not default.mpc and (default.map_size, default.map_trials) == (6, 4)
+    changed = cfg("--mpc", "--map-size", "3", "--map-trials", "2")
+    assert changed.mpc and (changed.map_size, changed.map_trials) == (3, 2)
     with pytest.raises(ValueError, match="map_size = 1"):
         cfg("--map-size", "1")

@@ -24,7 +24,7 @@ noise behind the extended Kalman filter on the controller's own model
 `jaxpole.experiments.scoring.SCORING_STEP`; the model-based controller and the DDPG
 pair also at 10 ms (``coarse``), for the report to show beside it. The controllers
 built from an identified model are `model_controllers`' columns: the paper's
-model-based controller and, where `jaxpole.controllers.mpc` is installed, the MPC
+model-based controller and, with ``mpc`` (`jaxpole study --mpc`), the MPC
 (`mpc_controller`), on the same trials.
 """
 
@@ -42,7 +42,7 @@ import numpy as np
 
 from jaxpole import sysid
 from jaxpole.controller import Controller
-from jaxpole.controllers import make_model_based, model_based_from_params
+from jaxpole.controllers import make_model_based, make_mpc, model_based_from_params
 from jaxpole.experiments import robustness, scenario
 from jaxpole.experiments.scoring import (
     DT,
@@ -87,7 +87,8 @@ class StudyConfig:
       map_size: grid points along each axis of the robustness maps
         (`robustness.default_maps`; int >= 2).
       map_trials: episodes per cell of the robustness maps (int >= 1).
-      mpc: score the MPC column too (`mpc_controller`, where installed).
+      mpc: score the MPC column too (`mpc_controller`); off by
+        default (`jaxpole study --mpc`): its episodes cost ~100x the others'.
     """
 
     trials: int = 100
@@ -100,7 +101,7 @@ class StudyConfig:
     data_dir: str | None = None
     map_size: int = 6
     map_trials: int = 4
-    mpc: bool = True
+    mpc: bool = False
 
     def __post_init__(self):
         for name, low in (("map_size", 2), ("map_trials", 1)):
@@ -257,16 +258,9 @@ def _identified_plant(ident: dict) -> CartPoleParams:
     return plant_from_xi(jnp.asarray(ident["xi"]), coulomb, viscous)
 
 
-def mpc_controller(model: CartPoleParams) -> Controller | None:
+def mpc_controller(model: CartPoleParams) -> Controller:
     """The MPC planning on ``model`` (`jaxpole.controllers.mpc.make_mpc`, its
-    defaults), or None where that module is not installed: the one place the study
-    builds its third controller."""
-    try:
-        from jaxpole.controllers.mpc import make_mpc
-    except ModuleNotFoundError as err:
-        if err.name != "jaxpole.controllers.mpc":
-            raise
-        return None
+    defaults): the one place the study builds its third controller."""
     return make_mpc(model)
 
 
@@ -274,13 +268,12 @@ def model_controllers(ident: dict, *, mpc: bool = True
                       ) -> dict[str, tuple[Controller, CartPoleParams]]:
     """The controllers built from one identification (``ident``: `identify_rig`'s
     ``kp`` and ``xi``), by column: ``"model_based"`` (Sec. 3) and ``"mpc"``
-    (`mpc_controller`, when installed and ``mpc``), each with the model it was
+    (`mpc_controller`, when ``mpc``), each with the model it was
     built from (the EKF's model in front of it)."""
     plant = _identified_plant(ident)
     out = {"model_based": (_model_based(ident), plant)}
-    mpc = mpc_controller(plant) if mpc else None
-    if mpc is not None:
-        out["mpc"] = (mpc, plant)
+    if mpc:
+        out["mpc"] = (mpc_controller(plant), plant)
     return out
 
 
@@ -361,7 +354,7 @@ def population(
 ) -> dict:
     """Success over Table 3 plants: model-based with exact / nominal / identified
     parameters, the RL composite, and the MPC from the identified model
-    (`mpc_controller`, when installed); all but the MPC with their 10 ms figures."""
+    (`mpc_controller`, with ``cfg.mpc``); all but the MPC with their 10 ms figures."""
     k_p, k_trial = jax.random.split(key)
     plants = sample_params(k_p, table3_ranges(), n=cfg.population)
     trials = scenario.trials(CartPoleParams(), cfg.population, k_trial)
@@ -395,15 +388,14 @@ def map_controllers(model: CartPoleParams, policy: Controller, *, mpc: bool = Tr
                     ) -> dict[str, tuple[Controller, CartPoleParams | None]]:
     """The controllers of the robustness maps, each with the model it was built from
     (None for the DDPG pair, trained on Table 3's plants): the paper's model-based
-    controller and, when installed and ``mpc``, the MPC (`mpc_controller`), both
+    controller and, when ``mpc``, the MPC (`mpc_controller`), both
     from ``model``, and ``policy``."""
     out: dict[str, tuple[Controller, CartPoleParams | None]] = {
         "model_based": (model_based_from_params(model), model),
         "ddpg": (policy, None),
     }
-    built = mpc_controller(model) if mpc else None
-    if built is not None:
-        out["mpc"] = (built, model)
+    if mpc:
+        out["mpc"] = (mpc_controller(model), model)
     return out
 
 
