@@ -22,7 +22,7 @@ to 95 % against the number of environments.
   reached" within the budget. The median over seeds and how many reached it are
   reported, with each run's wall time (compile and validation included).
 * ``--recipe-runs DIR ...``: the recipe's times are read from runs of
-  ``python -m jaxpole.rl.pair SEED DIR --validate 256`` (the same validation;
+  ``python -m jaxpole.rl.pair_cli SEED DIR --validate 256`` (the same validation;
   ``time_to_95_s`` in ``DIR/policy/evaluation.json``) instead of training the
   recipe again.
 * ``--widths 64x64 128x128``: iterations per second of the recipe's swing-up
@@ -200,7 +200,7 @@ def bench_seeds_side_by_side(iterations: int = 200) -> list[dict]:
 
 
 def _from_runs(dirs) -> list[float]:
-    """The recipe's times to 95 % recorded by `python -m jaxpole.rl.pair ...
+    """The recipe's times to 95 % recorded by `python -m jaxpole.rl.pair_cli ...
     --validate` (``time_to_95_s`` of each ``DIR/policy/evaluation.json``)."""
     import json
 
@@ -210,7 +210,7 @@ def _from_runs(dirs) -> list[float]:
             r = json.load(f)
         if "time_to_95_s" not in r:
             raise SystemExit(f"{d}: evaluation.json has no time_to_95_s (run "
-                             "python -m jaxpole.rl.pair with --validate)")
+                             "python -m jaxpole.rl.pair_cli with --validate)")
         t = r["time_to_95_s"]
         print(f"recipe seed {r['seed']} ({d}): 95 % after "
               + ("not reached" if t is None else f"{t:.0f} s"), flush=True)
@@ -232,7 +232,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cap-minutes", type=float, default=10.0)
     ap.add_argument("--recipe-runs", nargs="*", default=None, metavar="DIR",
                     help="take the recipe's times to 95 %% from these runs of "
-                         "`python -m jaxpole.rl.pair SEED DIR --validate 256` "
+                         "`python -m jaxpole.rl.pair_cli SEED DIR --validate 256` "
                          "(DIR/policy/evaluation.json) instead of training it again")
     ap.add_argument("--widths", nargs="*", default=[], metavar="AxB",
                     help="also time the swing-up chunk at these hidden widths "

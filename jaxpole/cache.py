@@ -2,8 +2,9 @@
 
 `enable_compilation_cache` points JAX at a directory where compiled programs are kept
 across processes, so a second run of the same shapes loads its programs instead of
-compiling them. The ``jaxpole`` command line and ``python -m jaxpole.rl.pair`` switch it
-on at start; library calls (and so the tests) never write it unless their caller does.
+compiling them. The ``jaxpole`` command line and ``python -m jaxpole.rl.pair_cli``
+switch it on at start; library calls (and so the tests) never write it unless their
+caller does.
 
 Where it lives: ``$JAXPOLE_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxpole/jax``, else
 ``~/.cache/jaxpole/jax``. ``JAXPOLE_CACHE_DIR=off`` (or ``0``, ``none``) switches it

@@ -14,10 +14,11 @@ running out of memory. Anything else is a bug and keeps its traceback (rc 1).
 ``--debug`` (anywhere on the line) or ``JAXPOLE_DEBUG=1`` prints the traceback of a
 user error too, and the logs of the libraries underneath, which are otherwise
 silenced (`quiet_library_logs`: stderr holds jaxpole's own lines). `run_reporting`
-is that handling for any command line (``python -m jaxpole.rl.pair`` uses it). Argument
-errors of every parser are one line as well (`OneLineParser`), and integer seeds
-(``--seed``, ``--seeds``, ``--key``) of every sub-command are checked to be 32-bit
-PRNG seeds before it runs (a larger one would wrap onto a smaller seed or overflow).
+is that handling for any command line (``python -m jaxpole.rl.pair_cli`` uses it).
+Argument errors of every parser are one line as well (`OneLineParser`), and integer
+seeds (``--seed``, ``--seeds``, ``--key``) of every sub-command are checked to be
+32-bit PRNG seeds before it runs (a larger one would wrap onto a smaller seed or
+overflow).
 
 Checks the sub-commands use before any work (each raises `UsageError` naming the
 option, the value and what is allowed): argparse types `positive_int`, `even_int`,

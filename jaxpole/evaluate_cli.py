@@ -142,7 +142,7 @@ def resolve_policy(name: str) -> str | None:
             raise UsageError(
                 f"--policy {name!r}: no built-in pair {which!r}; allowed: "
                 + ", ".join(BUILTIN_PREFIX + n for n in BUILTIN_NAMES)
-                + " or a directory written by `python -m jaxpole.rl.pair` / "
+                + " or a directory written by `python -m jaxpole.rl.pair_cli` / "
                 "`jaxpole train`")
         return None
     if name in BUILTIN_NAMES:
@@ -207,8 +207,8 @@ def policy_controller(path: str, *, noise: bool = False, filtered: bool = False)
         detail = err.strerror if isinstance(err, OSError) and err.strerror else err
         raise UsageError(
             f"--policy {path!r} cannot be loaded ({_flat(detail)}); allowed: "
-            "'builtin:shipped' or a directory written by `python -m jaxpole.rl.pair` "
-            "or `jaxpole train`"
+            "'builtin:shipped' or a directory written by "
+            "`python -m jaxpole.rl.pair_cli` or `jaxpole train`"
         ) from err
     return ctrl, realism
 
@@ -246,7 +246,7 @@ def check_args(args) -> None:
                 args.policy):
             raise UsageError(
                 f"--policy {args.policy!r}: no such directory or file prefix; allowed: "
-                "'builtin:shipped' or what `python -m jaxpole.rl.pair` / `jaxpole "
+                "'builtin:shipped' or what `python -m jaxpole.rl.pair_cli` / `jaxpole "
                 "train` wrote"
             )
     if args.f_max is not None and args.f_max > FORCE_LIMIT:

@@ -48,7 +48,11 @@ def uniform_pole_inertia(pole_mass, pole_com):
 
 
 def _is_concrete(value: Any) -> bool:
-    return not isinstance(value, jax.core.Tracer)
+    """A value this process can read: not a tracer, and not an array whose shards
+    live partly on other processes (a multi-process batch: checked under jit)."""
+    if isinstance(value, jax.core.Tracer):
+        return False
+    return getattr(value, "is_fully_addressable", True)
 
 
 def _check_leaf(name: str, value: Any) -> None:

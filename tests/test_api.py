@@ -102,10 +102,10 @@ def test_cli_lists_its_commands():
 
 
 def test_the_pair_script_runs_without_a_double_import_warning():
-    # `python -m jaxpole.rl.pair` is the shipped pair's command; jaxpole.rl imports
+    # `python -m jaxpole.rl.pair_cli` is the shipped pair's command; jaxpole.rl imports
     # it lazily, so runpy does not warn that the module was already imported
     out = subprocess.run(
-        [sys.executable, "-W", "error::RuntimeWarning", "-m", "jaxpole.rl.pair",
+        [sys.executable, "-W", "error::RuntimeWarning", "-m", "jaxpole.rl.pair_cli",
          "--help"],
         capture_output=True,
         text=True,

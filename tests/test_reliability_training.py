@@ -371,15 +371,15 @@ def test_a_full_disk_is_one_line_naming_the_checkpoints(tmp_path):
 
 
 def test_the_pair_cli_reports_errors_in_one_line(tmp_path, capsys):
-    from jaxpole.rl import pair
+    from jaxpole.rl import pair_cli
 
-    rc = pair.main(["0", str(tmp_path / "none"), "--resume"])
+    rc = pair_cli.main(["0", str(tmp_path / "none"), "--resume"])
     err = [line for line in capsys.readouterr().err.splitlines() if line]
     assert rc == 2 and len(err) == 1
-    assert err[0].startswith("python -m jaxpole.rl.pair: error: nothing to resume")
+    assert err[0].startswith("python -m jaxpole.rl.pair_cli: error: nothing to resume")
     assert not (tmp_path / "none").exists()
     with pytest.raises(SystemExit) as e:
-        pair.main(["0", str(tmp_path / "x"), "--resume", "--overwrite"])
+        pair_cli.main(["0", str(tmp_path / "x"), "--resume", "--overwrite"])
     assert e.value.code == 2
 
 

@@ -20,7 +20,6 @@ from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.networks import Actor, Critic
 from jaxpole.rl.replay import Transition
 
-
 B = 64
 
 
@@ -183,12 +182,12 @@ def test_rates_are_traced_one_program_serves_any_rates():
 def test_the_actor_cooldown_by_hand():
     # 10 iterations, the last 4 cool down: rates 1, ..., 1, 4/4, 3/4, 2/4, 1/4
     h = hyper_of(TrainConfig(iterations=10, chunk_iterations=5, actor_cooldown=0.4,
-                             actor_lr=2e-4, critic_lr=1e-3))
+                             actor_lr=2e-4, critic_lr=1e-3, warmup_steps=64))
     rates = jax.vmap(lambda i: scheduled(h, i).actor_lr)(jnp.arange(10))
     np.testing.assert_allclose(rates, 2e-4 * np.array(
         [1, 1, 1, 1, 1, 1, 1, 0.75, 0.5, 0.25]), rtol=1e-6)
     assert float(scheduled(h, 9).critic_lr) == pytest.approx(1e-3)
-    flat = hyper_of(TrainConfig(iterations=10, chunk_iterations=5))
+    flat = hyper_of(TrainConfig(iterations=10, chunk_iterations=5, warmup_steps=64))
     np.testing.assert_array_equal(
         jax.vmap(lambda i: scheduled(flat, i).actor_lr)(jnp.arange(10)),
         np.full(10, np.float32(1e-4)))

@@ -13,7 +13,6 @@ from jaxpole.rl import checkpoint as ck
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.train import make_train
 
-
 TINY = TrainConfig(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
                    buffer_size=4096, batch_size=32, updates_per_step=4,
                    hidden=(16, 16))

@@ -1,4 +1,4 @@
-"""`jaxpole train` and ``python -m jaxpole.rl.pair``: the command lines only parse,
+"""`jaxpole train` and ``python -m jaxpole.rl.pair_cli``: the command lines only parse,
 and every misuse is a one-line ``ValueError`` (or argparse's usage error) before any
 training (issue 19)."""
 
@@ -62,11 +62,11 @@ def test_a_huge_seed_and_keep_best_without_validation_are_refused(tmp_path):
 
 
 def test_pair_refuses_bad_arguments_before_training(tmp_path, monkeypatch, capsys):
-    from jaxpole.rl import pair
+    from jaxpole.rl import pair, pair_cli
 
     monkeypatch.setattr(pair, "train_pair", lambda *a, **k: pytest.fail("trained"))
     with pytest.raises(SystemExit) as e:
-        pair.main(["0", str(tmp_path / "out"), "--n", "-5"])
+        pair_cli.main(["0", str(tmp_path / "out"), "--n", "-5"])
     assert e.value.code == 2 and "--n -5 is invalid" in capsys.readouterr().err
 
 

@@ -15,7 +15,6 @@ from jaxpole.rl import driver
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.driver import run_training
 
-
 T = TrainConfig(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
                 buffer_size=4096, batch_size=32, updates_per_step=4, hidden=(16, 16))
 QUIET = dict(progress=False)
@@ -187,8 +186,9 @@ def test_validation_curve_and_the_optional_keep_best_export(tmp_path):
     run_training(T.replace(iterations=150),
                  [0], out, log=said.append,
                  validation=driver.Validation(plants=4, keep_best=True, start=100))
+    where = jax.config.jax_compilation_cache_dir or "memory"
     assert any(s.endswith("compiling ... (one program per shape; cached in "
-                          f"{jax.config.jax_compilation_cache_dir or 'memory'})") for s in said)
+                          f"{where})") for s in said)
     with open(os.path.join(out, "curves.csv")) as f:
         rows = list(csv.DictReader(f))
     assert rows[0].get("validation_success") in ("", None)  # before start: none

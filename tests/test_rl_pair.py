@@ -5,7 +5,7 @@ import os
 
 import pytest
 
-from jaxpole.rl import pair, recipes
+from jaxpole.rl import pair, pair_cli, recipes
 
 
 def test_no_other_recipe_tables():
@@ -49,6 +49,7 @@ def _same(a, b):
     return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow  # ~160 s / ~30 s cold; `make test-all` runs it
 def test_train_pair_hands_over_to_the_balancer_side_by_side_or_after_it(tmp_path):
     import json
 
@@ -141,7 +142,7 @@ def test_time_to_95_is_training_time_without_scoring():
                                  ["--n", "-3"]])
 def test_pair_cli_refuses_bad_counts_before_training(tmp_path, capsys, bad):
     with pytest.raises(SystemExit) as err:
-        pair.main(["0", str(tmp_path / "p"), *bad])
+        pair_cli.main(["0", str(tmp_path / "p"), *bad])
     assert err.value.code == 2
     assert "is invalid" in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "p")

@@ -189,11 +189,11 @@ def _capture_pair(monkeypatch):
 
 def test_python_m_pair_and_train_pair_build_the_registrys_configs(
         tmp_path, monkeypatch):
-    from jaxpole.rl import pair
+    from jaxpole.rl import pair, pair_cli
 
     seen = _capture_pair(monkeypatch)
     with pytest.raises(_Stop):
-        pair.main(["0", str(tmp_path / "a"), "--n", "0"])
+        pair_cli.main(["0", str(tmp_path / "a"), "--n", "0"])
     configs = {t: c for t, (c, _) in seen.items()}
     assert configs == recipes.get().configs()
     balancer = seen["swingup"][1]["balancer"]  # the balancer is passed as a value
@@ -201,7 +201,7 @@ def test_python_m_pair_and_train_pair_build_the_registrys_configs(
     assert seen["swingup"][1]["balancer_source"]["trained_beside"] == "../balance"
     seen.clear()
     with pytest.raises(_Stop):
-        pair.main(["0", str(tmp_path / "b"), "--recipe", "paper", "--n", "0"])
+        pair_cli.main(["0", str(tmp_path / "b"), "--recipe", "paper", "--n", "0"])
     assert {t: c for t, (c, _) in seen.items()} == recipes.get("paper").configs()
     assert "balancer" not in seen["swingup"][1]  # the paper's: trained apart
     seen.clear()
@@ -239,8 +239,8 @@ def test_train_pair_sh_defaults_to_the_registrys_default(tmp_path):
     env = dict(os.environ, PYTHON=str(fake))
     run = lambda *a: subprocess.run(["bash", script, *a], env=env, check=True,  # noqa
                                     capture_output=True, text=True).stdout.split()
-    assert run() == ["-m", "jaxpole.rl.pair", "0", "runs/pair_seed0"]
-    assert run("3", "o", "paper") == ["-m", "jaxpole.rl.pair", "3", "o", "--recipe",
+    assert run() == ["-m", "jaxpole.rl.pair_cli", "0", "runs/pair_seed0"]
+    assert run("3", "o", "paper") == ["-m", "jaxpole.rl.pair_cli", "3", "o", "--recipe",
                                       "paper"]
 
 

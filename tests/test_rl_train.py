@@ -223,6 +223,7 @@ class _Frozen(E.Wrapper):
         return self._env.step_env(key, state, action, self.frozen)
 
 
+@pytest.mark.slow  # ~30 s cold, the one-program check is also in test_rl_pair
 def test_two_balancers_share_one_compiled_chunk_and_match_the_closure_form(
         two_balancers):
     tr_a, tr_b, init = two_balancers

@@ -5,12 +5,12 @@
 #   train/train_pair.sh [SEED] [OUT] [RECIPE]
 #   train/train_pair.sh 0 runs/pair_seed0            # the default recipe (shipped)
 #   train/train_pair.sh 0 runs/paper_seed0 paper     # Table 2 as written
-# RECIPE defaults to jaxpole.rl.recipes.DEFAULT (python -m jaxpole.rl.pair's).
+# RECIPE defaults to jaxpole.rl.recipes.DEFAULT (python -m jaxpole.rl.pair_cli's).
 set -euo pipefail
 SEED=${1:-0}
 OUT=${2:-runs/pair_seed$SEED}
 PY=${PYTHON:-.venv/bin/python}
 if [ $# -ge 3 ]; then
-  exec "$PY" -m jaxpole.rl.pair "$SEED" "$OUT" --recipe "$3"
+  exec "$PY" -m jaxpole.rl.pair_cli "$SEED" "$OUT" --recipe "$3"
 fi
-exec "$PY" -m jaxpole.rl.pair "$SEED" "$OUT"
+exec "$PY" -m jaxpole.rl.pair_cli "$SEED" "$OUT"

@@ -82,7 +82,7 @@ def register(subparsers) -> None:
                    "(default 4)")
     p.add_argument("--policy", default="shipped",
                    help="the DDPG pair: 'shipped' (default) or a folder written by "
-                   "`jaxpole train` / `python -m jaxpole.rl.pair`")
+                   "`jaxpole train` / `python -m jaxpole.rl.pair_cli`")
     p.add_argument("--no-mpc", action="store_true", help="leave the MPC out")
     p.add_argument("--seed", type=seed, default=0, help="root seed (default 0)")
     p.set_defaults(func=_main)

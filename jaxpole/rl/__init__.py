@@ -65,8 +65,7 @@ __all__ = [
 
 
 def __getattr__(name):
-    # `jaxpole.rl.pair` is also a script (``python -m jaxpole.rl.pair``): imported
-    # here eagerly, runpy would warn that it ran a module already imported
+    # loaded on first use: `jaxpole.rl.pair` imports the driver and its checkpoints
     if name == "train_pair":
         from jaxpole.rl import pair
 

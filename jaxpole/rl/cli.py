@@ -104,7 +104,7 @@ def build_balancer(args, config):
             f"--balancer: recipe {args.recipe!r} trains the swing-up agent behind a "
             "balancer: pass --balancer PREFIX (an exported balancing actor, e.g. "
             "jaxpole/policies/balance), --balancer none to train it alone, or train "
-            "both with python -m jaxpole.rl.pair")
+            "both with python -m jaxpole.rl.pair_cli")
     if given is None or given == "none":
         return None, None
     if config.task != "swingup":

@@ -21,7 +21,7 @@ point's default):
   that trained it.
 
 Entry points: `jaxpole.rl.pair.train_pair` (``recipe=``), ``jaxpole train
---recipe NAME --task TASK``, ``python -m jaxpole.rl.pair SEED OUT --recipe NAME``,
+--recipe NAME --task TASK``, ``python -m jaxpole.rl.pair_cli SEED OUT --recipe NAME``,
 ``jaxpole study --budget NAME``, ``train/train_pair.sh``,
 ``benchmarks/bench_train.py --recipe NAME``, ``eval/rl_ablation.py --recipe NAME``.
 """
