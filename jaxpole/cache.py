@@ -1,4 +1,11 @@
-"""JAX's persistent compilation cache: the command line's opt-in, never the library's.
+"""Compiled programs kept for reuse: in the process (always), on disk (an opt-in).
+
+`compile_once(fn, *args)` lowers ``jax.jit(fn)`` for ``args`` and compiles it, unless
+a program of the same lowered text was compiled before in this process: equal text,
+equal program, so two runs of one shape (two `jaxpole.rl.driver.TrainingRun`s of one
+config, a run and its resume) compile once. Nothing is written anywhere.
+
+JAX's persistent compilation cache: the command line's opt-in, never the library's.
 
 `enable_compilation_cache` points JAX at a directory where compiled programs are kept
 across processes, so a second run of the same shapes loads its programs instead of
@@ -13,12 +20,37 @@ off.
 
 from __future__ import annotations
 
+import collections
+import hashlib
 import os
+import threading
 
 import jax
 
 OFF = ("off", "0", "none", "false", "no")
 MIN_COMPILE_SECONDS = 0.5  # programs compiled faster than this are not stored
+PROGRAMS_KEPT = 16  # compiled programs `compile_once` keeps (least recently used out)
+
+_programs: collections.OrderedDict = collections.OrderedDict()
+_programs_lock = threading.Lock()
+
+
+def compile_once(fn, *args):
+    """``jax.jit(fn).lower(*args).compile()``, reusing a program of the same lowered
+    text compiled earlier in this process (module docstring). Returns the compiled
+    program (call it with arguments of ``args``' shapes and dtypes)."""
+    lowered = jax.jit(fn).lower(*args)
+    key = hashlib.sha256(lowered.as_text().encode()).hexdigest()
+    with _programs_lock:
+        if key in _programs:
+            _programs.move_to_end(key)
+            return _programs[key]
+    compiled = lowered.compile()
+    with _programs_lock:
+        _programs[key] = compiled
+        while len(_programs) > PROGRAMS_KEPT:
+            _programs.popitem(last=False)
+    return compiled
 
 
 def cache_dir() -> str | None:

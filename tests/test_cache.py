@@ -24,3 +24,19 @@ def test_switched_off_in_tests_and_by_the_library():
     import jaxpole.rl.driver  # noqa: F401
     assert cache.enable_compilation_cache() is None
     assert not jax.config.jax_compilation_cache_dir
+
+
+def test_compile_once_shares_programs_of_equal_text():
+    import jax.numpy as jnp
+
+    def make(scale):  # a new closure each time, as each TrainingRun's trainer is
+        return lambda x: jnp.sin(x) * scale
+
+    x = jnp.arange(4.0)
+    a = cache.compile_once(make(2.0), x)
+    b = cache.compile_once(make(2.0), x)
+    c = cache.compile_once(make(3.0), x)  # another constant: another program
+    d = cache.compile_once(make(2.0), jnp.arange(5.0))  # another shape
+    assert a is b and c is not a and d is not a
+    assert jnp.array_equal(a(x), jax.jit(make(2.0))(x))
+    assert jnp.array_equal(c(x), jnp.sin(x) * 3.0)

@@ -78,7 +78,11 @@ try:
 except ImportError:  # not POSIX
     fcntl = None
 
-from jaxpole.cache import cache_dir, enable_compilation_cache  # noqa: F401 (re-export)
+from jaxpole.cache import (  # noqa: F401 (re-export)
+    cache_dir,
+    compile_once,
+    enable_compilation_cache,
+)
 from jaxpole.files import atomic_open, atomic_write_bytes, write_json
 from jaxpole.rl import checkpoint as ck
 from jaxpole.rl.config import TrainConfig
@@ -565,7 +569,7 @@ class TrainingRun:
         # the env params (a hand-over balancer's weights included) are an argument,
         # not constants: runs behind other balancers of one architecture share the
         # programs
-        self._chunk = jax.jit(trainer.chunk).lower(states[0]).compile()
+        self._chunk = compile_once(trainer.chunk, states[0])
         self._score = None if score is None else jax.jit(score)
         compile_s = self.compile_s = time.perf_counter() - t_compile
         if self.progress:
