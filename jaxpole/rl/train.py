@@ -116,7 +116,11 @@ def make_train(config: TrainConfig, env=None, env_params=None, *,
     def iteration(ts: TrainState, _):
         key, k_noise, k_env, k_upd = jax.random.split(ts.key, 4)
         # 1. act: Eq. (39), Table 2's decay per noise.DECAY_EVERY env steps
-        eps = epsilon(ts.iteration.astype(jnp.float32) * n / DECAY_EVERY)
+        # the tick length is divided at run time (not folded into a multiply by
+        # its rounded reciprocal), so the schedule's bits do not depend on XLA's
+        # constant folding
+        every = jax.lax.optimization_barrier(jnp.float32(DECAY_EVERY))
+        eps = epsilon(ts.iteration.astype(jnp.float32) * n / every)
         unit, noise = explore.sample(k_noise, ts.noise, ts.hyper.noise_sigma)
         action = jnp.clip(agent.act(ts.agent.actor, ts.obs) + eps * scales * unit,
                           -1.0, 1.0)
