@@ -39,6 +39,7 @@ import tempfile
 import traceback
 
 from jaxpole import memory
+from jaxpole.files import nearest_existing
 from jaxpole.memory import available_memory, format_bytes  # noqa: F401 (re-export)
 
 # sub-command name -> module providing register(subparsers)
@@ -138,16 +139,6 @@ def finite_float(low: float | None = None, high: float | None = None, *,
 # ---------------------------------------------------------------------------------
 
 
-def _nearest_existing(path: str) -> str:
-    path = os.path.abspath(path)
-    while not os.path.exists(path):
-        parent = os.path.dirname(path)
-        if parent == path:
-            break
-        path = parent
-    return path
-
-
 def _probe_writable(option: str, value: str, folder: str) -> None:
     if not os.path.isdir(folder):
         raise UsageError(
@@ -175,7 +166,7 @@ def check_output_file(option: str, path: str) -> None:
         )
     if os.path.exists(path) and not os.access(path, os.W_OK):
         raise UsageError(f"{option} {path!r} exists and is not writable")
-    _probe_writable(option, path, _nearest_existing(os.path.dirname(path) or "."))
+    _probe_writable(option, path, nearest_existing(os.path.dirname(path) or "."))
 
 
 def check_output_dir(option: str, path: str) -> None:
@@ -184,7 +175,7 @@ def check_output_dir(option: str, path: str) -> None:
         raise UsageError(
             f"{option} {path!r} is a file; allowed: a directory (existing or new)"
         )
-    _probe_writable(option, path, _nearest_existing(path))
+    _probe_writable(option, path, nearest_existing(path))
 
 
 def check_memory(option: str, value, needed: int, *, limit: int | None = None,

@@ -106,6 +106,18 @@ def write_json(path: str | os.PathLike, value: Any, indent: int | None = 2) -> N
     atomic_write_text(path, dumps(value, indent=indent))
 
 
+def nearest_existing(path: str | os.PathLike) -> str:
+    """The absolute ``path``, or its nearest ancestor that exists (where a missing
+    folder would be created, and so where writability is probed)."""
+    path = os.path.abspath(path)
+    while not os.path.exists(path):
+        parent = os.path.dirname(path)
+        if parent == path:
+            break
+        path = parent
+    return path
+
+
 def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
     """True when ``a`` and ``b`` name one file: equal resolved paths, or (both
     existing) the same inode (symbolic or hard links)."""

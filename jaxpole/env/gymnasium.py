@@ -75,7 +75,21 @@ def _action(action, n=None) -> np.ndarray:
     return np.clip(a.astype(np.float32).reshape(-1), -1.0, 1.0)
 
 
-class CartPoleEnv(gym.Env):
+class _PicklesWithoutJit:
+    """Pickling for an env holding jitted ``_reset`` / ``_step``: they are left out
+    and rebuilt by ``_jit()`` on load (jitted functions do not pickle)."""
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        del state["_reset"], state["_step"]
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._jit()
+
+
+class CartPoleEnv(_PicklesWithoutJit, gym.Env):
     """One cart-pole as a Gymnasium ``Env`` (module docstring).
 
     Args:
@@ -111,15 +125,6 @@ class CartPoleEnv(gym.Env):
     def _jit(self):
         self._reset = jax.jit(self.env.reset_env)
         self._step = jax.jit(self.env.step_env)
-
-    def __getstate__(self):
-        state = dict(self.__dict__)
-        del state["_reset"], state["_step"]  # jitted functions: rebuilt on load
-        return state
-
-    def __setstate__(self, state):
-        self.__dict__.update(state)
-        self._jit()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -197,7 +202,7 @@ def render_rgb(state, rail_half_length=0.2, pole_com=0.22, size=(240, 400)):
     return img
 
 
-class CartPoleVectorEnv(VectorEnv):
+class CartPoleVectorEnv(_PicklesWithoutJit, VectorEnv):
     """``num_envs`` cart-poles in one jitted, vmapped step (same-step auto-reset).
 
     Args as `CartPoleEnv`, plus ``num_envs``. Actions ``(num_envs, 1)`` (or
@@ -233,15 +238,6 @@ class CartPoleVectorEnv(VectorEnv):
         self._reset = jax.jit(lambda keys, p: jax.vmap(env_.reset, (0, None))(keys, p))
         self._step = jax.jit(
             lambda keys, s, a, p: jax.vmap(env_.step, (0, 0, 0, None))(keys, s, a, p))
-
-    def __getstate__(self):
-        state = dict(self.__dict__)
-        del state["_reset"], state["_step"]  # jitted functions: rebuilt on load
-        return state
-
-    def __setstate__(self, state):
-        self.__dict__.update(state)
-        self._jit()
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)

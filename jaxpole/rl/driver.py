@@ -83,7 +83,12 @@ from jaxpole.cache import (  # noqa: F401 (re-export)
     compile_once,
     enable_compilation_cache,
 )
-from jaxpole.files import atomic_open, atomic_write_bytes, write_json
+from jaxpole.files import (
+    atomic_open,
+    atomic_write_bytes,
+    nearest_existing,
+    write_json,
+)
 from jaxpole.rl import checkpoint as ck
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.train import check_finite, summarize_chunk
@@ -154,16 +159,6 @@ def _run_contents(out_dir: str) -> list[str]:
     return found
 
 
-def _nearest_existing(path: str) -> str:
-    path = os.path.abspath(path)
-    while not os.path.exists(path):
-        parent = os.path.dirname(path)
-        if parent == path:
-            break
-        path = parent
-    return path
-
-
 def prepare_out_dir(out_dir: str, *, resume: bool, overwrite: bool,
                     owned: bool = False) -> list[str]:
     """Check ``out_dir`` before any work (module docstring); creates, writes and
@@ -181,7 +176,7 @@ def prepare_out_dir(out_dir: str, *, resume: bool, overwrite: bool,
     if resume and not os.path.isdir(out_dir):
         raise ValueError(f"nothing to resume: --out {out_dir!r} does not exist; run "
                          "without --resume to start a new run")
-    where = _nearest_existing(out_dir)
+    where = nearest_existing(out_dir)
     try:
         if not os.path.isdir(where):
             raise NotADirectoryError(20, "Not a directory", where)
