@@ -78,8 +78,8 @@ from flax import struct
 
 from jaxpole.controller import Controller
 from jaxpole.controllers.lqr import PAPER_R, linearize, solve_care
-from jaxpole.dynamics import pseudo_energy
-from jaxpole.integrate import step
+from jaxpole.dynamics import sincos
+from jaxpole.integrate import advance
 from jaxpole.params import CartPoleParams, is_valid
 from jaxpole.params import xi as xi_of
 
@@ -238,6 +238,13 @@ def _check_data(data: MPCData) -> None:
 # ---------------------------------------------------------------------------------
 # the plan's model and cost
 # ---------------------------------------------------------------------------------
+#
+# Inside the solver a state is a tuple of four arrays (x, x_dot, theta, theta_dot),
+# a 4x4 matrix a tuple of four rows of four and every product is written out as
+# scalar arithmetic: under vmap over plants (and over the horizon, for the
+# derivatives) every operation is then elementwise on the batch, which XLA's CPU
+# backend fuses and vectorises; stacked (4,) states and batched 4x4 ``dot_general``s
+# (or the concatenates that ``jax.jacfwd`` of a stacked state builds) it does not.
 
 
 @dataclasses.dataclass(frozen=True)
@@ -254,12 +261,10 @@ class _Settings:
 
 
 def _model_step(data: MPCData, s, u, cfg: _Settings):
-    return step(data.model, s, u, cfg.plan_dt, method="rk4", substeps=cfg.substeps,
-                friction="smooth", smoothing=data.smoothing)
-
-
-def _z(s):
-    return jnp.stack([s[0], s[1], 2.0 * jnp.sin(0.5 * s[2]), s[3]])
+    """One model step of ``plan_dt`` (tuple state in, tuple state out)."""
+    return advance(data.model, tuple(s), u, cfg.plan_dt, method="rk4",
+                   substeps=cfg.substeps, friction="smooth",
+                   smoothing=data.smoothing)
 
 
 def _rail(data: MPCData, s):
@@ -267,49 +272,69 @@ def _rail(data: MPCData, s):
     return jnp.maximum(jnp.abs(s[0]) - soft, 0.0) ** 2
 
 
-def _energy(data: MPCData, s):
+def _energy_and_z2(data: MPCData, s):
+    """``(E_p / 2mgl, 2 sin(theta / 2))`` (Eq. 28; `jaxpole.dynamics.pseudo_energy`)."""
     model = data.model
-    mgl = model.pole_mass * model.gravity * model.pole_com
-    return pseudo_energy(model, s) / (2.0 * mgl)
+    m, l = model.pole_mass, model.pole_com
+    sin_h, cos_h = sincos(0.5 * s[2])
+    cos_t = 1.0 - 2.0 * sin_h * sin_h
+    delta = model.pole_inertia + m * l * l - (m * l * cos_t) ** 2 / (
+        model.cart_mass + m)
+    mgl = m * model.gravity * l
+    e = (0.5 * delta * s[3] * s[3] + mgl * (cos_t - 1.0)) / (2.0 * mgl)
+    return e, 2.0 * sin_h
+
+
+def _z(data: MPCData, s):
+    e, z2 = _energy_and_z2(data, s)
+    return (s[0], s[1], z2, s[3]), e
 
 
 def _stage_cost(data: MPCData, s, u, h):
-    z = _z(s)
-    e = _energy(data, s)
-    return h * (jnp.sum(data.q * z * z) + data.r * u * u + data.energy_rate * e * e
+    z, e = _z(data, s)
+    q = data.q
+    zq = sum(q[i] * z[i] * z[i] for i in range(4))
+    return h * (zq + data.r * u * u + data.energy_rate * e * e
                 + data.rail_weight * _rail(data, s))
 
 
 def _terminal_cost(data: MPCData, s, cfg: _Settings):
-    z = _z(s)
-    e = _energy(data, s)
+    z, e = _z(data, s)
+    p = data.terminal
+    zpz = sum(p[i, j] * z[i] * z[j] for i in range(4) for j in range(4))
     t = cfg.plan_dt * cfg.horizon
-    return (z @ data.terminal @ z + data.energy_weight * e * e
-            + data.rail_weight * t * _rail(data, s))
+    return zpz + data.energy_weight * e * e + data.rail_weight * t * _rail(data, s)
+
+
+def _as_tuple(s):
+    return tuple(s[..., i] for i in range(4))
 
 
 def _rollout(data: MPCData, s0, plan, cfg: _Settings):
-    """Open-loop rollout of ``plan`` (bounded) from ``s0``: states ``(N+1, 4)``,
-    forces ``(N,)``, cost."""
+    """Open-loop rollout of ``plan`` (bounded) from the tuple ``s0``: states (a tuple
+    of four ``(N+1,)``), forces ``(N,)``, cost."""
     lim = data.force_limit
-    h = jnp.asarray(cfg.plan_dt, s0.dtype)
+    h = jnp.asarray(cfg.plan_dt, plan.dtype)
 
     def body(s, u):
         u = jnp.clip(u, -lim, lim)
         return _model_step(data, s, u, cfg), (s, u, _stage_cost(data, s, u, h))
 
-    s_n, (states, forces, costs) = jax.lax.scan(body, s0, plan, unroll=_UNROLL)
-    states = jnp.concatenate([states, s_n[None]])
+    s_n, (states, forces, costs) = jax.lax.scan(body, tuple(s0), plan,
+                                                unroll=_UNROLL)
+    states = tuple(jnp.concatenate([a, b[None]]) for a, b in zip(states, s_n,
+                                                                  strict=True))
     return states, forces, jnp.sum(costs) + _terminal_cost(data, s_n, cfg)
 
 
 def plan_cost(data: MPCData, state0, plan, *, horizon: int, plan_dt: float,
               substeps: int = 1):
     """The cost J (module docstring) of ``plan`` ``(horizon,)`` [N] from ``state0``
-    on the model of ``data``. Pure; jit/vmap/grad."""
+    ``(4,)`` on the model of ``data``. Pure; jit/vmap/grad."""
     cfg = _Settings(horizon=horizon, iterations=0, method="ilqr",
                     plan_dt=float(plan_dt), substeps=substeps, shift=1)
-    return _rollout(data, jnp.asarray(state0, float), plan, cfg)[2]
+    s0 = _as_tuple(jnp.asarray(state0, float))
+    return _rollout(data, s0, jnp.asarray(plan, float), cfg)[2]
 
 
 # ---------------------------------------------------------------------------------
@@ -317,82 +342,98 @@ def plan_cost(data: MPCData, state0, plan, *, horizon: int, plan_dt: float,
 # ---------------------------------------------------------------------------------
 
 
-def _mm(a, b):
-    """``a @ b`` for tiny matrices as broadcast multiply-and-sum (fuses under vmap)."""
-    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
-
-
-def _mv(a, v):
-    return jnp.sum(a * v[..., None, :], axis=-1)
-
-
-def _backward(data, states, forces, cfg):
-    """iLQR backward pass: feed-forward steps ``k`` ``(N,)`` and gains ``K``
-    ``(N, 4)`` (box-DDP clamping for the scalar force)."""
-    h = jnp.asarray(cfg.plan_dt, states.dtype)
-    lim = data.force_limit
-    xs, xn = states[:-1], states[-1]
+def _derivatives(data, states, forces, cfg):
+    """The model's Jacobians (``jax.jacfwd`` of one whole step) and the stage cost's
+    gradient and Hessian (``jax.grad`` / ``jax.hessian``) at every point of the plan,
+    and the terminal cost's at its end: nested tuples of ``(N,)`` arrays."""
+    h = jnp.asarray(cfg.plan_dt, forces.dtype)
+    xs = tuple(a[:-1] for a in states)
+    xn = tuple(a[-1] for a in states)
 
     def f(s, u):
         return _model_step(data, s, u, cfg)
 
-    jac = jax.vmap(jax.jacfwd(f, argnums=(0, 1)))(xs, forces)
-    a_mat, b_vec = jac  # (N, 4, 4), (N, 4)
-
     def lc(s, u):
         return _stage_cost(data, s, u, h)
-
-    l_s, l_u = jax.vmap(jax.grad(lc, argnums=(0, 1)))(xs, forces)
-    hess = jax.vmap(jax.hessian(lc, argnums=(0, 1)))(xs, forces)
-    l_ss, l_su, l_uu = hess[0][0], hess[0][1], hess[1][1]
 
     def tc(s):
         return _terminal_cost(data, s, cfg)
 
+    def at_point(s, u):
+        jac = jax.jacfwd(f, argnums=(0, 1))(s, u)  # jac[i] = (d f_i/d s, d f_i/d u)
+        grad = jax.grad(lc, argnums=(0, 1))(s, u)
+        hess = jax.hessian(lc, argnums=(0, 1))(s, u)
+        return jac, grad, hess
+
+    jac, (l_s, l_u), hess = jax.vmap(at_point)(xs, forces)
+    a_mat = tuple(jac[i][0] for i in range(4))  # a_mat[i][j] = d f_i / d s_j
+    b_vec = tuple(jac[i][1] for i in range(4))
+    # hess[0][i] = (d^2 l / ds_i ds, d^2 l / ds_i du), hess[1][1] = d^2 l / du^2
+    l_ss = tuple(hess[0][i][0] for i in range(4))
+    l_su = tuple(hess[0][i][1] for i in range(4))
+    l_uu = hess[1][1]
     v_s = jax.grad(tc)(xn)
     v_ss = jax.hessian(tc)(xn)
+    return (a_mat, b_vec, l_s, l_u, l_ss, l_su, l_uu), (v_s, v_ss)
+
+
+_R4 = range(4)
+
+
+def _backward(data, states, forces, cfg):
+    """iLQR backward pass: feed-forward steps ``k`` ``(N,)`` and gains ``K`` (a tuple
+    of four ``(N,)``; box-DDP clamping for the scalar force)."""
+    lim = data.force_limit
+    stage, terminal = _derivatives(data, states, forces, cfg)
 
     def body(carry, inp):
         v_s, v_ss = carry
         a, b, ls, lu, lss, lsu, luu, u = inp
-        q_s = ls + _mv(a.T, v_s)
-        q_u = lu + jnp.sum(b * v_s)
-        vb = _mv(v_ss, b)  # V_ss B (4,)
-        q_ss = lss + _mm(_mm(a.T, v_ss), a)
-        q_uu = luu + jnp.sum(b * vb)
-        q_us = lsu + _mv(a.T, vb)  # (4,)
-        q_uu = jnp.maximum(q_uu, _QUU_MIN)
+        q_s = tuple(ls[j] + sum(a[i][j] * v_s[i] for i in _R4) for j in _R4)
+        q_u = lu + sum(b[i] * v_s[i] for i in _R4)
+        vb = tuple(sum(v_ss[i][j] * b[j] for j in _R4) for i in _R4)
+        va = tuple(tuple(sum(v_ss[i][k] * a[k][j] for k in _R4) for j in _R4)
+                   for i in _R4)
+        q_ss = tuple(tuple(lss[i][j] + sum(a[k][i] * va[k][j] for k in _R4)
+                           for j in _R4) for i in _R4)
+        q_uu = jnp.maximum(luu + sum(b[i] * vb[i] for i in _R4), _QUU_MIN)
+        q_us = tuple(lsu[j] + sum(a[i][j] * vb[i] for i in _R4) for j in _R4)
         k = -q_u / q_uu
-        gain = -q_us / q_uu
         target = u + k
         clamped = jnp.abs(target) > lim
         k = jnp.where(clamped, jnp.clip(target, -lim, lim) - u, k)
-        gain = jnp.where(clamped, 0.0, gain)
-        v_s = q_s + gain * q_uu * k + gain * q_u + q_us * k
-        v_ss = (q_ss + q_uu * jnp.outer(gain, gain) + jnp.outer(gain, q_us)
-                + jnp.outer(q_us, gain))
-        v_ss = 0.5 * (v_ss + v_ss.T)
+        gain = tuple(jnp.where(clamped, 0.0, -q_us[j] / q_uu) for j in _R4)
+        v_s = tuple(q_s[j] + gain[j] * q_uu * k + gain[j] * q_u + q_us[j] * k
+                    for j in _R4)
+        v_ss = tuple(tuple(q_ss[i][j] + q_uu * gain[i] * gain[j]
+                           + gain[i] * q_us[j] + q_us[i] * gain[j]
+                           for j in _R4) for i in _R4)
+        v_ss = tuple(tuple(0.5 * (v_ss[i][j] + v_ss[j][i]) for j in _R4)
+                     for i in _R4)
         return (v_s, v_ss), (k, gain)
 
-    _, (k, gain) = jax.lax.scan(
-        body, (v_s, v_ss), (a_mat, b_vec, l_s, l_u, l_ss, l_su, l_uu, forces),
-        reverse=True, unroll=_UNROLL)
+    _, (k, gain) = jax.lax.scan(body, terminal, (*stage, forces), reverse=True,
+                                unroll=_UNROLL)
     return k, gain
 
 
 def _forward(data, states, forces, k, gain, alpha, cfg):
     """Closed-loop forward pass with step ``alpha``: new states, forces and cost."""
-    h = jnp.asarray(cfg.plan_dt, states.dtype)
+    h = jnp.asarray(cfg.plan_dt, forces.dtype)
     lim = data.force_limit
 
     def body(s, inp):
         s_ref, u_ref, kk, kg = inp
-        u = jnp.clip(u_ref + alpha * kk + jnp.sum(kg * (s - s_ref)), -lim, lim)
+        du = sum(kg[i] * (s[i] - s_ref[i]) for i in _R4)
+        u = jnp.clip(u_ref + alpha * kk + du, -lim, lim)
         return _model_step(data, s, u, cfg), (s, u, _stage_cost(data, s, u, h))
 
+    s0 = tuple(a[0] for a in states)
+    s_ref = tuple(a[:-1] for a in states)
     s_n, (new_states, new, costs) = jax.lax.scan(
-        body, states[0], (states[:-1], forces, k, gain), unroll=_UNROLL)
-    new_states = jnp.concatenate([new_states, s_n[None]])
+        body, s0, (s_ref, forces, k, gain), unroll=_UNROLL)
+    new_states = tuple(jnp.concatenate([a, b[None]])
+                       for a, b in zip(new_states, s_n, strict=True))
     return new_states, new, jnp.sum(costs) + _terminal_cost(data, s_n, cfg)
 
 
@@ -414,7 +455,7 @@ def _pick(candidates, costs, nominal, cost):
 def _ilqr_iteration(data, s0, nominal, cfg):
     states, forces, cost = nominal
     k, gain = _backward(data, states, forces, cfg)
-    alphas = jnp.asarray(LINE_SEARCH, states.dtype)
+    alphas = jnp.asarray(LINE_SEARCH, forces.dtype)
     cand_s, cand_u, costs = jax.vmap(
         lambda a: _forward(data, states, forces, k, gain, a, cfg))(alphas)
     (states, forces), cost = _pick((cand_s, cand_u), costs, (states, forces), cost)
@@ -442,13 +483,15 @@ def _gradient_iteration(data, s0, nominal, cfg):
 
 def solve(data: MPCData, state0, plan, *, horizon: int, iterations: int,
           plan_dt: float, method: str = "ilqr", substeps: int = 1):
-    """Improve ``plan`` ``(horizon,)`` [N] from ``state0`` by ``iterations`` steps of
-    ``method``. Returns ``(plan, costs)``: the improved plan (bounded) and the cost
-    before and after each iteration, ``(iterations + 1,)`` (non-increasing). Pure;
-    jit/vmap (every argument but the static ones may be batched)."""
+    """Improve ``plan`` ``(horizon,)`` [N] from ``state0`` ``(4,)`` by ``iterations``
+    steps of ``method``. Returns ``(plan, costs)``: the improved plan (bounded) and
+    the cost before and after each iteration, ``(iterations + 1,)``
+    (non-increasing). Pure; jit/vmap (every argument but the static ones may be
+    batched)."""
     cfg = _Settings(horizon=horizon, iterations=iterations, method=method,
                     plan_dt=float(plan_dt), substeps=substeps, shift=1)
-    return _solve(data, jnp.asarray(state0, float), plan, cfg)
+    s0 = _as_tuple(jnp.asarray(state0, float))
+    return _solve(data, s0, jnp.asarray(plan, float), cfg)
 
 
 def _solve(data, s0, plan, cfg):
@@ -542,7 +585,7 @@ class _MPCAct:
                                       new, 0.0)
             plan_data = data.replace(
                 model=scaled_model(data.model, pole_scale(data.model, stats)))
-        plan, _ = _solve(plan_data, s0, state.plan, self.cfg)
+        plan, _ = _solve(plan_data, _as_tuple(s0), state.plan, self.cfg)
         n = self.cfg.shift
         warm = jnp.concatenate([plan[n:], jnp.broadcast_to(plan[-1], (n,))])
         force = jnp.where(valid_data(data), plan[0], jnp.nan)
