@@ -17,6 +17,23 @@ PAPER_NOISE_STD = float(np.sqrt(PAPER_NOISE_VARIANCE))  # 0.1
 # [s] the rig's sample period (100 Hz): sensors read and controllers act at it, and
 # the rollouts step at it unless told otherwise
 SAMPLE_PERIOD = 0.01
+# [s] the integration step a controller is scored on (RK4, exact stick-slip
+# friction): success at 1 ms matches 0.1 ms within the 95 % Wilson intervals, at
+# 10 ms it does not (``eval/scoring_step.py``), whatever step a policy trained at
+SCORING_STEP = 0.001
+
+
+def scoring_substeps(step: float = SCORING_STEP, dt: float = SAMPLE_PERIOD) -> int:
+    """RK4 sub-steps per sample ``dt`` [s] that integrate the plant at ``step`` [s]
+    (``dt`` must be a whole multiple of ``step``: ValueError otherwise)."""
+    import math
+
+    n = int(round(dt / step)) if step > 0 else 0
+    if n < 1 or not math.isclose(n * step, dt, rel_tol=1e-6):
+        raise ValueError(f"scoring step {step!r} s must divide the sample dt = {dt} s "
+                         "a whole number of times")
+    return n
+
 
 @struct.dataclass
 class Realism:

@@ -16,8 +16,6 @@ Used by `jaxpole.experiments.study` (the model-based stages and the population) 
 
 from __future__ import annotations
 
-import math
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -29,22 +27,11 @@ from jaxpole.dynamics import pseudo_energy
 from jaxpole.evaluate import evaluate, summarize
 from jaxpole.experiments import scenario
 from jaxpole.params import CartPoleParams, nominal
-from jaxpole.plant import SAMPLE_PERIOD, Realism
+from jaxpole.plant import SAMPLE_PERIOD, SCORING_STEP, Realism, scoring_substeps
 from jaxpole.simulate import simulate
 
 DT = SAMPLE_PERIOD  # [s] simulation and model-based control period
 DURATION = 20.0  # [s] episode length of every scored trial
-SCORING_STEP = 0.001  # [s] integration step of the scored plant (module docstring)
-
-
-def scoring_substeps(step: float = SCORING_STEP, dt: float = DT) -> int:
-    """RK4 sub-steps per sample ``dt`` [s] that integrate the plant at ``step`` [s]
-    (``dt`` must be a whole multiple of ``step``: ValueError otherwise)."""
-    n = int(round(dt / step)) if step > 0 else 0
-    if n < 1 or not math.isclose(n * step, dt, rel_tol=1e-6):
-        raise ValueError(f"scoring step {step!r} s must divide the sample dt = {dt} s "
-                         "a whole number of times")
-    return n
 
 
 def score(

@@ -77,6 +77,9 @@ class EnvConfig:
         ``theta_dot`` [rad/s]; None: the paper's.
       hanging_starts: the fraction of the episodes that start from the pole hanging
         at rest instead (the `HangingStarts` wrapper; swing-up only). 0: none.
+      substeps: RK4 sub-steps of the training plant per 0.02 s control step
+        (`jaxpole.env.CartPole`): 2 integrates at 10 ms, 20 at 1 ms (the step the
+        study scores on, `jaxpole.experiments.scoring.SCORING_STEP`).
     """
 
     obs_history: int = 1
@@ -84,6 +87,7 @@ class EnvConfig:
     sensor_noise_std: Any = None
     start: Any = None
     hanging_starts: float = 0.0
+    substeps: int = 2
 
     def __post_init__(self):
         std = self.sensor_noise_std
@@ -108,6 +112,9 @@ class EnvConfig:
             _bad("EnvConfig", "sensor_noise_std", std,
                  "must be None or 4 finite numbers >= 0 (std of [x, x_dot, theta, "
                  "theta_dot] in m, m/s, rad, rad/s)")
+        if not _is_int(self.substeps) or self.substeps < 1:
+            _bad("EnvConfig", "substeps", self.substeps, "must be an int >= 1 (RK4 "
+                 "sub-steps per 0.02 s control step)")
         h = self.hanging_starts
         if not _is_real(h) or not 0 <= h <= 1:
             _bad("EnvConfig", "hanging_starts", h, "must be a fraction in [0, 1]")
@@ -169,6 +176,9 @@ class TrainConfig:
     n_step: int = 1  # n-step returns
     policy_delay: int = 1  # actor and targets updated every k critic updates (TD3)
     actor_cooldown: float = 0.0  # last fraction of the run: actor's rate falls to 0
+    # last fraction of the run over which the exported actor is the running mean
+    # of the actor's weights (`jaxpole.rl.train.exported_actor`); 0: the last actor
+    actor_average: float = 0.0
     privileged_critic: bool = False  # the critic also sees the plant (asymmetric)
     mirror: bool = False  # critic batches half mirrored: (x, theta, F) -> (-x, ...)
     # exploration (Eq. 39)
@@ -201,6 +211,8 @@ class TrainConfig:
             bad("warmup_steps", "must be an int >= 0")
         if not _is_real(self.actor_cooldown) or not 0 <= self.actor_cooldown < 1:
             bad("actor_cooldown", "must be a fraction of the iterations in [0, 1)")
+        if not _is_real(self.actor_average) or not 0 <= self.actor_average <= 1:
+            bad("actor_average", "must be a fraction of the iterations in [0, 1]")
         if (not isinstance(self.hidden, tuple) or not self.hidden
                 or not all(_is_int(h) and h > 0 for h in self.hidden)):
             bad("hidden", "must be a non-empty list of positive ints")

@@ -91,7 +91,7 @@ from jaxpole.files import (
 )
 from jaxpole.rl import checkpoint as ck
 from jaxpole.rl.config import TrainConfig
-from jaxpole.rl.train import check_finite, summarize_chunk
+from jaxpole.rl.train import check_finite, exported_actor, summarize_chunk
 
 MAX_SEED = 2**32 - 1
 RUN_FILES = ("config.json", "curves.csv", "curves.png")
@@ -629,14 +629,15 @@ class TrainingRun:
         if self._score is not None and it >= validation.start:
             t_score = time.perf_counter()
             scores = list(self._workers.map(
-                lambda s: float(self._score(s.agent.actor, s.env_params)),
+                lambda s: float(self._score(exported_actor(s), s.env_params)),
                 self.states))
             self._score_s += time.perf_counter() - t_score
             for i, sc in enumerate(scores):
                 summaries[i]["validation_success"] = sc
                 best = self._best[i]
                 if validation.keep_best and (best is None or sc >= best[0]):
-                    self._best[i] = (sc, it, jax.device_get(self.states[i].agent.actor))
+                    self._best[i] = (sc, it,
+                                     jax.device_get(exported_actor(self.states[i])))
         for s, summ in zip(self.seeds, summaries, strict=True):
             self.rows.append(dict(seed=s, iteration=it, env_steps=it * config.num_envs,
                                   wall_s=round(wall, 3), validation_s=round(scored, 3),
@@ -692,7 +693,7 @@ class TrainingRun:
             prefix = os.path.join(self.out_dir, f"policy_seed{s}", config.task)
             meta = policy_meta(config, s, self.command, **self._env_info)
             export_meta = dict(meta, iteration=int(config.iterations))
-            ck.export_policy(prefix, self.states[i].agent.actor, export_meta)
+            ck.export_policy(prefix, exported_actor(self.states[i]), export_meta)
             if self._best[i] is not None:
                 sc, it, actor = self._best[i]
                 ck.export_policy(prefix + "_best", actor, dict(

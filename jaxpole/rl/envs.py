@@ -148,7 +148,7 @@ def make_env(task: str, env_config: EnvConfig | None = None,
             raise ValueError(
                 f"balancer: it reads {balancer.history} observations, more than "
                 f"this run's obs_history = {env_config.obs_history}")
-    env = E.CartPole(task)
+    env = E.CartPole(task, substeps=env_config.substeps)
     if env_config.hanging_starts:
         env = E.HangingStarts(env, env_config.hanging_starts)
     if env_config.sensor_noise_std is not None:

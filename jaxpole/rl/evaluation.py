@@ -10,7 +10,8 @@
 
 `evaluate_pair(swingup, balance, ...)` runs the composite (swing-up, balancing at
 ``abs(theta) < 0.17`` rad) from the hanging pole for 20 s on ``n`` Table-3 plants
-(``sample_params(key, n)``) and returns ``{setting: jaxpole.evaluate.summarize(...)}``.
+(``sample_params(key, n)``), the plant integrated at `jaxpole.plant.SCORING_STEP`
+(1 ms), and returns ``{setting: jaxpole.evaluate.summarize(...)}``.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from jaxpole.controller import Controller
 from jaxpole.controllers.observer import make_filtered
 from jaxpole.evaluate import evaluate, summarize
 from jaxpole.params import nominal, sample_params
-from jaxpole.plant import Realism, lab_sensing, sensing
+from jaxpole.plant import SCORING_STEP, Realism, lab_sensing, scoring_substeps, sensing
 from jaxpole.rl.policy import controller_from_files, make_composite
 
 SETTINGS = ("none", "lab", "paper", "paper_ekf")
@@ -55,11 +56,15 @@ def evaluate_pair(
     seed: int = 123,
     settings=SETTINGS,
     shard: bool = True,
+    step: float = SCORING_STEP,
 ) -> dict:
     """Success of the composite of the actors at path prefixes ``swingup`` and
-    ``balance`` on ``n`` Table-3 plants (20 s from hanging), per sensing setting."""
+    ``balance`` on ``n`` Table-3 plants (20 s from hanging), per sensing setting,
+    the plant integrated at ``step`` [s] (default `jaxpole.plant.SCORING_STEP`,
+    1 ms; a divisor of the 10 ms sample, ValueError otherwise)."""
     for s in settings:
         realism_for(s)  # validate before any compilation
+    substeps = scoring_substeps(step)
     ctrl = make_composite(
         controller_from_files(swingup), controller_from_files(balance)
     )
@@ -68,7 +73,7 @@ def evaluate_pair(
     return {
         s: summarize(
             evaluate(controller_for(s, ctrl), plants, ke, realism=realism_for(s),
-                     shard=shard)
+                     shard=shard, substeps=substeps)
         )
         for s in settings
     }

@@ -89,6 +89,7 @@ def train_pair(seed: int, out_dir: str, *, recipe: str | recipes.Recipe =
         run_side_by_side,
     )
     from jaxpole.rl.envs import Balancer, actor_force_of, env_force_limit, make_env
+    from jaxpole.rl.train import exported_actor
 
     rec = recipe if isinstance(recipe, recipes.Recipe) else recipes.get(recipe)
     settings = rec.pair()
@@ -121,7 +122,7 @@ def train_pair(seed: int, out_dir: str, *, recipe: str | recipes.Recipe =
     runs: dict = {}
 
     def hand_over(t):  # the balancer as it is now, to the swing-up's next chunk
-        runs["swingup"].set_balancer(runs["balance"].states[0].agent.actor)
+        runs["swingup"].set_balancer(exported_actor(runs["balance"].states[0]))
 
     try:
         runs["balance"] = TrainingRun(bc, [seed], dirs["balance"], **common,
@@ -130,7 +131,7 @@ def train_pair(seed: int, out_dir: str, *, recipe: str | recipes.Recipe =
         if handover:
             _, params = make_env(bc.task, bc.env)
             link = dict(
-                balancer=Balancer(weights=runs["balance"].states[0].agent.actor,
+                balancer=Balancer(weights=exported_actor(runs["balance"].states[0]),
                                   apply=actor_force_of(bc, env_force_limit(params))),
                 balancer_source=dict(
                     trained_beside="../balance", seed=seed,

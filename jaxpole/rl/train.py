@@ -30,6 +30,17 @@ from jaxpole.rl.replay import ReplayBuffer, Transition, make_replay
 
 
 @struct.dataclass
+class ActorAverage:
+    """The running mean of the actor's weights over a run's last iterations
+    (``TrainConfig.actor_average``): after each iteration ``i >= start``,
+    ``params += (actor - params) / count`` with ``count`` the iterations averaged."""
+
+    params: Any
+    count: jax.Array  # float32, iterations averaged so far
+    start: jax.Array  # float32, the first iteration averaged (0-based)
+
+
+@struct.dataclass
 class TrainState:
     agent: AgentState
     hyper: Hyper
@@ -42,6 +53,7 @@ class TrainState:
     key: jax.Array
     iteration: jax.Array  # int32 collection steps done
     nonfinite_iteration: jax.Array  # int32, -1 while every loss was finite
+    average: ActorAverage | None = None  # None unless config.actor_average
 
 
 class Trainer(NamedTuple):
@@ -99,8 +111,15 @@ def make_train(config: TrainConfig, env=None, env_params=None, *,
             steps=z if config.n_step > 1 else None,
             privileged=jnp.zeros((n, extra), jnp.float32) if extra else None,
         )
+        agent_state = agent.init(k_agent, hyper)
+        average = None
+        if config.actor_average:
+            end = hyper.cooldown_end  # the run's iterations
+            average = ActorAverage(
+                params=agent_state.actor, count=jnp.zeros((), jnp.float32),
+                start=end - jnp.round(end * config.actor_average))
         return TrainState(
-            agent=agent.init(k_agent, hyper),
+            agent=agent_state,
             hyper=hyper,
             buffer=buf_init(jax.tree_util.tree_map(lambda x: x[0], example)),
             env_state=env_state,
@@ -111,6 +130,7 @@ def make_train(config: TrainConfig, env=None, env_params=None, *,
             key=k_run,
             iteration=jnp.zeros((), jnp.int32),
             nonfinite_iteration=-jnp.ones((), jnp.int32),
+            average=average,
         )
 
     def iteration(ts: TrainState, _):
@@ -150,6 +170,13 @@ def make_train(config: TrainConfig, env=None, env_params=None, *,
                            finite=jnp.ones((), bool))
 
         new_agent, m = jax.lax.cond(learning, learn, wait, ts.agent)
+        average = ts.average
+        if average is not None:
+            on = ts.iteration.astype(jnp.float32) >= average.start
+            count = average.count + on.astype(jnp.float32)
+            w = jnp.where(on, 1.0 / jnp.maximum(count, 1.0), 0.0)
+            average = average.replace(count=count, params=jax.tree_util.tree_map(
+                lambda a, x: a + w * (x - a), average.params, new_agent.actor))
         nonfinite = jnp.where((ts.nonfinite_iteration < 0) & ~m["finite"],
                               ts.iteration, ts.nonfinite_iteration)
         ended = lambda x: jnp.sum(jnp.where(done, x, 0).astype(jnp.float32))  # noqa
@@ -169,7 +196,7 @@ def make_train(config: TrainConfig, env=None, env_params=None, *,
             env_params=ts.env_params, obs=obs.astype(jnp.float32),
             noise=explore.reset(noise, done),
             window=window, key=key, iteration=ts.iteration + 1,
-            nonfinite_iteration=nonfinite,
+            nonfinite_iteration=nonfinite, average=average,
         ), metrics
 
     def chunk(ts: TrainState):
@@ -182,6 +209,23 @@ def make_train(config: TrainConfig, env=None, env_params=None, *,
 
     return Trainer(init=init, chunk=chunk, train=train, act=agent.act,
                    config=config, env=env, env_params=params)
+
+
+def exported_actor(ts: TrainState):
+    """The actor a run exports and validates: the running mean of its weights
+    (`ActorAverage`) once the averaging has started, else the actor itself. Works
+    on one seed's state and on states stacked over seeds."""
+    average = getattr(ts, "average", None)
+    if average is None:
+        return ts.agent.actor
+    started = average.count > 0
+
+    def pick(avg, actor):
+        extra = (1,) * (avg.ndim - started.ndim)
+        use = jnp.reshape(started, jnp.shape(started) + extra)
+        return jnp.where(use, avg, actor)
+
+    return jax.tree_util.tree_map(pick, average.params, ts.agent.actor)
 
 
 def state_bytes(trainer: Trainer, env_params=None) -> tuple[int, int]:
