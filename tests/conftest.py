@@ -35,3 +35,13 @@ def shared_data_dir():
     if not os.path.isdir(path):
         pytest.skip(f"shared data not found at {path}")
     return path
+
+
+@pytest.fixture(scope="session")
+def tiny_finished(tmp_path_factory):
+    """`tests._tiny.finished_runs`: the tiny run finished (``full``) and its first
+    half (``half``), trained once per test process; tests read them or change
+    copies (`tests._tiny.copy_run`)."""
+    from tests._tiny import finished_runs
+
+    return finished_runs(str(tmp_path_factory.mktemp("tiny_runs")))

@@ -16,22 +16,11 @@ import pytest
 from jaxpole import cli as top
 from jaxpole import memory
 from jaxpole.rl import checkpoint as ck
-from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.driver import OutDirLock, TrainingRun, Validation, run_training
+from tests._tiny import GROUP, QUIET, T, copy_run, no_compile, same, weights
 
-T = TrainConfig(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
-                buffer_size=4096, batch_size=32, updates_per_step=4, hidden=(16, 16))
-QUIET = dict(progress=False)
+pytestmark = GROUP
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def _weights(out, seed=0, task="swingup"):
-    with np.load(os.path.join(out, f"policy_seed{seed}", f"{task}.npz")) as z:
-        return {k: z[k] for k in z.files}
-
-
-def _same(a, b):
-    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
 def _tree(path):
@@ -44,15 +33,6 @@ def _tree(path):
             with open(p, "rb") as f:
                 out[os.path.relpath(p, path)] = f.read()
     return out
-
-
-def _no_compile(monkeypatch):
-    import jaxpole.rl.train as train
-
-    def boom(*a, **k):
-        raise AssertionError("reached the trainer although the input was refused")
-
-    monkeypatch.setattr(train, "make_train", boom)
 
 
 def _config_file(tmp_path, config=T):
@@ -71,20 +51,11 @@ def _train_cli(capsys, *argv):
     return rc, [line for line in capsys.readouterr().err.splitlines() if line]
 
 
-@pytest.fixture(scope="module")
-def finished(tmp_path_factory):
-    """A finished 100-iteration run (checkpoints at 50 and 100) and its first half."""
-    base = tmp_path_factory.mktemp("runs")
-    full, half = str(base / "full"), str(base / "half")
-    run_training(T, [0], full, **QUIET)
-    run_training(T.replace(iterations=50), [0], half, **QUIET)
-    return full, half
-
-
-def _copy(src, tmp_path, name="run"):
-    dst = str(tmp_path / name)
-    shutil.copytree(src, dst)
-    return dst
+@pytest.fixture
+def finished(tiny_finished):
+    """A finished 100-iteration run of `T` (checkpoints at 50 and 100) and its first
+    half (shared: tests change only copies)."""
+    return tiny_finished
 
 
 # --- data lost: every check before any deletion or write -------------------------
@@ -92,7 +63,7 @@ def _copy(src, tmp_path, name="run"):
 
 def test_overwrite_with_a_bad_value_deletes_nothing(finished, tmp_path, capsys,
                                                     monkeypatch):
-    out = _copy(finished[0], tmp_path)
+    out = copy_run(finished[0], tmp_path)
     before = _tree(out)
     cfg = _config_file(tmp_path)
     rc, err = _train_cli(capsys, "--config", cfg, "--overwrite", "--validate", "-5",
@@ -112,7 +83,7 @@ def test_overwrite_with_a_bad_value_deletes_nothing(finished, tmp_path, capsys,
 
 
 def test_resume_of_a_missing_folder_creates_nothing(tmp_path, monkeypatch):
-    _no_compile(monkeypatch)
+    no_compile(monkeypatch)
     new = tmp_path / "a" / "new"
     with pytest.raises(ValueError, match="nothing to resume.*does not exist"):
         run_training(T, [0], str(new), resume=True, **QUIET)
@@ -199,7 +170,7 @@ def test_seed_and_seeds_together_are_refused(capsys, tmp_path):
 def test_a_flipped_block_in_the_newest_checkpoint_is_caught_and_skipped(
         finished, tmp_path):
     full, _ = finished
-    out = _copy(full, tmp_path)
+    out = copy_run(full, tmp_path)
     data = []  # the array data of step 100 (orbax's ocdbt data files)
     for root, _, files in os.walk(os.path.join(out, "checkpoints", "100", "state")):
         data += [os.path.join(root, f) for f in files
@@ -214,7 +185,7 @@ def test_a_flipped_block_in_the_newest_checkpoint_is_caught_and_skipped(
     text = "\n".join(said)
     assert "skipping checkpoint step 100" in text and "checksum" in text
     assert "resumed from checkpoint step 50" in text
-    assert _same(_weights(out), _weights(full))  # 50 -> 100 again, the same bits
+    assert same(weights(out), weights(full))  # 50 -> 100 again, the same bits
 
 
 @pytest.mark.parametrize("changes,match", [
@@ -298,10 +269,10 @@ def test_a_diverging_run_is_one_line_and_keeps_its_last_good_checkpoint(
 
 def test_a_damaged_curves_file_is_named_before_compiling(finished, tmp_path,
                                                          monkeypatch):
-    out = _copy(finished[1], tmp_path)
+    out = copy_run(finished[1], tmp_path)
     curves = os.path.join(out, "curves.csv")
     good = open(curves).read()
-    _no_compile(monkeypatch)
+    no_compile(monkeypatch)
     header, row = (line.split(",") for line in good.splitlines()[:2])
     row[header.index("iteration")] = "fifty"
     for text, match in [
@@ -322,7 +293,7 @@ def test_a_damaged_curves_file_is_named_before_compiling(finished, tmp_path,
 
 
 def test_damaged_checkpoints_leave_only_the_message_on_stderr(finished, tmp_path):
-    out = _copy(finished[0], tmp_path)
+    out = copy_run(finished[0], tmp_path)
     for step in ck.steps(os.path.join(out, "checkpoints")):
         for root, _, files in os.walk(os.path.join(out, "checkpoints", str(step))):
             for name in files:

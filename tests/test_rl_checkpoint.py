@@ -9,19 +9,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxpole.cache import compile_once
 from jaxpole.rl import checkpoint as ck
-from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.train import make_train
+from tests._tiny import GROUP
+from tests._tiny import T as TINY
 
-TINY = TrainConfig(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
-                   buffer_size=4096, batch_size=32, updates_per_step=4,
-                   hidden=(16, 16))
+pytestmark = GROUP
 
 
 @pytest.fixture(scope="module")
 def state():
+    """The tiny run's state after its first chunk (its chunk program is the
+    driver's: `compile_once`)."""
     tr = make_train(TINY)
-    return jax.jit(tr.chunk)(jax.jit(tr.init)(jax.random.key(0)))[0]
+    ts = jax.jit(tr.init)(jax.random.key(0))
+    return compile_once(tr.chunk, ts)(ts)[0]
 
 
 def _equal(a, b):

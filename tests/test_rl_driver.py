@@ -8,52 +8,20 @@ import os
 import shutil
 
 import jax
-import numpy as np
 import pytest
 
 from jaxpole.rl import driver
-from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.driver import run_training
+from tests._tiny import GROUP, QUIET, T, copy_run, no_compile, same, weights
 
-T = TrainConfig(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
-                buffer_size=4096, batch_size=32, updates_per_step=4, hidden=(16, 16))
-QUIET = dict(progress=False)
-
-
-def _weights(out, seed=0, task="swingup"):
-    with np.load(os.path.join(out, f"policy_seed{seed}", f"{task}.npz")) as z:
-        return {k: z[k] for k in z.files}
+pytestmark = GROUP
 
 
-def _same(a, b):
-    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
-
-
-@pytest.fixture(scope="module")
-def finished(tmp_path_factory):
-    """A finished 100-iteration run (checkpoints at 50 and 100) and a 50-iteration
-    one of the same seed."""
-    base = tmp_path_factory.mktemp("runs")
-    full, half = str(base / "full"), str(base / "half")
-    run_training(T, [0], full, **QUIET)
-    run_training(T.replace(iterations=50), [0], half, **QUIET)
-    return full, half
-
-
-def _copy(src, tmp_path, name="run"):
-    dst = str(tmp_path / name)
-    shutil.copytree(src, dst)
-    return dst
-
-
-def _no_compile(monkeypatch):
-    """Make compiling fail loudly: what is refused must be refused before it."""
-    import jaxpole.rl.train as train
-
-    def boom(*a, **k):
-        raise AssertionError("compiled although the input was refused")
-
-    monkeypatch.setattr(train, "make_train", boom)
+@pytest.fixture
+def finished(tiny_finished):
+    """A finished 100-iteration run of `T` (checkpoints at 50 and 100) and a
+    50-iteration one of the same seed (shared: tests change only copies)."""
+    return tiny_finished
 
 
 def test_a_run_writes_its_record_curves_figure_checkpoints_and_last_policy(finished):
@@ -74,22 +42,22 @@ def test_a_run_writes_its_record_curves_figure_checkpoints_and_last_policy(finis
 
 
 def test_reusing_an_out_that_holds_a_run_is_refused(finished, tmp_path, monkeypatch):
-    out = _copy(finished[0], tmp_path)
-    _no_compile(monkeypatch)
+    out = copy_run(finished[0], tmp_path)
+    no_compile(monkeypatch)
     for gone in ("checkpoints", None):  # with checkpoints, and without (issue 19.1)
         if gone:
             shutil.rmtree(os.path.join(out, gone))
         with pytest.raises(ValueError, match="already holds a run.*--resume.*"
                            "--overwrite"):
             run_training(T.replace(iterations=50), [0], out, **QUIET)
-    assert _same(_weights(out), _weights(finished[0]))  # nothing was touched
+    assert same(weights(out), weights(finished[0]))  # nothing was touched
 
 
 def test_overwrite_replaces_the_run_and_every_file_describes_the_new_one(
         finished, tmp_path):
-    out = _copy(finished[0], tmp_path)
+    out = copy_run(finished[0], tmp_path)
     run_training(T.replace(iterations=50), [0], out, overwrite=True, **QUIET)
-    assert _same(_weights(out), _weights(finished[1]))
+    assert same(weights(out), weights(finished[1]))
     with open(os.path.join(out, "config.json")) as f:
         assert json.load(f)["config"]["iterations"] == 50
     with open(os.path.join(out, "curves.csv")) as f:
@@ -99,13 +67,13 @@ def test_overwrite_replaces_the_run_and_every_file_describes_the_new_one(
 def test_resume_continues_exactly_and_refuses_another_seed_or_config(
         finished, tmp_path, monkeypatch):
     full, half = finished
-    out = _copy(half, tmp_path)
+    out = copy_run(half, tmp_path)
     with pytest.raises(ValueError, match="seeds \\[0\\], not \\[1\\]"):
         run_training(T, [1], out, resume=True, **QUIET)
     with pytest.raises(ValueError, match="fields \\['gamma'\\] differ"):
         run_training(T.replace(gamma=0.9), [0], out, resume=True, **QUIET)
     run_training(T, [0], out, resume=True, **QUIET)  # 50 -> 100
-    assert _same(_weights(out), _weights(full))  # = the uninterrupted run
+    assert same(weights(out), weights(full))  # = the uninterrupted run
     with open(os.path.join(out, "curves.csv")) as f:  # training time continues
         walls = [float(r["wall_s"]) for r in csv.DictReader(f)]
     assert walls[1] > walls[0] > 0
@@ -115,14 +83,14 @@ def test_resume_continues_exactly_and_refuses_another_seed_or_config(
     with open(os.path.join(out, "curves.csv")) as f:
         assert [int(r["iteration"]) for r in csv.DictReader(f)] == [50, 100]
     # a finished 100-iteration run cannot be "resumed" to 50 (issue 19.2)
-    _no_compile(monkeypatch)
+    no_compile(monkeypatch)
     with pytest.raises(ValueError, match="iterations=N with N >= 100"):
         run_training(T.replace(iterations=50), [0], out, resume=True, **QUIET)
 
 
 def test_resume_falls_back_to_the_newest_intact_checkpoint(finished, tmp_path):
     full, _ = finished
-    out = _copy(full, tmp_path)
+    out = copy_run(full, tmp_path)
     os.makedirs(os.path.join(out, "checkpoints", "999"))  # stray: not a checkpoint
     newest = os.path.join(out, "checkpoints", "100", "state")
     for root, _, files in os.walk(newest):  # truncate every data file of step 100
@@ -134,14 +102,14 @@ def test_resume_falls_back_to_the_newest_intact_checkpoint(finished, tmp_path):
     text = "\n".join(said)
     assert "skipping checkpoint step 100" in text and "step 50" in text
     assert "999" not in text
-    assert _same(_weights(out), _weights(full))  # 50 -> 100 again, same bits
+    assert same(weights(out), weights(full))  # 50 -> 100 again, same bits
     from jaxpole.rl.checkpoint import steps
 
     assert steps(os.path.join(out, "checkpoints")) == [50, 100]  # 100 rewritten
 
 
 def test_resuming_nothing_is_an_error(tmp_path, monkeypatch):
-    _no_compile(monkeypatch)
+    no_compile(monkeypatch)
     with pytest.raises(ValueError, match="nothing to resume"):
         run_training(T, [0], str(tmp_path / "new"), resume=True, **QUIET)
     os.makedirs(tmp_path / "stray" / "checkpoints" / "999")
@@ -151,7 +119,7 @@ def test_resuming_nothing_is_an_error(tmp_path, monkeypatch):
 
 def test_bad_output_paths_and_seeds_are_refused_before_compiling(tmp_path,
                                                                  monkeypatch):
-    _no_compile(monkeypatch)
+    no_compile(monkeypatch)
     (tmp_path / "ckfile").mkdir()
     (tmp_path / "ckfile" / "checkpoints").write_text("")
     with pytest.raises(ValueError, match="checkpoints' is a file"):
@@ -228,8 +196,8 @@ def test_several_seeds_run_side_by_side_each_as_if_alone_and_resume(finished,
     assert ts.iteration.tolist() == [50, 50]  # stacked, as a checkpoint holds it
     assert [r["seed"] for r in rows] == [3, 0]
     run_training(T, [3, 0], out, resume=True, **QUIET)  # 50 -> 100, both seeds
-    assert _same(_weights(out, seed=0), _weights(full))  # = seed 0 trained alone
-    assert not _same(_weights(out, seed=3), _weights(full))
+    assert same(weights(out, seed=0), weights(full))  # = seed 0 trained alone
+    assert not same(weights(out, seed=3), weights(full))
     with open(os.path.join(out, "curves.csv")) as f:
         assert [(int(r["seed"]), int(r["iteration"])) for r in csv.DictReader(f)] == [
             (3, 50), (0, 50), (3, 100), (0, 100)]
@@ -245,4 +213,4 @@ def test_a_training_run_stepped_by_hand_is_run_training(finished, tmp_path):
         with pytest.raises(RuntimeError, match="has done its 100 iterations"):
             run.step()
     assert [r["iteration"] for r in rows] == [50, 100]
-    assert _same(_weights(str(tmp_path / "byhand")), _weights(finished[0]))
+    assert same(weights(str(tmp_path / "byhand")), weights(finished[0]))

@@ -11,14 +11,13 @@ import numpy as np
 import pytest
 
 from jaxpole import env as E
+from jaxpole.cache import compile_once
 from jaxpole.rl.agent import hyper_of
 from jaxpole.rl.config import EnvConfig, TrainConfig
 from jaxpole.rl.train import check_finite, make_train
+from tests._tiny import GROUP, T
 
-# the tiny run of issue 19 (also in test_rl_driver/test_rl_checkpoint: one program,
-# compiled once, loaded from the persistent cache by the others)
-TINY = dict(num_envs=8, iterations=100, chunk_iterations=50, warmup_steps=64,
-            buffer_size=4096, batch_size=32, updates_per_step=4, hidden=(16, 16))
+pytestmark = GROUP
 
 
 def _leaves_equal(a, b):
@@ -32,8 +31,11 @@ def _leaves_equal(a, b):
 
 @pytest.fixture(scope="module")
 def tiny():
-    tr = make_train(TrainConfig(**TINY))
-    return tr, jax.jit(tr.init), jax.jit(tr.chunk)
+    """The tiny run's trainer, its jitted init and its compiled chunk (the program
+    `jaxpole.rl.driver.TrainingRun` runs for `T`: `compile_once`)."""
+    tr = make_train(T)
+    init = jax.jit(tr.init)
+    return tr, init, compile_once(tr.chunk, init(jax.random.key(0)))
 
 
 def test_same_key_same_bits_and_train_equals_init_plus_chunks(tiny):
@@ -70,9 +72,11 @@ def test_one_program_serves_any_rates_and_chunk_does_not_retrace(tiny):
     tr, init, chunk = tiny
     a = chunk(init(jax.random.key(0)))[0]
     other = hyper_of(tr.config.replace(gamma=0.5, actor_lr=1e-2, noise_sigma=0.1))
-    b = chunk(jax.jit(tr.init)(jax.random.key(0), other))[0]
+    b0 = jax.jit(tr.init)(jax.random.key(0), other)
+    # other rates lower to the same program text: the one compiled program runs them
+    assert compile_once(tr.chunk, b0) is chunk
+    b = chunk(b0)[0]
     chunk(a)
-    assert chunk._cache_size() == 1
     assert not _leaves_equal(a.agent.critic, b.agent.critic)
 
 
@@ -80,10 +84,10 @@ def test_the_actor_cools_down_over_the_last_iterations_only(tiny):
     tr, init, chunk = tiny
     cool = hyper_of(tr.config.replace(actor_cooldown=0.5))  # the second chunk
     plain, cooled = init(jax.random.key(0)), jax.jit(tr.init)(jax.random.key(0), cool)
+    assert compile_once(tr.chunk, cooled) is chunk  # the cool-down is data
     plain, cooled = chunk(plain)[0], chunk(cooled)[0]
     assert _leaves_equal(plain.agent, cooled.agent)  # before the cool-down: same bits
     plain, cooled = chunk(plain)[0], chunk(cooled)[0]
-    assert chunk._cache_size() == 1
     rate = lambda opt: float(opt[1].hyperparams["learning_rate"])  # noqa: E731
     # the last update ran at iteration 99: 1/50 of the rate; the critic's unchanged
     assert rate(cooled.agent.actor_opt) == pytest.approx(tr.config.actor_lr / 50)
@@ -104,8 +108,8 @@ def test_a_non_finite_loss_stops_updates_and_is_named(tiny):
 
 
 def test_history_rows_shift_and_the_privileged_critic_sees_each_envs_plant():
-    cfg = TrainConfig(**dict(TINY, privileged_critic=True),
-                      env=EnvConfig(obs_history=3, noise_variance=0.0))
+    cfg = T.replace(privileged_critic=True,
+                    env=EnvConfig(obs_history=3, noise_variance=0.0))
     tr = make_train(cfg)
     ts0 = jax.jit(tr.init)(jax.random.key(0))
     assert ts0.obs.shape == (8, 15)
@@ -196,7 +200,7 @@ def two_balancers(tmp_path_factory):
     from jaxpole.rl.networks import Actor
 
     folder = tmp_path_factory.mktemp("balancers")
-    config = TrainConfig(**TINY, env=EnvConfig(
+    config = T.replace(env=EnvConfig(
         noise_variance=0.0, start=dict(theta=[-0.15, 0.15], theta_dot=[0.0, 0.0])))
     trainers = []
     for seed in (0, 1):

@@ -150,11 +150,16 @@ def test_validate_rejects_a_log_shorter_than_the_horizon():
 def test_free_swing_core_jit_equals_eager_and_vmap_equals_loop():
     plant = CartPoleParams(coulomb_friction=1e3)
     s = jnp.array([0.0, 0.0, 0.4, 0.0])
-    traj = [s]
-    for _ in range(300):
-        s = step(plant, s, 0.0, 0.01)
-        traj.append(s)
-    traj = jnp.stack(traj)
+
+    @jax.jit
+    def swing(s):  # the log: 300 steps of the held-cart swing (scanned, not a loop)
+        def body(s, _):
+            s = step(plant, s, 0.0, 0.01)
+            return s, s
+
+        return jnp.concatenate([s[None], jax.lax.scan(body, s, None, length=300)[1]])
+
+    traj = swing(s)
     t = 0.01 * jnp.arange(traj.shape[0])
     eager = free.identify_free_swing_arrays(t, traj[:, 0], traj[:, 2])
     jitted = jax.jit(free.identify_free_swing_arrays)(t, traj[:, 0], traj[:, 2])
