@@ -45,3 +45,15 @@ def tiny_finished(tmp_path_factory):
     from tests._tiny import finished_runs
 
     return finished_runs(str(tmp_path_factory.mktemp("tiny_runs")))
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Fail the test if a log is read (`jaxpole.sysid.io.read_any`): the checks of
+    the options and paths must come first."""
+    from jaxpole.sysid import io as sio
+
+    def boom(path):
+        raise AssertionError(f"read {path} before checking the options")
+
+    monkeypatch.setattr(sio, "read_any", boom)

@@ -66,7 +66,25 @@ def test_networks_shapes_bound_and_action_at_second_layer():
     assert out.shape == (7,) and bool(jnp.all(jnp.abs(out) <= 1.0))
     pc = critic.init(jax.random.key(1), obs, jnp.zeros(7))
     assert pc["params"]["Dense_1"]["kernel"].shape == (129, 200)  # action joins here
-    assert critic.apply(pc, obs, jnp.zeros(7)).shape == (7,)
+    # both against a NumPy forward pass: features scaled by DEFAULT_OBS_SCALE,
+    # ReLU layers, tanh on the actor's output, the action after the critic's first
+    o = np.asarray(jax.random.uniform(jax.random.key(2), (7, 5), minval=-2, maxval=2))
+    a = np.linspace(-1, 1, 7)
+    scale = np.array([5.0, 1.0, 1.0, 1.0, 0.1])
+
+    def dense(p, name, h):
+        w = p["params"][name]
+        return h @ np.asarray(w["kernel"]) + np.asarray(w["bias"])
+
+    h = np.maximum(dense(pa, "Dense_0", o * scale), 0)
+    h = np.maximum(dense(pa, "Dense_1", h), 0)
+    np.testing.assert_allclose(actor.apply(pa, o),
+                               np.tanh(dense(pa, "Dense_2", h)[:, 0]), rtol=1e-5,
+                               atol=1e-6)
+    h = np.concatenate([np.maximum(dense(pc, "Dense_0", o * scale), 0), a[:, None]], 1)
+    h = np.maximum(dense(pc, "Dense_1", h), 0)
+    np.testing.assert_allclose(critic.apply(pc, o, a), dense(pc, "Dense_2", h)[:, 0],
+                               rtol=1e-4, atol=1e-5)
 
 
 def test_probe_terminal_value_is_the_scaled_reward():

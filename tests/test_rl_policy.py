@@ -39,16 +39,21 @@ def test_policy_controller_contract_and_export(tmp_path):
         load_policy(str(tmp_path / "nothing"))
 
 
-def test_shipped_policy_loads_and_runs_under_evaluate():
-    from jaxpole.evaluate import evaluate
+def test_shipped_policy_loads_and_swings_up_under_evaluate():
+    from jaxpole.evaluate import NEVER_UPRIGHT, NONFINITE, RAIL_HIT, SUCCESS, evaluate
     from jaxpole.params import sample_params
-    from jaxpole.plant import paper_sensor_noise
+
     ctrl = load_policy()
     plants = sample_params(jax.random.key(0), n=4)
-    m = evaluate(ctrl, plants, jax.random.key(1), duration=6.0,
-                 realism=paper_sensor_noise())
-    assert m.success.shape == (4,)
-    assert np.all(np.isfinite(np.asarray(m.max_abs_x)))
+    m = evaluate(ctrl, plants, jax.random.key(1), duration=10.0)
+    # the pair its evaluation.json describes (ideal sensing: 99.8 % of 1000 plants):
+    # every pole upright within 5 s, the cart within 0.25 m of the centre, no rail
+    # hit, and most of these plants held through the final HOLD_TIME
+    failure = np.asarray(m.failure)
+    assert not np.isin(failure, [RAIL_HIT, NEVER_UPRIGHT, NONFINITE]).any()
+    assert np.all(np.asarray(m.time_to_upright) < 5.0)
+    assert np.all(np.asarray(m.max_abs_x) < 0.25)
+    assert np.mean(failure == SUCCESS) >= 0.75
 
 
 def test_history_policy_sees_newest_first_and_composite_shares_history(tmp_path):

@@ -12,15 +12,10 @@ import jax
 import numpy as np
 import pytest
 
-from jaxpole.cli import main
 from jaxpole.sysid import identify_friction, status
 from jaxpole.sysid import io as sio
 from tests import test_sysid_reference as ref
-
-
-def _cli(argv):
-    """``jaxpole identify ARGV`` in this process, through the common handler."""
-    return main(["identify", *argv])
+from tests._sysid import identify_cli
 
 
 @pytest.fixture
@@ -30,14 +25,6 @@ def pushes_csv(tmp_path):
     sio.write_trajectory(path, t, 0.1 * t**2, 0.2 * t, np.pi + 0 * t, 0 * t,
                          np.full(40, 3.0))
     return str(path)
-
-
-@pytest.fixture
-def no_work(monkeypatch):
-    """Fail the test if a log is read: the option check must come first."""
-    def boom(path):
-        raise AssertionError(f"read {path} before checking the options")
-    monkeypatch.setattr(sio, "read_any", boom)
 
 
 @pytest.mark.parametrize("option, value, allowed", [
@@ -58,7 +45,7 @@ def no_work(monkeypatch):
 ])
 def test_bad_option_values_are_one_line_before_any_work(pushes_csv, no_work, capsys,
                                                          option, value, allowed):
-    assert _cli([pushes_csv, option, value]) == 2
+    assert identify_cli([pushes_csv, option, value]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("jaxpole identify: error: ")
     assert allowed in err
@@ -68,21 +55,21 @@ def test_bad_option_values_are_one_line_before_any_work(pushes_csv, no_work, cap
 
 def test_json_and_out_paths_refused_before_any_work(pushes_csv, tmp_path, no_work,
                                                     capsys):
-    assert _cli([pushes_csv, "--json", str(tmp_path)]) == 2
+    assert identify_cli([pushes_csv, "--json", str(tmp_path)]) == 2
     assert "--json" in capsys.readouterr().err
     afile = tmp_path / "f.txt"
     afile.write_text("x")
-    assert _cli([pushes_csv, "--json", str(afile / "e.json")]) == 2
+    assert identify_cli([pushes_csv, "--json", str(afile / "e.json")]) == 2
     assert "is not a directory" in capsys.readouterr().err
-    assert _cli([pushes_csv, "--out", str(afile)]) == 2
+    assert identify_cli([pushes_csv, "--out", str(afile)]) == 2
     assert "is a file; allowed: a directory" in capsys.readouterr().err
-    assert _cli([pushes_csv, "--validate"]) == 2
+    assert identify_cli([pushes_csv, "--validate"]) == 2
     assert "--validate needs --out" in capsys.readouterr().err
     if os.geteuid() != 0:  # root may write anywhere
         ro = tmp_path / "ro"
         ro.mkdir()
         ro.chmod(0o500)
-        assert _cli([pushes_csv, "--json", str(ro / "e.json")]) == 2
+        assert identify_cli([pushes_csv, "--json", str(ro / "e.json")]) == 2
         assert "cannot write in" in capsys.readouterr().err
 
 
@@ -91,7 +78,7 @@ def test_ragged_row_reported_with_line_and_counts(tmp_path, capsys):
     bad.write_text("t,x,force\n0,0,1\n0.01,0.1\n0.02,0.2,1\n")
     with pytest.raises(ValueError, match=r"line 3 is ragged: 2 field\(s\), expected 3"):
         sio.read_pushes(str(bad))
-    assert _cli([str(bad)]) == 2
+    assert identify_cli([str(bad)]) == 2
     assert "ragged" in capsys.readouterr().err
     text = tmp_path / "text.csv"
     text.write_text("t,x,force\n0,0,1\n0.01,a,1\n")

@@ -7,10 +7,10 @@ import re
 import numpy as np
 import pytest
 
-from jaxpole.cli import main
 from jaxpole.sysid import identify_friction, status
 from jaxpole.sysid import io as sio
 from tests import test_sysid_reference as ref
+from tests._sysid import identify_cli
 
 FILES = ("Beschl006.csv", "Beschl008.csv", "Beschl.csv", "Beschl012.csv")
 
@@ -22,11 +22,6 @@ pytestmark = pytest.mark.usefixtures("x64_module")
 def rig(shared_data_dir):
     d = os.path.join(shared_data_dir, "complexpendulum")
     return [sio.read_complexpendulum(os.path.join(d, f)) for f in FILES]
-
-
-def _cli(argv):
-    """``jaxpole identify ARGV`` in this process, through the common handler."""
-    return main(["identify", *argv])
 
 
 # ---------------------------------------------------------------------------- CSV
@@ -132,7 +127,7 @@ def test_real_pushes_plausible_and_self_consistent(rig):
 def test_cli_on_real_data(rig, shared_data_dir, tmp_path, capsys):
     d = os.path.join(shared_data_dir, "complexpendulum")
     out = tmp_path / "est.json"
-    rc = _cli([*(os.path.join(d, f) for f in FILES), "--json", str(out)])
+    rc = identify_cli([*(os.path.join(d, f) for f in FILES), "--json", str(out)])
     text = capsys.readouterr().out
     assert rc == 0
     assert "curve_fit_com" in text and "poor fit" in text and "estimate: M+m" in text
@@ -150,14 +145,14 @@ def test_cli_pushes_and_inertial_csv(tmp_path, capsys):
     ids = np.concatenate([np.full(p[0].shape, i) for i, p in enumerate(pushes)])
     path = tmp_path / "pushes.csv"
     sio.write_trajectory(path, *cols, push=ids)
-    assert _cli([str(path)]) == 0
+    assert identify_cli([str(path)]) == 0
     text = capsys.readouterr().out
     assert "from 3 push(es)" in text and "1.18" in text
     # a swing: the force varies, so auto mode runs the inertial identification
     t, s, f = ref.swing()
     swing = tmp_path / "swing.csv"
     sio.write_trajectory(swing, t, *s.T, f)
-    assert _cli([str(swing), "--coulomb", "2.04", "--viscous", "4.26"]) == 0
+    assert identify_cli([str(swing), "--coulomb", "2.04", "--viscous", "4.26"]) == 0
     text = capsys.readouterr().out
     assert "estimate: xi = [M+m, ml, J+ml^2] = [1.18" in text and "; ok)" in text
 
@@ -165,6 +160,6 @@ def test_cli_pushes_and_inertial_csv(tmp_path, capsys):
 def test_cli_errors(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("time,pos,force\n0,0,1\n")
-    assert _cli([str(bad)]) == 2
+    assert identify_cli([str(bad)]) == 2
     assert "missing column(s) ['t', 'x']" in capsys.readouterr().err
-    assert _cli([str(tmp_path / "nope.csv")]) == 2
+    assert identify_cli([str(tmp_path / "nope.csv")]) == 2

@@ -22,13 +22,9 @@ from jaxpole.sysid import (
 )
 from jaxpole.sysid import io as sio
 from tests import test_sysid_reference as ref
+from tests._sysid import identify_cli
 
 pytestmark = pytest.mark.usefixtures("x64_module")
-
-
-def _cli(argv):
-    """``jaxpole identify ARGV`` in this process, through the common handler."""
-    return main(["identify", *argv])
 
 
 def _strict(text):
@@ -52,14 +48,6 @@ def swing_csv(tmp_path_factory, swing_log):
     tr = swing_log
     sio.write_trajectory(path, tr.t, tr.x, tr.x_dot, tr.theta, tr.theta_dot, tr.force)
     return str(path)
-
-
-@pytest.fixture
-def no_work(monkeypatch):
-    """Fail the test if a log is read: the checks must come first."""
-    def boom(path):
-        raise AssertionError(f"read {path} before checking the options")
-    monkeypatch.setattr(sio, "read_any", boom)
 
 
 # ------------------------------------------------------------ the pipeline's reports
@@ -146,7 +134,7 @@ def test_json_output_that_is_an_input_is_refused_before_any_work(swing_csv, tmp_
     def boom(path):
         raise AssertionError("read before the output check")
     monkeypatch.setattr(sio, "read_any", boom)
-    assert _cli([str(log), "--json", target]) == 2
+    assert identify_cli([str(log), "--json", target]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "is one of the inputs" in err and "--json" in err
     assert log.read_bytes() == before
@@ -157,7 +145,7 @@ def test_out_folder_holding_an_input_as_estimates_json_is_refused(swing_csv,
                                                                   capsys):
     log = tmp_path / "estimates.json"
     log.write_bytes(open(swing_csv, "rb").read())
-    assert _cli([str(log), "--out", str(tmp_path)]) == 2
+    assert identify_cli([str(log), "--out", str(tmp_path)]) == 2
     assert "is one of the inputs" in capsys.readouterr().err
 
 
@@ -192,7 +180,7 @@ def test_a_failed_json_write_leaves_the_old_file_and_no_temporary(swing_csv,
     est.write_text('{"old": true}\n')
     real = os.fdopen
     monkeypatch.setattr(files.os, "fdopen", lambda *a, **k: _FullDisk(real(*a, **k)))
-    assert _cli([swing_csv, "--coulomb", "2.04", "--viscous", "4.26",
+    assert identify_cli([swing_csv, "--coulomb", "2.04", "--viscous", "4.26",
                  "--json", str(est)]) == 2
     err = capsys.readouterr().err
     assert "No space left on device" in err and err.count("\n") == 1
@@ -232,7 +220,7 @@ def test_two_logs_of_one_name_get_two_figures_and_strict_json(tmp_path, capsys):
         sio.write_trajectory(tmp_path / d / "log.csv", t, z, z, th,
                              np.gradient(th, t), z)
     out = tmp_path / "val"
-    rc = _cli([str(tmp_path / "a" / "log.csv"), str(tmp_path / "b" / "log.csv"),
+    rc = identify_cli([str(tmp_path / "a" / "log.csv"), str(tmp_path / "b" / "log.csv"),
                "--validate", "--out", str(out), "--gradient-iters", "0",
                "--json", str(tmp_path / "est.json")])
     capsys.readouterr()
@@ -260,7 +248,7 @@ def test_two_logs_of_one_name_get_two_figures_and_strict_json(tmp_path, capsys):
 def test_debug_shows_the_traceback_of_a_user_error(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("time,pos,force\n0,0,1\n")
-    assert _cli([str(bad)]) == 2
+    assert identify_cli([str(bad)]) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and err.count("\n") == 1
     assert main(["identify", str(bad), "--debug"]) == 2
@@ -380,6 +368,6 @@ def test_file_errors_name_the_file_and_line(tmp_path, swing_csv, capsys):
             cells[0] = "0.0"
         bad = tmp_path / f"bad{n}.csv"
         bad.write_text("\n".join(lines[:row] + [",".join(cells)] + lines[row + 1:]))
-        assert _cli([str(bad)]) == 2
+        assert identify_cli([str(bad)]) == 2
         err = capsys.readouterr().err
         assert f"{bad}: {what}" in err, err

@@ -15,7 +15,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxpole.cli import main
 from jaxpole.dynamics import wrap_angle
 from jaxpole.params import CartPoleParams, xi
 from jaxpole.sysid import (
@@ -26,6 +25,7 @@ from jaxpole.sysid import (
     status,
 )
 from jaxpole.sysid import io as sio
+from tests._sysid import identify_cli
 
 PLANT = CartPoleParams()  # the paper's nominal rig: M+m = 1.18, F_c 2.04, k 4.26
 SEEDS = (0, 1, 2)
@@ -144,11 +144,6 @@ def test_a_short_barely_excited_window_is_not_ok(logs):
         assert max(full.routes["psvf"].relative_std) < 0.01
 
 
-def _cli(argv):
-    """``jaxpole identify ARGV`` in this process, through the common handler."""
-    return main(["identify", *argv])
-
-
 def test_cli_on_a_rig_format_log_and_its_rewrapped_copy(logs, tmp_path, capsys,
                                                        shared_data_dir):
     log = logs[1]
@@ -160,7 +155,7 @@ def test_cli_on_a_rig_format_log_and_its_rewrapped_copy(logs, tmp_path, capsys,
         path = tmp_path / f"{name}.csv"
         sio.write_complexpendulum(str(path), log.t, log.pwm, log.x, theta)
         js = tmp_path / f"{name}.json"
-        assert _cli([str(path), "--coulomb", "2.04", "--viscous", "4.26",
+        assert identify_cli([str(path), "--coulomb", "2.04", "--viscous", "4.26",
                      "--json", str(js)]) == 0
         text = capsys.readouterr().out
         assert "used " in text and "res pole" in text and "route psvf; ok" in text
@@ -179,8 +174,8 @@ def test_cli_validate_refines_by_gradient_and_plots(logs, tmp_path, capsys,
                 tmp_path / "params.xml")
     path = tmp_path / "log.csv"
     sio.write_complexpendulum(str(path), log.t, log.pwm, log.x, log.theta)
-    rc = _cli([str(path), "--coulomb", "2.04", "--viscous", "4.26", "--validate",
-               "--out", str(tmp_path / "out")])
+    rc = identify_cli([str(path), "--coulomb", "2.04", "--viscous", "4.26",
+                       "--validate", "--out", str(tmp_path / "out")])
     assert rc == 0
     est = json.loads((tmp_path / "out" / "estimates.json").read_text())["inertial"][0]
     val = est["validation"]
@@ -277,7 +272,8 @@ def test_cli_free_swing_validates_and_plots(free_logs, tmp_path, capsys):
     """Measured: open-loop theta error at 0.2 / 0.5 / 1 s, FreeFallHold 0.008 /
     0.027 / 0.11 rad against 0.76 / 1.58 / 1.57 rad for the hold predictor."""
     path = free_logs["FreeFallHold.csv"].source
-    rc = _cli([path, "--validate", "--out", str(tmp_path), "--gradient-iters", "20"])
+    rc = identify_cli([path, "--validate", "--out", str(tmp_path), "--gradient-iters",
+                       "20"])
     text = capsys.readouterr().out
     assert rc == 0
     assert "L = (J+ml^2)/ml = 0.35" in text and "Not identifiable: M+m" in text
@@ -309,21 +305,21 @@ def test_cli_window_options_and_an_empty_window(logs, tmp_path, capsys,
     sio.write_complexpendulum(path, log.t, log.pwm, log.x, log.theta)
     base = [path, "--coulomb", "2.04", "--viscous", "4.26"]
     js = tmp_path / "w.json"
-    assert _cli([*base, "--window", "0:7.5", "--json", str(js)]) == 0
+    assert identify_cli([*base, "--window", "0:7.5", "--json", str(js)]) == 0
     rec = json.loads(js.read_text())["inertial"][0]
     assert rec["window"] == [0.0, 7.5] and rec["samples"] == 751
     np.testing.assert_allclose(rec["xi"], np.asarray(xi(PLANT)), rtol=0.05)
-    assert _cli([*base, "--start", "1", "--end", "7.5", "--json", str(js)]) == 0
+    assert identify_cli([*base, "--start", "1", "--end", "7.5", "--json", str(js)]) == 0
     assert json.loads(js.read_text())["inertial"][0]["window"] == [1.0, 7.5]
     capsys.readouterr()
-    assert _cli([*base, "--window", "100:200"]) == 2
+    assert identify_cli([*base, "--window", "100:200"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "holds 0 sample(s)" in err
     # the balancing part alone: nothing informative, said so, no estimate
-    assert _cli([*base, "--window", "10:15"]) == 1
+    assert identify_cli([*base, "--window", "10:15"]) == 1
     out = capsys.readouterr().out
     assert "FAILED: cannot identify" in out and "estimate:" not in out
     # 0.3 s, every row: no route is ok (issue 32), the standard error is printed
-    assert _cli([*base, "--window", "0:0.3", "--min-excitation", "0"]) == 1
+    assert identify_cli([*base, "--window", "0:0.3", "--min-excitation", "0"]) == 1
     out = capsys.readouterr().out
     assert "uncertain estimate" in out and "estimate: xi" not in out
