@@ -54,6 +54,7 @@ def test_exported_actor_is_the_mean_of_the_last_iterations_actors(averaged):
     assert not np.array_equal(first, last)
 
 
+@pytest.mark.slow  # a second program; make test-all
 def test_the_average_observes_training_without_changing_it(averaged):
     ts, actors, _ = averaged
     plain, plain_actors, plain_exported = _actors_per_iteration(TrainConfig(**CFG))
@@ -66,17 +67,18 @@ def test_the_average_observes_training_without_changing_it(averaged):
         assert np.array_equal(a, b)
 
 
-def test_exported_actor_of_stacked_seeds_is_each_seeds():
-    config = TrainConfig(**dict(CFG, chunk_iterations=6), actor_average=0.5)
-    tr = make_train(config)
-    keys = jax.random.split(jax.random.key(0), 2)
-    stacked, _ = jax.jit(jax.vmap(tr.train))(keys)
+def test_exported_actor_of_stacked_seeds_is_each_seeds(averaged):
+    """Seeds stacked along a leading axis (a vmapped run, a checkpoint of several
+    seeds): each seed's exported actor is its own, whether or not its average has
+    started."""
+    ts, _, exported = averaged
+    not_yet = ts.replace(average=ts.average.replace(count=jnp.float32(0.0)))
+    stacked = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), ts, not_yet)
     both = exported_actor(stacked)
-    for i in range(2):
-        one = jax.tree_util.tree_map(lambda x, i=i: x[i], stacked)
-        for a, b in zip(jax.tree_util.tree_leaves(exported_actor(one)),
+    for i, want in enumerate((exported[-1], jax.device_get(ts.agent.actor))):
+        for a, b in zip(jax.tree_util.tree_leaves(want),
                         jax.tree_util.tree_leaves(both), strict=True):
-            assert np.array_equal(a, b[i])
+            assert np.array_equal(a, np.asarray(b[i]))
 
 
 @pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan"), True])
@@ -115,3 +117,36 @@ def test_training_plant_integrates_at_its_substep_as_the_numpy_plant(substeps):
     np.testing.assert_allclose(got, np.stack(want), rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(np.asarray(info["final_state"]), want[-1],
                                rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.slow  # three driver runs; make test-all
+def test_a_resumed_run_averages_as_the_uninterrupted_one(tmp_path):
+    """A run killed inside its averaging window and resumed exports the same
+    weights as the run that was never interrupted; a run that grows on resume
+    moves its window to the new end and averages afresh."""
+    from jaxpole.rl import driver
+    from jaxpole.rl.driver import TrainingRun, run_training
+
+    config = TrainConfig(**CFG, actor_average=0.25)  # the fixture's program
+    whole, cut = str(tmp_path / "whole"), str(tmp_path / "cut")
+    quiet = dict(progress=False, checkpoint_every=5)
+    run_training(config, [0], whole, **quiet)
+    with TrainingRun(config, [0], cut, **quiet) as run:  # killed at 10 of 12
+        for _ in range(10):
+            run.step()
+    run_training(config, [0], cut, resume=True, **quiet)
+
+    def weights(out):
+        with np.load(f"{out}/policy_seed0/swingup.npz") as z:
+            return {k: z[k] for k in z.files}
+
+    a, b = weights(whole), weights(cut)
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+    ts = jax.jit(make_train(config).init)(jax.random.key(0))
+    ts = ts.replace(iteration=jnp.int32(11), average=ts.average.replace(
+        count=jnp.float32(2.0)))
+    grown = driver._schedule_to(ts, config.replace(iterations=24))
+    assert float(grown.average.start) == 18.0 and float(grown.average.count) == 0.0
+    same = driver._schedule_to(ts, config)
+    assert float(same.average.start) == 9.0 and float(same.average.count) == 2.0

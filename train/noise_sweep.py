@@ -1,6 +1,7 @@
 """Success against sensor-noise variance (same noise on all four measured states, as
 Sec. 4.3 of the paper): a DDPG pair and the model-based controller with exact plant
-parameters, on the same Table-3 plants (20 s from hanging, jaxpole.evaluate), each
+parameters, on the same Table-3 plants (20 s from hanging, jaxpole.evaluate, the
+plant integrated at `jaxpole.plant.SCORING_STEP`), each
 fed the raw measurements and the estimate of an extended Kalman filter
 (`jaxpole.controllers.make_filtered`: on the nominal plant for the pair, on each
 plant's own parameters for the model-based controller).
@@ -22,7 +23,7 @@ from jaxpole.controllers.observer import OWN_MODEL  # noqa: E402
 from jaxpole.evaluate import evaluate, summarize  # noqa: E402
 from jaxpole.files import write_json  # noqa: E402
 from jaxpole.params import nominal, sample_params  # noqa: E402
-from jaxpole.plant import paper_sensor_noise  # noqa: E402
+from jaxpole.plant import SCORING_STEP, paper_sensor_noise, scoring_substeps  # noqa: E402,E501
 from jaxpole.rl.policy import load_policy  # noqa: E402
 
 
@@ -39,23 +40,24 @@ def main():
     kp, ke = jax.random.split(jax.random.key(a.seed))
     plants = sample_params(kp, n=a.n)
     mb = model_based_from_params(plants)
+    sub = dict(shard=True, substeps=scoring_substeps())  # the plant at SCORING_STEP
     rows = []
     for v in a.variances:
         realism = paper_sensor_noise(v) if v > 0 else None
-        r = summarize(evaluate(rl, plants, ke, realism=realism, shard=True))
+        r = summarize(evaluate(rl, plants, ke, realism=realism, **sub))
         m = summarize(evaluate(mb, plants, ke, realism=realism,
-                               batched_controller=True, shard=True))
-        row = dict(variance=v, ddpg=r["success_rate"],
+                               batched_controller=True, **sub))
+        row = dict(variance=v, scoring_step_s=SCORING_STEP, ddpg=r["success_rate"],
                    model_based=m["success_rate"],
                    ddpg_failures=r["failure_counts"],
                    model_based_failures=m["failure_counts"],
                    ddpg_ekf=None, model_based_ekf=None)
         if realism is not None:  # with exact sensing there is nothing to filter
             rf = summarize(evaluate(make_filtered(rl, nominal(), realism), plants, ke,
-                                    realism=realism, shard=True))
+                                    realism=realism, **sub))
             mf = summarize(evaluate(
                 make_filtered(mb, plants, realism, **OWN_MODEL),
-                plants, ke, realism=realism, batched_controller=True, shard=True))
+                plants, ke, realism=realism, batched_controller=True, **sub))
             row.update(ddpg_ekf=rf["success_rate"],
                        model_based_ekf=mf["success_rate"],
                        ddpg_ekf_failures=rf["failure_counts"],

@@ -91,7 +91,12 @@ from jaxpole.files import (
 )
 from jaxpole.rl import checkpoint as ck
 from jaxpole.rl.config import TrainConfig
-from jaxpole.rl.train import check_finite, exported_actor, summarize_chunk
+from jaxpole.rl.train import (
+    average_start,
+    check_finite,
+    exported_actor,
+    summarize_chunk,
+)
 
 MAX_SEED = 2**32 - 1
 RUN_FILES = ("config.json", "curves.csv", "curves.png")
@@ -396,15 +401,24 @@ def check_training_memory(trainer, n_seeds: int, *, limit: int | None = None) ->
 
 def _schedule_to(ts, config: TrainConfig):
     """``ts`` with its cool-down over the last ``config.actor_cooldown`` of
-    ``config.iterations`` (a resumed run may have grown; the saved state holds the
-    old length)."""
+    ``config.iterations``, and its weight average over the last
+    ``config.actor_average`` (a resumed run may have grown; the saved state holds
+    the old length). An average whose window now lies ahead starts afresh."""
     from jaxpole.rl.agent import hyper_of
 
+    jnp = jax.numpy
     new = hyper_of(config)
-    at = lambda old, v: jax.numpy.broadcast_to(v, jax.numpy.shape(old))  # noqa: E731
-    return ts.replace(hyper=ts.hyper.replace(
+    at = lambda old, v: jnp.broadcast_to(v, jnp.shape(old))  # noqa: E731
+    ts = ts.replace(hyper=ts.hyper.replace(
         cooldown_start=at(ts.hyper.cooldown_start, new.cooldown_start),
         cooldown_end=at(ts.hyper.cooldown_end, new.cooldown_end)))
+    avg = getattr(ts, "average", None)
+    if avg is None:
+        return ts
+    start = at(avg.start, average_start(config.iterations, config.actor_average))
+    ahead = ts.iteration.astype(jnp.float32) < start
+    return ts.replace(average=avg.replace(
+        start=start, count=jnp.where(ahead, 0.0, avg.count).astype(avg.count.dtype)))
 
 
 def _progress_line(config, iteration, summary, steps_per_s, wall_s,

@@ -20,7 +20,8 @@ def main(argv=None) -> int:
     """``python -m jaxpole.rl.pair_cli SEED OUT [--recipe NAME] [--n 1000] [--resume]``:
     train the recipe's pair (`train_pair`; ``--resume`` continues an interrupted
     one), copy both actors to ``OUT/policy/`` and score them (none/lab/paper
-    sensing) into ``OUT/policy/evaluation.json``. A user error is one line on
+    sensing, paper + EKF; the plant at `jaxpole.plant.SCORING_STEP`) into
+    ``OUT/policy/evaluation.json``. A user error is one line on
     stderr, exit status 2 (`jaxpole.cli.run_reporting`; ``--debug`` adds its
     traceback and the libraries' logs)."""
     import sys
@@ -78,10 +79,12 @@ def _main(a) -> int:
     if validation is not None:
         summary["time_to_95_s"] = time_to_95(info)
     if a.n:
+        from jaxpole.plant import SCORING_STEP
         from jaxpole.rl.evaluation import evaluate_pair
 
         res = evaluate_pair(os.path.join(pol, "swingup"),
                             os.path.join(pol, "balance"), n=a.n)
+        summary["scoring_step_s"] = SCORING_STEP
         summary["success"] = {k: v["success_rate"] for k, v in res.items()}
         summary["failures"] = {k: v["failure_counts"] for k, v in res.items()}
     write_json(os.path.join(pol, "evaluation.json"), summary)

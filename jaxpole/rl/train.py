@@ -114,10 +114,9 @@ def make_train(config: TrainConfig, env=None, env_params=None, *,
         agent_state = agent.init(k_agent, hyper)
         average = None
         if config.actor_average:
-            end = hyper.cooldown_end  # the run's iterations
             average = ActorAverage(
                 params=agent_state.actor, count=jnp.zeros((), jnp.float32),
-                start=end - jnp.round(end * config.actor_average))
+                start=average_start(hyper.cooldown_end, config.actor_average))
         return TrainState(
             agent=agent_state,
             hyper=hyper,
@@ -209,6 +208,13 @@ def make_train(config: TrainConfig, env=None, env_params=None, *,
 
     return Trainer(init=init, chunk=chunk, train=train, act=agent.act,
                    config=config, env=env, env_params=params)
+
+
+def average_start(iterations, fraction: float):
+    """The first iteration (0-based, float32) of the averaging window: the last
+    ``round(iterations * fraction)`` of ``iterations``."""
+    end = jnp.asarray(iterations, jnp.float32)
+    return end - jnp.round(end * fraction)
 
 
 def exported_actor(ts: TrainState):
