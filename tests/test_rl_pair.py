@@ -6,6 +6,7 @@ import os
 import pytest
 
 from jaxpole.rl import pair, pair_cli, recipes
+from tests._tiny import GROUP, T
 
 
 def test_no_other_recipe_tables():
@@ -148,6 +149,7 @@ def test_pair_cli_refuses_bad_counts_before_training(tmp_path, capsys, bad):
     assert not os.path.exists(tmp_path / "p")
 
 
+@GROUP
 def test_three_seeds_each_behind_its_own_balancer_are_one_compiled_program(
         tmp_path, monkeypatch):
     """A sweep of swing-up seeds, each handing over to its own balancer (a
@@ -168,11 +170,10 @@ def test_three_seeds_each_behind_its_own_balancer_are_one_compiled_program(
     apply = actor_force_of(TrainConfig(task="balance", hidden=(8, 8)), 6.0)
     balancers = [Balancer(weights=apply.net.init(jax.random.key(k), jnp.zeros(5)),
                           apply=apply) for k in range(3)]
-    cfg = TrainConfig(num_envs=8, iterations=100, chunk_iterations=50,
-                      warmup_steps=64, buffer_size=4096, batch_size=32,
-                      updates_per_step=2, hidden=(16, 16), env=EnvConfig(
-                          noise_variance=0.0,
-                          start=dict(theta=[-0.15, 0.15], theta_dot=[0.0, 0.0])))
+    # the tiny run behind a balancer, as in test_rl_train's two_balancers: one
+    # program, compiled at most once per test process (compile_once)
+    cfg = T.replace(env=EnvConfig(
+        noise_variance=0.0, start=dict(theta=[-0.15, 0.15], theta_dot=[0.0, 0.0])))
     traces, compiles, real = [], [], train.make_train
 
     def counted_make_train(*a, **k):
@@ -193,11 +194,14 @@ def test_three_seeds_each_behind_its_own_balancer_are_one_compiled_program(
     try:
         with TrainingRun(cfg, [0, 1, 2], str(tmp_path / "sweep"), progress=False,
                          balancer=balancers, balancer_source=["a", "b", "c"]) as run:
-            assert len(traces) == 1 and compiles.count("jit(chunk)") == 1
+            # traced once, compiled once (none: this process compiled the same
+            # program before, for test_rl_train's two balancers)
+            assert len(traces) == 1 and compiles.count("jit(chunk)") <= 1
+            compiled = compiles.count("jit(chunk)")
             while not run.done:
                 run.step()
             # every seed's chunks ran the one program: no other trace or compile
-            assert len(traces) == 1 and compiles.count("jit(chunk)") == 1
+            assert len(traces) == 1 and compiles.count("jit(chunk)") == compiled
             for state, b in zip(run.states, balancers, strict=True):
                 for x, y in zip(jax.tree_util.tree_leaves(state.env_params.weights),
                                 jax.tree_util.tree_leaves(b.weights), strict=True):

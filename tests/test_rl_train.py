@@ -285,7 +285,9 @@ def test_vmap_over_keys_and_balancers_equals_separate_runs(two_balancers):
     whole = dist.train_seeds(
         lambda k, w: tr_a.train(k, None, tr_a.env_params.replace(weights=w)),
         keys, both)[0]
-    chunk = jax.jit(tr_a.chunk)
+    # the program of the sweep in test_rl_pair (compile_once: compiled once)
+    first = init(keys[0], None, tr_a.env_params)
+    chunk = compile_once(tr_a.chunk, first)
     for i, (k, tr) in enumerate(((keys[0], tr_a), (keys[1], tr_b))):
         one = chunk(init(k, None, tr.env_params))[0]
         at = functools.partial(jax.tree_util.tree_map, lambda x, i=i: x[i])
