@@ -75,54 +75,70 @@ def test_first_action_is_the_lqr_law_near_upright():
         assert abs(-k_c @ s + k_d @ s) > 0.01 * abs(k_d @ s)
 
 
+# one compiled act and one compiled solve for every controller of these settings
+# (weights and models are data): the tests below share them
+SMALL = dict(horizon=20, iterations=2)
+# (traced once: every call in this file has one structure and one set of shapes)
+_act = jax.jit(chex.assert_max_traces(lambda c, st, obs, key: c.act(st, obs, key),
+                                      n=1))
+_solve_small = jax.jit(lambda d, s, p: solve(d, s, p, plan_dt=H, **SMALL))
+
+
 def test_cost_decreases_each_iteration():
-    c = make_mpc(horizon=30)
+    c = make_mpc(**SMALL)
+    s0 = jnp.array([0.0, 0.0, np.pi, 0.0])
     plan = c.init(jax.random.PRNGKey(0)).plan
-    _, costs = jax.jit(lambda d, s, p: solve(d, s, p, horizon=30, iterations=5,
-                                             plan_dt=H))(
-        c.data, jnp.array([0.0, 0.0, np.pi, 0.0]), plan)
+    new, costs = _solve_small(c.data, s0, plan)
     costs = np.asarray(costs)
     assert np.all(np.diff(costs) <= 1e-6 * costs[0])
     assert costs[-1] < 0.9 * costs[0]
     # the reported costs are those of the plans (independent re-evaluation)
-    new, _ = solve(c.data, jnp.array([0.0, 0.0, np.pi, 0.0]), plan, horizon=30,
-                   iterations=5, plan_dt=H)
-    again = plan_cost(c.data, jnp.array([0.0, 0.0, np.pi, 0.0]), new, horizon=30,
-                      plan_dt=H)
-    np.testing.assert_allclose(float(again), costs[-1], rtol=1e-4)
+    cost = jax.jit(lambda d, s, p: plan_cost(d, s, p, horizon=SMALL["horizon"],
+                                             plan_dt=H))
+    np.testing.assert_allclose(float(cost(c.data, s0, new)), costs[-1], rtol=1e-4)
+    np.testing.assert_allclose(float(cost(c.data, s0, plan)), costs[0], rtol=1e-4)
 
 
 def test_gradient_method_decreases_the_cost_too():
     c = make_mpc(horizon=30)
     plan = c.init(jax.random.PRNGKey(0)).plan
-    _, costs = solve(c.data, jnp.array([0.0, 0.0, np.pi, 0.0]), plan, horizon=30,
-                     iterations=3, plan_dt=H, method="gradient")
+    _, costs = jax.jit(lambda d, s, p: solve(d, s, p, horizon=30, iterations=3,
+                                             plan_dt=H, method="gradient"))(
+        c.data, jnp.array([0.0, 0.0, np.pi, 0.0]), plan)
     costs = np.asarray(costs)
     assert np.all(np.diff(costs) <= 1e-6 * costs[0]) and costs[-1] < costs[0]
 
 
 @pytest.fixture(scope="module")
 def small():
-    return make_mpc(horizon=20, iterations=2)
+    return make_mpc(**SMALL)
 
 
-def test_jit_equals_eager_and_warm_start_is_the_shifted_plan(small):
-    st = small.init(jax.random.PRNGKey(0))
+def test_jit_equals_eager():
+    tiny = make_mpc(horizon=3, iterations=1)
+    st = tiny.init(jax.random.PRNGKey(0))
     obs = jnp.array([0.02, -0.1, 2.5, 1.0])
-    f_e, st_e = small.act(st, obs, jax.random.PRNGKey(1))
-    f_j, st_j = jax.jit(small.act)(st, obs, jax.random.PRNGKey(1))
+    f_e, st_e = tiny.act(st, obs, jax.random.PRNGKey(1))
+    f_j, st_j = jax.jit(tiny.act)(st, obs, jax.random.PRNGKey(1))
     np.testing.assert_allclose(float(f_j), float(f_e), rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(st_j.plan, st_e.plan, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(st_j.pole_stats, st_e.pole_stats, rtol=1e-5)
+
+
+def test_warm_start_is_the_shifted_plan(small):
+    st = small.init(jax.random.PRNGKey(0))
+    obs = jnp.array([0.02, -0.1, 2.5, 1.0])
+    f, st1 = _act(small, st, obs, jax.random.PRNGKey(1))
     # the plan's first force is the command, the rest is the warm start
-    plan, _ = solve(small.data, obs, st.plan, horizon=20, iterations=2, plan_dt=H)
-    np.testing.assert_allclose(float(f_e), float(plan[0]), rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(st_e.plan[:-1], plan[1:], rtol=1e-5, atol=1e-5)
-    assert float(st_e.plan[-1]) == float(plan[-1])
+    plan, _ = _solve_small(small.data, obs, st.plan)
+    np.testing.assert_allclose(float(f), float(plan[0]), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(st1.plan[:-1], plan[1:], rtol=1e-5, atol=1e-5)
+    assert float(st1.plan[-1]) == float(plan[-1])
 
 
 def test_vmap_over_models_and_states_equals_a_loop(small):
     plants = sample_params(jax.random.PRNGKey(3), n=3)
-    batch = jax.vmap(lambda p: make_mpc(p, horizon=20, iterations=2))(plants)
+    batch = jax.vmap(lambda p: make_mpc(p, **SMALL))(plants)
     obs = jnp.array([[0.0, 0.0, np.pi, 0.0], [0.05, 0.3, 2.0, -2.0],
                      [-0.02, 0.0, 0.1, 0.5]])
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
@@ -130,24 +146,21 @@ def test_vmap_over_models_and_states_equals_a_loop(small):
     f_v, _ = jax.jit(jax.vmap(lambda c, s, o, k: c.act(s, o, k)))(batch, st, obs, keys)
     for i in range(3):
         p = jax.tree_util.tree_map(lambda v, i=i: v[i], plants)
-        c = make_mpc(p, horizon=20, iterations=2)
-        f, _ = c.act(c.init(keys[i]), obs[i], keys[i])
+        c = make_mpc(p, **SMALL)
+        f, _ = _act(c, c.init(keys[i]), obs[i], keys[i])
         np.testing.assert_allclose(float(f_v[i]), float(f), rtol=1e-3, atol=1e-3)
 
 
-def test_new_weights_and_models_do_not_recompile():
-    @jax.jit
-    @chex.assert_max_traces(n=1)
-    def act(c, st, obs):
-        return c.act(st, obs, jax.random.PRNGKey(0))
-
+def test_new_weights_and_models_do_not_recompile(small):
     obs = jnp.array([0.0, 0.0, np.pi, 0.0])
+    key = jax.random.PRNGKey(0)
     plans = []
     for kw in (dict(), dict(q=(10.0, 1.0, 5.0, 1.0), r=2.0, energy_weight=50.0),
                dict(model=CartPoleParams(pole_com=0.25), rail_margin=0.08,
                     smoothing=0.1)):
-        c = make_mpc(horizon=20, iterations=2, **kw)
-        plans.append(np.asarray(act(c, c.init(jax.random.PRNGKey(0)), obs)[1].plan))
+        c = make_mpc(**SMALL, **kw)
+        plans.append(np.asarray(_act(c, c.init(key), obs, key)[1].plan))
+    # (_act asserts that it is traced once)
     # the new data were used: three different plans from one compilation
     assert not np.allclose(plans[0], plans[1]) and not np.allclose(plans[0], plans[2])
 
@@ -190,11 +203,13 @@ def test_period_not_a_multiple_of_dt_is_refused_before_work(small):
 
 
 def test_invalid_data_under_jit_command_nan(small):
-    bad = small.replace(data=small.data.replace(r=jnp.asarray(-1.0)))
+    bad = small.replace(data=small.data.replace(r=jnp.asarray(-1.0, float)))
     assert not bool(valid_data(bad.data)) and bool(valid_data(small.data))
     st = small.init(jax.random.PRNGKey(0))
-    f, _ = jax.jit(lambda c: c.act(st, jnp.zeros(4), jax.random.PRNGKey(0)))(bad)
+    f, _ = _act(bad, st, jnp.zeros(4), jax.random.PRNGKey(0))
     assert np.isnan(float(f))
+    f_ok, _ = _act(small, st, jnp.zeros(4), jax.random.PRNGKey(0))
+    assert np.isfinite(float(f_ok))
 
 
 def test_closed_loop_swing_up_of_the_nominal_plant():
@@ -241,8 +256,8 @@ def test_mpc_behind_the_filter_and_in_simulate_plans_on_the_estimate(small):
     r = jax.jit(lambda k: simulate(nominal(), filt, s0, k, n_steps=4, dt=0.01,
                                    realism=paper_sensor_noise()))(
         jax.random.PRNGKey(0))
-    f0, _ = small.act(small.init(jax.random.PRNGKey(0)), r.observations[0],
-                      jax.random.PRNGKey(0))
+    f0, _ = _act(small, small.init(jax.random.PRNGKey(0)), r.observations[0],
+                 jax.random.PRNGKey(0))
     np.testing.assert_allclose(float(r.commanded[0]), float(f0), rtol=1e-3,
                                atol=1e-3)
     assert float(r.commanded[1]) == float(r.commanded[0])  # held for one period
@@ -262,9 +277,12 @@ def test_pole_estimate_recovers_the_plants_pole_length():
     s = jnp.array([0.0, 0.0, 2.0, 0.0])
     stats = np.zeros(2)
     forces = 3.0 * np.sin(np.arange(100) * 0.3)
+    plant_step = jax.jit(lambda s, u: step(plant, s, u, H, substeps=20,
+                                           friction="smooth"))
+    regression = jax.jit(lambda a, b: pole_regression(model, a, b, H))
     for u in forces:
-        new = step(plant, s, float(u), H, substeps=20, friction="smooth")
-        stats += np.asarray(pole_regression(model, s, new, H))
+        new = plant_step(s, jnp.float32(u))
+        stats += np.asarray(regression(s, new))
         s = new
     assert abs(float(pole_scale(model, jnp.asarray(stats))) - 1.15) < 0.02
 

@@ -38,11 +38,11 @@ data-dependent loops, so a batch vectorises):
 
 * ``"ilqr"`` (default): iterative LQR (Li and Todorov 2004) with the box constraint of
   a scalar control handled as in box-DDP (Tassa, Mansard and Todorov 2014: a clamped
-  step has no feedback), the dynamics linearised by ``jax.jacfwd`` through
-  `jaxpole.integrate.step` and the cost's derivatives by ``jax.grad`` /
-  ``jax.hessian`` (no hand-derived Jacobians); a line search over the fixed step
-  sizes `LINE_SEARCH` (and 0: the nominal plan) keeps the best, so the cost never
-  increases.
+  step has no feedback), the dynamics linearised by ``jax.jacfwd`` of one whole
+  model step (`jaxpole.integrate.advance`) at each point of the plan and the cost's
+  derivatives by ``jax.grad`` / ``jax.hessian`` (no hand-derived Jacobians); a
+  line search over the fixed step sizes `LINE_SEARCH` (and 0: the nominal plan)
+  keeps the best, so the cost never increases.
 * ``"gradient"``: projected gradient steps on the shooting objective ``J(u)``
   (``jax.grad`` back through the rollout), each with the same line search, the step
   scaled by ``1 / (2 r h + curvature of the force on the terminal cost)``. At the
@@ -64,6 +64,11 @@ compiled program; ``horizon``, ``iterations``, ``method``, ``substeps``, ``perio
 ``plan_dt`` are static. Data built under a trace cannot be checked in Python: if they
 are invalid (`valid_data`) the controller commands NaN (failure ``nonfinite`` in
 `jaxpole.evaluate`).
+
+Batches: every operation of the solver is elementwise on the batch (states as
+tuples of four arrays, the 4x4 products written out), so ``jax.vmap`` over plants
+vectorises; one plant's step and a batch's are timed by ``benchmarks/bench_mpc.py``,
+success on Table 3 plants by ``eval/mpc_score.py``.
 """
 
 from __future__ import annotations
@@ -90,10 +95,10 @@ DEFAULT_HORIZON = 40  # plan steps (0.8 s at 0.02 s)
 DEFAULT_ITERATIONS = 3
 DEFAULT_PERIOD = 0.02  # [s]
 DEFAULT_SMOOTHING = 0.2  # [m/s], the plan model's Coulomb tanh scale
-DEFAULT_ENERGY_WEIGHT = 200.0
+DEFAULT_ENERGY_WEIGHT = 400.0
 DEFAULT_ENERGY_RATE = 100.0  # [1/s]
 DEFAULT_RAIL_WEIGHT = 2.0e4  # [1/(m^2 s)]
-DEFAULT_RAIL_MARGIN = 0.1  # [m]
+DEFAULT_RAIL_MARGIN = 0.15  # [m]: the penalty starts 5 cm from the centre
 DEFAULT_POLE_PRIOR = 5.0
 DEFAULT_INIT_AMPLITUDE = 2.0  # [N], first plan: a sine at the pole's frequency
 _QUU_MIN = 1e-6
@@ -717,6 +722,9 @@ def make_mpc(
     if terminal.shape != (4, 4):
         raise ValueError(f"make_mpc: terminal must have shape (4, 4), got "
                          f"{terminal.shape}")
+    # one dtype for every leaf (no weak types): a default model and a sampled one
+    # then share the compiled program
+    model = jax.tree_util.tree_map(lambda v: jnp.asarray(v, float), model)
     data = MPCData(
         model=model, q=q, r=r, terminal=0.5 * (terminal + terminal.T),
         energy_weight=jnp.asarray(energy_weight, float),
