@@ -133,9 +133,10 @@ def test_a_folder_is_owned_by_one_run_at_a_time(tmp_path):
         first.finish()
     with open(os.path.join(out, "config.json")) as f:
         assert json.load(f)["seeds"] == [0]
-    # given up at the end: the run can be continued
-    run_training(T, [0], out, resume=True, **QUIET)
-    assert json.load(open(os.path.join(out, "config.json")))["resumed_from"] == 50
+    # given up at the end: the folder can be owned again, its checkpoint kept (that
+    # such a run resumes exactly: test_rl_driver's resume tests)
+    OutDirLock(out).release()
+    assert ck.steps(os.path.join(out, "checkpoints")) == [50]
 
 
 def test_the_lock_is_held_across_processes_and_released_by_exit(tmp_path):

@@ -309,8 +309,9 @@ def test_cli_window_options_and_an_empty_window(logs, tmp_path, capsys,
     rec = json.loads(js.read_text())["inertial"][0]
     assert rec["window"] == [0.0, 7.5] and rec["samples"] == 751
     np.testing.assert_allclose(rec["xi"], np.asarray(xi(PLANT)), rtol=0.05)
-    assert identify_cli([*base, "--start", "1", "--end", "7.5", "--json", str(js)]) == 0
-    assert json.loads(js.read_text())["inertial"][0]["window"] == [1.0, 7.5]
+    # as long a window (751 samples: the same compiled program), given by its ends
+    assert identify_cli([*base, "--start", "0.5", "--end", "8", "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["inertial"][0]["window"] == [0.5, 8.0]
     capsys.readouterr()
     assert identify_cli([*base, "--window", "100:200"]) == 2
     err = capsys.readouterr().err
