@@ -20,10 +20,10 @@ study: setup
 
 ## The test suite (slow end-to-end checks excluded; `make test-all` runs them too)
 test: setup
-	$(PY) -m pytest -q -m "not slow" -n 2 --dist loadgroup
+	$(PY) -m pytest -q -m "not slow" -n 2 --dist load
 
 test-all: setup
-	$(PY) -m pytest -q -n 2 --dist loadgroup
+	$(PY) -m pytest -q -n 2 --dist load
 
 bench: setup
 	$(PY) benchmarks/run_all.py --json benchmarks/results.json

@@ -5,7 +5,9 @@ lower to equal programs, so `jaxpole.cache.compile_once` compiles the chunk once
 per test process. The tests that use it carry ``pytest.mark.xdist_group("tiny")``
 (`GROUP`): under ``pytest -n N --dist loadgroup`` they run in one worker, which
 compiles it once and trains the finished runs of `finished_runs` once (the
-session fixture ``tiny_finished`` in ``tests/conftest.py``).
+session fixture ``tiny_finished`` in ``tests/conftest.py``). ``make test`` uses
+``--dist load`` (measured faster on 2 cores: the group kept one worker busy while
+the other idled), where each worker builds them once.
 """
 
 import os
