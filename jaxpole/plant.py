@@ -6,6 +6,8 @@ jit serves a sweep of them), the actuator delay in control steps is static.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -26,8 +28,6 @@ SCORING_STEP = 0.001
 def scoring_substeps(step: float = SCORING_STEP, dt: float = SAMPLE_PERIOD) -> int:
     """RK4 sub-steps per sample ``dt`` [s] that integrate the plant at ``step`` [s]
     (``dt`` must be a whole multiple of ``step``: ValueError otherwise)."""
-    import math
-
     n = int(round(dt / step)) if step > 0 else 0
     if n < 1 or not math.isclose(n * step, dt, rel_tol=1e-6):
         raise ValueError(f"scoring step {step!r} s must divide the sample dt = {dt} s "
