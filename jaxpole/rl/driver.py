@@ -551,7 +551,6 @@ class TrainingRun:
         if overwrite:
             _delete(out_dir, held)
         keys = [jax.random.key(s) for s in seeds]
-        init = jax.jit(trainer.init)
         self._ckpt_dir = os.path.join(out_dir, "checkpoints")
         self._curves = os.path.join(out_dir, "curves.csv")
         resumed_from = None
@@ -569,8 +568,10 @@ class TrainingRun:
             resumed_from = step
             rows = [r for r in rows if int(float(r["iteration"])) <= step]
         else:
-            states = [init(k, None, p) for k, p in zip(keys, self._env_params,
-                                                       strict=True)]
+            # one program per shape (compile_once): runs of one config share it
+            init = compile_once(lambda k, p: trainer.init(k, None, p), keys[0],
+                                self._env_params[0])
+            states = [init(k, p) for k, p in zip(keys, self._env_params, strict=True)]
         if self.progress:
             log(f"[{config.task}] compiling ... (one program per shape; cached in "
                 f"{jax.config.jax_compilation_cache_dir or 'memory'})")
