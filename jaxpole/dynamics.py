@@ -81,7 +81,9 @@ def sincos(theta):
     (about 5 ns per element each); this vectorises (range reduction by pi/2 and
     minimax polynomials, pure arithmetic XLA fuses into the surrounding step) and is
     within 3 ulp (and 1 eps absolute) of the correctly rounded values for
-    ``|theta| <= 1e5`` rad (float32) or ``1.6e6`` rad (float64); beyond that the
+    ``|theta| <= 1e5`` rad (float32; ``4096 pi / 2`` = 6434 rad where XLA does not
+    fuse the reduction's multiply-adds, as under ``JAX_DISABLE_MOST_OPTIMIZATIONS``)
+    or ``1.6e6`` rad (float64); beyond that the
     error grows with ``|theta|`` as the representation error of ``theta`` itself
     does. Non-finite in, NaN out. Its derivative is the exact one, ``(cos, -sin)``.
     """

@@ -1,3 +1,7 @@
+import os
+import subprocess
+import sys
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -199,30 +203,56 @@ def test_bad_inputs():
         derivative(p, jnp.zeros((2, 4)), 0.0)
 
 
-@pytest.mark.parametrize("dtype", ["float32", "float64"])
-def test_sincos_within_a_few_ulp_of_numpy(dtype):
-    """The vectorised sin/cos of the equations of motion against NumPy's (glibc's,
-    < 1 ulp) in float64, on random angles, multiples of pi/2 and their neighbours."""
+def _sincos_ulp(dtype: str, limit: float) -> tuple[float, float]:
+    """The largest error of `dynamics.sincos` against NumPy's (glibc's, < 1 ulp) in
+    float64, in ulp and absolute, on random angles in ``[-limit, limit]``, multiples
+    of pi/2 and their neighbours."""
     with jax.enable_x64(dtype == "float64"):
         rng = np.random.default_rng(0)
-        quarter = np.arange(-4000, 4001) * (np.pi / 2)
+        quarter = np.arange(-4000, 4001) * (limit / 4000.0 / (np.pi / 2)) // 1
+        quarter = quarter * (np.pi / 2)
         x = np.concatenate([
             rng.uniform(-7.0, 7.0, 50_000),
-            rng.uniform(-1e5, 1e5, 50_000),
+            rng.uniform(-limit, limit, 50_000),
             quarter,
             np.nextafter(quarter, np.inf),
-            [0.0, -0.0, 1e-30, -1e-8, 1.0e5],
+            [0.0, -0.0, 1e-30, -1e-8, limit],
         ]).astype(dtype)
         s, c = jax.jit(dynamics.sincos)(x)
         assert s.dtype == c.dtype == jnp.dtype(dtype)
         x64 = x.astype(np.float64)
+        worst = [0.0, 0.0]
         for got, want in ((s, np.sin(x64)), (c, np.cos(x64))):
             got = np.asarray(got, np.float64)
             ulp = np.spacing(np.abs(want).astype(dtype)).astype(np.float64)
-            assert np.max(np.abs(got - want) / ulp) <= 3.0
-            assert np.max(np.abs(got - want)) <= np.finfo(dtype).eps
-        bad = jnp.array([np.inf, -np.inf, np.nan], dtype)
-        assert np.all(np.isnan(np.asarray(dynamics.sincos(bad))))
+            worst = [max(worst[0], float(np.max(np.abs(got - want) / ulp))),
+                     max(worst[1], float(np.max(np.abs(got - want))))]
+        return worst[0], worst[1]
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_sincos_within_a_few_ulp_of_numpy(dtype):
+    """Within 3 ulp and 1 eps for |theta| <= 4096 pi/2 rad in either dtype, whether
+    or not XLA fuses the range reduction's multiply-adds (the suite runs with
+    most optimisations off: tests/conftest.py)."""
+    ulp, absolute = _sincos_ulp(dtype, 4096 * np.pi / 2 - 1.0)
+    assert ulp <= 3.0 and absolute <= np.finfo(dtype).eps
+    bad = jnp.array([np.inf, -np.inf, np.nan], dtype)
+    assert np.all(np.isnan(np.asarray(dynamics.sincos(bad))))
+
+
+def test_sincos_within_a_few_ulp_to_1e5_rad_fully_optimised():
+    """The docstring's 1e5 rad bound, under XLA's default optimisations (which fuse
+    the reduction's multiply-adds; a fresh process, as users run)."""
+    code = ("from tests.test_dynamics import _sincos_ulp; "
+            "print(*_sincos_ulp('float32', 1e5), *_sincos_ulp('float64', 1e5))")
+    env = dict(os.environ, JAX_DISABLE_MOST_OPTIMIZATIONS="0")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env,
+                         capture_output=True, text=True, check=True).stdout.split()
+    ulp32, abs32, ulp64, abs64 = map(float, out)
+    assert ulp32 <= 3.0 and abs32 <= np.finfo(np.float32).eps
+    assert ulp64 <= 3.0 and abs64 <= np.finfo(np.float64).eps
 
 
 def test_sincos_vmap_and_exact_derivative(x64):
