@@ -95,6 +95,37 @@ def test_filter_equals_make_filtered_on_the_same_measurements(substeps):
     assert abs(float(st.estimate[0] - truth[0])) < 0.1
 
 
+def test_filtered_fraction_draws_per_episode_and_the_filter_runs_in_every_one():
+    """``fraction``: a share of the episodes, drawn at each reset, observe x^; the
+    others the exact features, with the same estimates and draws as fraction 1."""
+    core = E.CartPole("swingup")
+    p = core.default_params
+    half, whole = E.FilteredObservation(core, fraction=0.5), E.FilteredObservation(core)
+    keys = jax.random.split(jax.random.key(4), 400)
+    reset = jax.jit(jax.vmap(half.reset, in_axes=(0, None)))
+    obs, st = reset(keys, p)
+    obs1, st1 = jax.jit(jax.vmap(whole.reset, in_axes=(0, None)))(keys, p)
+    on = np.asarray(st.on)
+    assert 0.4 < on.mean() < 0.6  # 400 draws of 1/2
+    exact = jax.vmap(lambda s: E.features(core.true_state(s.env_state)))(st)
+    np.testing.assert_array_equal(obs[on], obs1[on])
+    np.testing.assert_array_equal(obs[~on], exact[~on])
+    np.testing.assert_array_equal(st.estimate, st1.estimate)
+    step = jax.jit(jax.vmap(half.step_env, in_axes=(0, 0, None, None)))
+    step1 = jax.jit(jax.vmap(whole.step_env, in_axes=(0, 0, None, None)))
+    k = jax.random.split(jax.random.key(5), 400)
+    obs, st, *_, info = step(k, st, jnp.float32(1.0), p)
+    obs1, st1, *_ = step1(k, st1, jnp.float32(1.0), p)
+    np.testing.assert_array_equal(st.estimate, st1.estimate)  # filtered everywhere
+    np.testing.assert_array_equal(obs[on], obs1[on])
+    np.testing.assert_allclose(obs[~on], jax.vmap(E.features)(
+        info["final_state"])[~on], atol=1e-6)
+    assert np.array_equal(np.asarray(st.on), on)  # kept through the episode
+    for bad in (-0.1, 1.5, True, "half"):
+        with pytest.raises(ValueError, match="fraction"):
+            E.FilteredObservation(core, fraction=bad)
+
+
 def test_filter_bad_settings():
     core = E.CartPole()
     with pytest.raises(ValueError, match="variance > 0"):

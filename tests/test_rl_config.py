@@ -52,6 +52,9 @@ def test_config_validation_messages(field, value, match):
     ("hanging_starts", 1.5, "EnvConfig.hanging_starts"),
     ("hanging_starts", float("nan"), "EnvConfig.hanging_starts"),
     ("hanging_starts", "0.2", "EnvConfig.hanging_starts"),
+    ("filtered_episodes", 1.5, "EnvConfig.filtered_episodes = 1.5 is invalid: must "
+                               "be a fraction in \\[0, 1\\]"),
+    ("filtered_episodes", True, "EnvConfig.filtered_episodes"),
 ])
 def test_env_config_validation_messages(field, value, match):
     with pytest.raises(ValueError, match=match):

@@ -154,6 +154,26 @@ def test_hanging_starts_wrap_the_core_under_the_noise():
     assert isinstance(plain, E.CartPole)
 
 
+def test_filtered_episodes_put_the_filter_over_the_starts_under_the_history():
+    from jaxpole.rl.envs import make_env
+
+    env, p = make_env("swingup", EnvConfig(noise_variance=0.0, hanging_starts=0.2,
+                                           filtered_episodes=1.0, obs_history=2))
+    assert isinstance(env, E.ObservationHistory)
+    filt = env._env
+    assert isinstance(filt, E.FilteredObservation) and filt.fraction == 1.0
+    assert isinstance(filt._env, E.HangingStarts)
+    # every episode observes the estimate: the paper's noise, filtered
+    keys = jax.random.split(jax.random.key(0), 2000)
+    obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, p)
+    truth = jax.vmap(env.true_state)(st)
+    err = np.asarray(st.env_state.estimate - truth)
+    np.testing.assert_allclose(err.std(axis=0), 0.1, rtol=0.1)  # x^ = y at reset
+    np.testing.assert_allclose(obs[:, :5], jax.vmap(E.features)(
+        st.env_state.estimate), atol=1e-6)
+    assert isinstance(make_env("swingup", EnvConfig(noise_variance=0.0))[0], E.CartPole)
+
+
 def test_the_handover_balancer_drives_the_env_near_the_top(tmp_path):
     from jaxpole.rl.checkpoint import export_policy
     from jaxpole.rl.envs import load_balancer, make_env

@@ -194,6 +194,7 @@ class FilteredState:
     env_state: object
     estimate: jax.Array  # (4,) x^ [x, x_dot, theta, theta_dot]
     covariance: jax.Array  # (4, 4) P
+    on: jax.Array  # () bool: this episode observes x^ (else the exact features)
 
 
 class FilteredObservation(Wrapper):
@@ -207,8 +208,12 @@ class FilteredObservation(Wrapper):
     ``sigma_cart``, ``sigma_pole``, ``friction``, ``smoothing`` as `make_filtered`). The
     reset starts the filter at ``x^ = y``, ``P = R``. The observation is
     ``features(x^)`` (5,); a non-finite estimate terminates the episode
-    (``info["nonfinite"]``). ``env`` must observe the five features and report
-    ``substates`` and ``force``."""
+    (``info["nonfinite"]``; the filter keeps its last finite estimate). ``env``
+    must observe the five features and report ``substates`` and ``force``.
+
+    ``fraction`` (in [0, 1]; 1): the share of the episodes, drawn at each reset,
+    that observe the estimate; the others observe the inner env's exact features
+    (the filter runs in every episode)."""
 
     step_uses_key = True
 
@@ -218,9 +223,15 @@ class FilteredObservation(Wrapper):
                  sigma_cart: float = NOMINAL_MODEL["sigma_cart"],
                  sigma_pole: float = NOMINAL_MODEL["sigma_pole"],
                  friction: str = NOMINAL_MODEL["friction"],
-                 smoothing: float = NOMINAL_MODEL["smoothing"]):
+                 smoothing: float = NOMINAL_MODEL["smoothing"],
+                 fraction: float = 1.0):
         super().__init__(env)
         _check_features("FilteredObservation", env)
+        if (isinstance(fraction, bool) or not isinstance(fraction, numbers.Real)
+                or not 0.0 <= fraction <= 1.0):
+            raise ValueError(f"FilteredObservation: fraction = {fraction!r} is "
+                             "invalid: must be a number in [0, 1]")
+        self.fraction = float(fraction)
         var = _variance("FilteredObservation", variance, 4)
         if not np.all(var > 0):
             raise ValueError(
@@ -248,19 +259,26 @@ class FilteredObservation(Wrapper):
 
     def reset_env(self, key, params):
         k_env, k_obs = jax.random.split(key)
-        _, state = self._env.reset_env(k_env, params)
+        k_on = jax.random.fold_in(key, 1)  # beside the two draws fraction 1 makes
+        obs, state = self._env.reset_env(k_env, params)
         s0 = self._env.true_state(state)
         y0 = measure(self.realism, s0, k_obs).astype(s0.dtype)
         _, r = self._covariances(s0.dtype)
-        return features(y0), FilteredState(env_state=state, estimate=y0,
-                                           covariance=r)
+        on = jax.random.uniform(k_on, (), s0.dtype) < self.fraction
+        return self._observe(on, y0, obs), FilteredState(
+            env_state=state, estimate=y0, covariance=r, on=on)
+
+    def _observe(self, on, estimate, exact):
+        if self.fraction == 1.0:
+            return features(estimate)
+        return jnp.where(on, features(estimate).astype(exact.dtype), exact)
 
     def core_state(self, state: FilteredState):
         return self._env.core_state(state.env_state)
 
     def step_env(self, key, state: FilteredState, action, params):
         k_env, k_obs = jax.random.split(key)
-        _, env_state, reward, terminated, truncated, info = self._env.step_env(
+        exact, env_state, reward, terminated, truncated, info = self._env.step_env(
             k_env, state.env_state, action, params)
         est, cov = state.estimate, state.covariance
         dtype = est.dtype
@@ -276,11 +294,14 @@ class FilteredObservation(Wrapper):
         bad = ~(jnp.all(jnp.isfinite(est)) & jnp.all(jnp.isfinite(cov)))
         est = jnp.where(bad, state.estimate, est)
         cov = jnp.where(bad, state.covariance, cov)
+        bad = bad & state.on  # an episode that does not observe x^ goes on
         info = {**info, "nonfinite": info["nonfinite"] | bad}
         terminated = terminated | bad
         truncated = truncated & ~bad
-        out = FilteredState(env_state=env_state, estimate=est, covariance=cov)
-        return features(est), out, reward, terminated, truncated, info
+        out = FilteredState(env_state=env_state, estimate=est, covariance=cov,
+                            on=state.on)
+        return (self._observe(state.on, est, exact), out, reward, terminated,
+                truncated, info)
 
 
 @struct.dataclass

@@ -77,6 +77,11 @@ class EnvConfig:
         ``theta_dot`` [rad/s]; None: the paper's.
       hanging_starts: the fraction of the episodes that start from the pole hanging
         at rest instead (the `HangingStarts` wrapper; swing-up only). 0: none.
+      filtered_episodes: the fraction of the episodes in which the policy (and the
+        hand-over balancer) observe the extended Kalman filter's estimate from
+        measurements with the paper's noise (Sec. 4.3), as behind
+        `jaxpole.controllers.make_filtered` in the study (the
+        `FilteredObservation` wrapper, drawn per episode); 0: none.
       substeps: RK4 sub-steps of the training plant per 0.02 s control step
         (`jaxpole.env.CartPole`): 2 integrates at 10 ms, 20 at 1 ms (the step the
         study scores on, `jaxpole.experiments.scoring.SCORING_STEP`).
@@ -87,6 +92,7 @@ class EnvConfig:
     sensor_noise_std: Any = None
     start: Any = None
     hanging_starts: float = 0.0
+    filtered_episodes: float = 0.0
     substeps: int = 2
 
     def __post_init__(self):
@@ -118,6 +124,9 @@ class EnvConfig:
         h = self.hanging_starts
         if not _is_real(h) or not 0 <= h <= 1:
             _bad("EnvConfig", "hanging_starts", h, "must be a fraction in [0, 1]")
+        f = self.filtered_episodes
+        if not _is_real(f) or not 0 <= f <= 1:
+            _bad("EnvConfig", "filtered_episodes", f, "must be a fraction in [0, 1]")
         if self.start is not None:
             if not isinstance(self.start, tuple):
                 _bad("EnvConfig", "start", self.start,

@@ -151,6 +151,8 @@ def make_env(task: str, env_config: EnvConfig | None = None,
     env = E.CartPole(task, substeps=env_config.substeps)
     if env_config.hanging_starts:
         env = E.HangingStarts(env, env_config.hanging_starts)
+    if env_config.filtered_episodes:
+        env = E.FilteredObservation(env, fraction=env_config.filtered_episodes)
     if env_config.sensor_noise_std is not None:
         env = E.ObservationNoise(env, np.square(env_config.sensor_noise_std),
                                  space="state")
