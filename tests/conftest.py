@@ -6,6 +6,12 @@ os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
 # hermetic: no persistent compilation cache, in this process or in the CLI
 # sub-processes the tests start (the CLI switches it on by default: jaxpole.cache)
 os.environ["JAXPOLE_CACHE_DIR"] = "off"
+# the tests' programs are small and run briefly: XLA's optimisation passes cost more
+# than they save (a third of a compile-bound test's time). What the tests check
+# holds either way; the few claims about XLA's default compilation run in a fresh,
+# fully optimised process (test_dynamics). JAX_DISABLE_MOST_OPTIMIZATIONS=0 runs the
+# whole suite optimised; CLI sub-processes inherit the setting.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -232,21 +232,22 @@ def _sincos_ulp(dtype: str, limit: float) -> tuple[float, float]:
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_sincos_within_a_few_ulp_of_numpy(dtype):
-    """Within 3 ulp and 1 eps for |theta| <= 1e5 rad, as XLA compiles it by default
-    (the range reduction's multiply-adds fused)."""
-    ulp, absolute = _sincos_ulp(dtype, 1e5)
+    """Within 3 ulp and 1 eps for |theta| <= 4096 pi/2 rad in either dtype, whether
+    or not XLA fuses the range reduction's multiply-adds (the suite runs with most
+    optimisations off: tests/conftest.py)."""
+    ulp, absolute = _sincos_ulp(dtype, 4096 * np.pi / 2 - 1.0)
     assert ulp <= 3.0 and absolute <= np.finfo(dtype).eps
-    bad = jnp.array([np.inf, -np.inf, np.nan], dtype)
-    assert np.all(np.isnan(np.asarray(dynamics.sincos(bad))))
+    with jax.enable_x64(dtype == "float64"):
+        bad = jnp.array([np.inf, -np.inf, np.nan], dtype)
+        assert np.all(np.isnan(np.asarray(dynamics.sincos(bad))))
 
 
-def test_sincos_within_a_few_ulp_to_4096_quarter_turns_without_fused_multiply_adds():
-    """The docstring's bound where XLA does not fuse the reduction's multiply-adds:
-    |theta| <= 4096 pi/2 rad, in a process with most optimisations off."""
-    code = ("import numpy as np; from tests.test_dynamics import _sincos_ulp; "
-            "lim = 4096 * np.pi / 2 - 1.0; "
-            "print(*_sincos_ulp('float32', lim), *_sincos_ulp('float64', lim))")
-    env = dict(os.environ, JAX_DISABLE_MOST_OPTIMIZATIONS="1")
+def test_sincos_within_a_few_ulp_to_1e5_rad_fully_optimised():
+    """The docstring's 1e5 rad bound, under XLA's default optimisations (which fuse
+    the reduction's multiply-adds), in a fresh process as users run it."""
+    code = ("from tests.test_dynamics import _sincos_ulp; "
+            "print(*_sincos_ulp('float32', 1e5), *_sincos_ulp('float64', 1e5))")
+    env = dict(os.environ, JAX_DISABLE_MOST_OPTIMIZATIONS="0")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env,
                          capture_output=True, text=True, check=True).stdout.split()

@@ -186,6 +186,6 @@ def test_advance_on_components_equals_step(friction):
     plant = CartPoleParams()
     state = jnp.array([0.1, 0.0, 2.5, -1.0])
     kw = dict(method="rk4", substeps=3, friction=friction, smoothing=0.01)
-    want = step(plant, state, 1.5, 0.01, **kw)
+    want = jax.jit(lambda s: step(plant, s, 1.5, 0.01, **kw))(state)
     got = jax.jit(lambda s: advance(plant, tuple(s), 1.5, 0.01, **kw))(state)
     np.testing.assert_array_equal(jnp.stack(got), want)
