@@ -83,9 +83,9 @@ def sincos(theta):
     within 3 ulp (and 1 eps absolute) of the correctly rounded values for
     ``|theta| <= 1e5`` rad (float32; ``4096 pi / 2`` = 6434 rad where XLA does not
     fuse the reduction's multiply-adds, as under ``JAX_DISABLE_MOST_OPTIMIZATIONS``)
-    or ``1.6e6`` rad (float64); beyond that the
-    error grows with ``|theta|`` as the representation error of ``theta`` itself
-    does. Non-finite in, NaN out. Its derivative is the exact one, ``(cos, -sin)``.
+    or ``1.6e6`` rad (float64); beyond that the error grows with ``|theta|`` as the
+    representation error of ``theta`` itself does. Non-finite in, NaN out. Its
+    derivative is the exact one, ``(cos, -sin)``.
     """
     theta = jnp.asarray(theta)
     if not jnp.issubdtype(theta.dtype, jnp.floating):

@@ -209,8 +209,7 @@ def _sincos_ulp(dtype: str, limit: float) -> tuple[float, float]:
     of pi/2 and their neighbours."""
     with jax.enable_x64(dtype == "float64"):
         rng = np.random.default_rng(0)
-        quarter = np.arange(-4000, 4001) * (limit / 4000.0 / (np.pi / 2)) // 1
-        quarter = quarter * (np.pi / 2)
+        quarter = np.floor(np.linspace(-limit, limit, 8001) / (np.pi / 2)) * (np.pi / 2)
         x = np.concatenate([
             rng.uniform(-7.0, 7.0, 50_000),
             rng.uniform(-limit, limit, 50_000),
@@ -221,13 +220,11 @@ def _sincos_ulp(dtype: str, limit: float) -> tuple[float, float]:
         s, c = jax.jit(dynamics.sincos)(x)
         assert s.dtype == c.dtype == jnp.dtype(dtype)
         x64 = x.astype(np.float64)
-        worst = [0.0, 0.0]
-        for got, want in ((s, np.sin(x64)), (c, np.cos(x64))):
-            got = np.asarray(got, np.float64)
-            ulp = np.spacing(np.abs(want).astype(dtype)).astype(np.float64)
-            worst = [max(worst[0], float(np.max(np.abs(got - want) / ulp))),
-                     max(worst[1], float(np.max(np.abs(got - want))))]
-        return worst[0], worst[1]
+        got = np.asarray(jnp.concatenate([s, c]), np.float64)
+        want = np.concatenate([np.sin(x64), np.cos(x64)])
+        ulp = np.spacing(np.abs(want).astype(dtype)).astype(np.float64)
+        err = np.abs(got - want)
+        return float(np.max(err / ulp)), float(np.max(err))
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])

@@ -93,6 +93,15 @@ def _variance(name, variance, size):
     return var
 
 
+def _fraction(name, fraction) -> float:
+    """``fraction`` as a float, or ValueError unless it is a real number in [0, 1]."""
+    if (isinstance(fraction, bool) or not isinstance(fraction, numbers.Real)
+            or not 0.0 <= fraction <= 1.0):
+        raise ValueError(f"{name}: fraction = {fraction!r} is invalid: must be a "
+                         "number in [0, 1]")
+    return float(fraction)
+
+
 def _check_features(name, env):
     if env.observation_size != OBS_SIZE:
         raise ValueError(
@@ -117,11 +126,7 @@ class HangingStarts(Wrapper):
             raise ValueError(
                 f"HangingStarts must wrap the swing-up core CartPole('swingup') "
                 f"directly (it replaces the core's start state), got {env!r}")
-        if (isinstance(fraction, bool) or not isinstance(fraction, numbers.Real)
-                or not 0.0 <= fraction <= 1.0):
-            raise ValueError(f"HangingStarts: fraction = {fraction!r} is invalid: "
-                             "must be a number in [0, 1]")
-        self.fraction = float(fraction)
+        self.fraction = _fraction("HangingStarts", fraction)
 
     def reset_env(self, key, params):
         k_env, k_rest = jax.random.split(key)
@@ -227,11 +232,7 @@ class FilteredObservation(Wrapper):
                  fraction: float = 1.0):
         super().__init__(env)
         _check_features("FilteredObservation", env)
-        if (isinstance(fraction, bool) or not isinstance(fraction, numbers.Real)
-                or not 0.0 <= fraction <= 1.0):
-            raise ValueError(f"FilteredObservation: fraction = {fraction!r} is "
-                             "invalid: must be a number in [0, 1]")
-        self.fraction = float(fraction)
+        self.fraction = _fraction("FilteredObservation", fraction)
         var = _variance("FilteredObservation", variance, 4)
         if not np.all(var > 0):
             raise ValueError(

@@ -121,12 +121,10 @@ class EnvConfig:
         if not _is_int(self.substeps) or self.substeps < 1:
             _bad("EnvConfig", "substeps", self.substeps, "must be an int >= 1 (RK4 "
                  "sub-steps per 0.02 s control step)")
-        h = self.hanging_starts
-        if not _is_real(h) or not 0 <= h <= 1:
-            _bad("EnvConfig", "hanging_starts", h, "must be a fraction in [0, 1]")
-        f = self.filtered_episodes
-        if not _is_real(f) or not 0 <= f <= 1:
-            _bad("EnvConfig", "filtered_episodes", f, "must be a fraction in [0, 1]")
+        for name in ("hanging_starts", "filtered_episodes"):
+            v = getattr(self, name)
+            if not _is_real(v) or not 0 <= v <= 1:
+                _bad("EnvConfig", name, v, "must be a fraction in [0, 1]")
         if self.start is not None:
             if not isinstance(self.start, tuple):
                 _bad("EnvConfig", "start", self.start,
