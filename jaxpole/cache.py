@@ -3,7 +3,10 @@
 `compile_once(fn, *args)` lowers ``jax.jit(fn)`` for ``args`` and compiles it, unless
 a program of the same lowered text was compiled before in this process: equal text,
 equal program, so two runs of one shape (two `jaxpole.rl.driver.TrainingRun`s of one
-config, a run and its resume) compile once. Nothing is written anywhere.
+config, a run and its resume) compile once. A caller that knows what shapes the
+program (``key=``, e.g. a config's static fields) skips the tracing and lowering too
+when a program of that key and those argument types is kept. Nothing is written
+anywhere.
 
 JAX's persistent compilation cache: the command line's opt-in, never the library's.
 
@@ -35,16 +38,38 @@ _programs: collections.OrderedDict = collections.OrderedDict()
 _programs_lock = threading.Lock()
 
 
-def compile_once(fn, *args):
-    """``jax.jit(fn).lower(*args).compile()``, reusing a program of the same lowered
-    text compiled earlier in this process (module docstring). Returns the compiled
-    program (call it with arguments of ``args``' shapes and dtypes)."""
-    lowered = jax.jit(fn).lower(*args)
-    key = hashlib.sha256(lowered.as_text().encode()).hexdigest()
+def _kept(key):
     with _programs_lock:
         if key in _programs:
             _programs.move_to_end(key)
             return _programs[key]
+    return None
+
+
+def compile_once(fn, *args, key=None):
+    """``jax.jit(fn).lower(*args).compile()``, reusing a program of the same lowered
+    text compiled earlier in this process (module docstring). Returns the compiled
+    program (call it with arguments of ``args``' shapes and dtypes).
+
+    ``key`` (hashable, optional): the caller's name for everything besides the
+    arguments' types that shapes ``fn``'s program (for a training run: its
+    config's `static_key` and its balancer's architecture). A program kept under
+    an equal key, equal argument types (tree structure, shapes, dtypes) and the
+    same ``jax_enable_x64`` is returned without tracing ``fn``; the caller vouches
+    that equal keys trace equal programs."""
+    if key is not None:
+        leaves, tree = jax.tree_util.tree_flatten(args)
+        key = ("key", key, str(tree), tuple(str(jax.typeof(v)) for v in leaves),
+               bool(jax.config.jax_enable_x64))
+        kept = _kept(key)
+        if kept is not None:
+            return kept
+    lowered = jax.jit(fn).lower(*args)
+    if key is None:
+        key = hashlib.sha256(lowered.as_text().encode()).hexdigest()
+        kept = _kept(key)
+        if kept is not None:
+            return kept
     compiled = lowered.compile()
     with _programs_lock:
         _programs[key] = compiled

@@ -2,7 +2,15 @@
 
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+# two host devices (tests/test_distributed.py); XLA:CPU's fusion emitters off: the
+# older emitters compile the tests' programs in about two thirds of the time (an
+# MPC step 7.8 -> 5.0 s, a tiny pair 38 -> 28 s). Results agree to rounding, but
+# two programs that fuse differently may differ in the last bit: the claims of
+# bit-equal programs (``@pytest.mark.default_compile``) run with XLA's default
+# emitters in a fresh process (tests/test_default_compile.py).
+FAST_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+os.environ.setdefault("XLA_FLAGS",
+                      f"--xla_force_host_platform_device_count=2 {FAST_EMITTERS}")
 # hermetic: no persistent compilation cache, in this process or in the CLI
 # sub-processes the tests start (the CLI switches it on by default: jaxpole.cache)
 os.environ["JAXPOLE_CACHE_DIR"] = "off"
@@ -17,6 +25,21 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 
 SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared")
+
+
+def fast_emitters() -> bool:
+    """Whether this process compiles with the fast emitters (module comment)."""
+    return FAST_EMITTERS in os.environ.get("XLA_FLAGS", "")
+
+
+def pytest_collection_modifyitems(config, items):
+    if not fast_emitters():
+        return
+    skip = pytest.mark.skip(reason="a claim about XLA's default compilation: run in "
+                            "a fresh process by tests/test_default_compile.py")
+    for item in items:
+        if item.get_closest_marker("default_compile"):
+            item.add_marker(skip)
 
 
 @pytest.fixture

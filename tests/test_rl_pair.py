@@ -194,14 +194,15 @@ def test_three_seeds_each_behind_its_own_balancer_are_one_compiled_program(
     try:
         with TrainingRun(cfg, [0, 1, 2], str(tmp_path / "sweep"), progress=False,
                          balancer=balancers, balancer_source=["a", "b", "c"]) as run:
-            # traced once, compiled once (none: this process compiled the same
-            # program before, for test_rl_train's two balancers)
-            assert len(traces) == 1 and compiles.count("jit(chunk)") <= 1
+            # traced and compiled at most once (neither: this process compiled
+            # the same program before, for test_rl_train's two balancers)
+            assert len(traces) <= 1 and compiles.count("jit(chunk)") <= 1
+            traced = len(traces)
             compiled = compiles.count("jit(chunk)")
             while not run.done:
                 run.step()
             # every seed's chunks ran the one program: no other trace or compile
-            assert len(traces) == 1 and compiles.count("jit(chunk)") == compiled
+            assert len(traces) == traced and compiles.count("jit(chunk)") == compiled
             for state, b in zip(run.states, balancers, strict=True):
                 for x, y in zip(jax.tree_util.tree_leaves(state.env_params.weights),
                                 jax.tree_util.tree_leaves(b.weights), strict=True):

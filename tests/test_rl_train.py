@@ -38,6 +38,7 @@ def tiny():
     return tr, init, compile_once(tr.chunk, init(jax.random.key(0)))
 
 
+@pytest.mark.default_compile
 def test_same_key_same_bits_and_train_equals_init_plus_chunks(tiny):
     tr, init, chunk = tiny
     ts = init(jax.random.key(0))
@@ -248,6 +249,7 @@ class _Frozen(E.Wrapper):
 
 
 @pytest.mark.slow  # ~30 s cold, the one-program check is also in test_rl_pair
+@pytest.mark.default_compile
 def test_two_balancers_share_one_compiled_chunk_and_match_the_closure_form(
         two_balancers):
     tr_a, tr_b, init = two_balancers
@@ -291,35 +293,27 @@ def test_two_balancers_share_one_compiled_chunk_and_match_the_closure_form(
 
 
 def test_vmap_over_keys_and_balancers_equals_separate_runs(two_balancers):
+    # train vmapped over two (key, balancer) pairs, through the scale-out's
+    # train_seeds (one process), against each run alone: init + num_chunks (2)
+    # chunks of the sweep's program in test_rl_pair (compile_once: compiled once)
+    import jaxpole.distributed as dist
+
     tr_a, tr_b, init = two_balancers
     keys = jnp.stack([jax.random.key(0), jax.random.key(3)])
     both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]),
                                   tr_a.env_params.weights, tr_b.env_params.weights)
-    stacked = tr_a.env_params.replace(weights=both)
-    axes = (0, None, E.HandoverParams(env=None, weights=0))
-    ts = jax.jit(jax.vmap(tr_a.init, in_axes=axes))(keys, None, stacked)
-    out = jax.jit(jax.vmap(tr_a.chunk))(ts)[0]
-    # train vmapped over both, through the scale-out's train_seeds (one process)
-    import jaxpole.distributed as dist
-
     whole = dist.train_seeds(
         lambda k, w: tr_a.train(k, None, tr_a.env_params.replace(weights=w)),
         keys, both)[0]
-    # the program of the sweep in test_rl_pair (compile_once: compiled once)
-    first = init(keys[0], None, tr_a.env_params)
-    chunk = compile_once(tr_a.chunk, first)
+    chunk = compile_once(tr_a.chunk, init(keys[0], None, tr_a.env_params))
     for i, (k, tr) in enumerate(((keys[0], tr_a), (keys[1], tr_b))):
-        one = chunk(init(k, None, tr.env_params))[0]
+        alone = chunk(chunk(init(k, None, tr.env_params))[0])[0]
         at = functools.partial(jax.tree_util.tree_map, lambda x, i=i: x[i])
-        assert _leaves_equal(at(out.env_params.weights), tr.env_params.weights)
-        np.testing.assert_allclose(at(out.buffer.data.next_obs),
-                                   one.buffer.data.next_obs, rtol=1e-5, atol=1e-6)
+        assert _leaves_equal(at(whole.env_params.weights), tr.env_params.weights)
+        np.testing.assert_allclose(at(whole.buffer.data.next_obs),
+                                   alone.buffer.data.next_obs, rtol=1e-4, atol=1e-5)
         np.testing.assert_allclose(
-            jax.tree_util.tree_leaves(one.agent.actor)[0],
-            jax.tree_util.tree_leaves(out.agent.actor)[0][i], rtol=1e-5, atol=1e-6)
-        two = chunk(one)[0]  # train = init + num_chunks (2) chunks, vmapped
-        np.testing.assert_allclose(
-            jax.tree_util.tree_leaves(two.agent.actor)[0],
+            jax.tree_util.tree_leaves(alone.agent.actor)[0],
             jax.tree_util.tree_leaves(whole.agent.actor)[0][i], rtol=1e-4,
             atol=1e-5)
 

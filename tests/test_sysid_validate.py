@@ -165,8 +165,8 @@ def test_free_swing_core_jit_equals_eager_and_vmap_equals_loop():
     jitted = jax.jit(free.identify_free_swing_arrays)(t, traj[:, 0], traj[:, 2])
     np.testing.assert_allclose(float(eager.length), float(jitted.length), rtol=1e-12)
     thetas = jnp.stack([traj[:, 2], traj[:, 2] + 2 * jnp.pi])
-    batch = jax.vmap(lambda th: free.identify_free_swing_arrays(t, traj[:, 0], th))(
-        thetas)
+    batch = jax.jit(jax.vmap(
+        lambda th: free.identify_free_swing_arrays(t, traj[:, 0], th)))(thetas)
     np.testing.assert_allclose(np.asarray(batch.length), float(eager.length),
                                rtol=1e-9)
     assert int(eager.pole_status) == status.OK

@@ -90,6 +90,7 @@ from jaxpole.files import (
     write_json,
 )
 from jaxpole.rl import checkpoint as ck
+from jaxpole.rl.agent import hyper_of
 from jaxpole.rl.config import TrainConfig
 from jaxpole.rl.train import (
     average_start,
@@ -404,8 +405,6 @@ def _schedule_to(ts, config: TrainConfig):
     ``config.iterations``, and its weight average over the last
     ``config.actor_average`` (a resumed run may have grown; the saved state holds
     the old length). An average whose window now lies ahead starts afresh."""
-    from jaxpole.rl.agent import hyper_of
-
     jnp = jax.numpy
     new = hyper_of(config)
     at = lambda old, v: jnp.broadcast_to(v, jnp.shape(old))  # noqa: E731
@@ -521,6 +520,9 @@ class TrainingRun:
             checkpoint_every, progress, command)
         self.validation, self.log = validation, log
         trainer = make_train(config, balancer=balancers[0] if balancers else None)
+        # what shapes the run's programs besides their arguments (compile_once)
+        self._program_key = (config.static_key(),
+                             balancers[0].apply if balancers else None)
         self._env_params = [trainer.env_params.replace(weights=b.weights)
                             for b in balancers] or [trainer.env_params] * len(seeds)
         self._env_info = dict(
@@ -569,9 +571,11 @@ class TrainingRun:
             rows = [r for r in rows if int(float(r["iteration"])) <= step]
         else:
             # one program per shape (compile_once): runs of one config share it
-            init = compile_once(lambda k, p: trainer.init(k, None, p), keys[0],
-                                self._env_params[0])
-            states = [init(k, p) for k, p in zip(keys, self._env_params, strict=True)]
+            hyper = hyper_of(config)
+            init = compile_once(trainer.init, keys[0], hyper, self._env_params[0],
+                                key=("init", self._program_key))
+            states = [init(k, hyper, p)
+                      for k, p in zip(keys, self._env_params, strict=True)]
         if self.progress:
             log(f"[{config.task}] compiling ... (one program per shape; cached in "
                 f"{jax.config.jax_compilation_cache_dir or 'memory'})")
@@ -579,7 +583,8 @@ class TrainingRun:
         # the env params (a hand-over balancer's weights included) are an argument,
         # not constants: runs behind other balancers of one architecture share the
         # programs
-        self._chunk = compile_once(trainer.chunk, states[0])
+        self._chunk = compile_once(trainer.chunk, states[0],
+                                   key=("chunk", self._program_key))
         self._score = None if score is None else jax.jit(score)
         compile_s = self.compile_s = time.perf_counter() - t_compile
         if self.progress:
