@@ -80,6 +80,7 @@ def _two_processes_match_one(tmp_path, which):
             np.testing.assert_array_equal(got[name], value, err_msg=name)
 
 
+@pytest.mark.default_compile
 def test_two_processes_equal_one_process(tmp_path):
     """Batched evaluation (5 plants, padded to 6) and multi-seed training (3 seeds)
     over two processes: every process gets the whole result, bit for bit the

@@ -28,7 +28,7 @@ def test_observation_noise_statistics_and_state_space():
     var = np.array([0.01, 0.04, 0.0, 0.09, 0.25])
     noisy = E.ObservationNoise(core, variance=var)
     keys = jax.random.split(jax.random.key(0), 4000)
-    obs, st = jax.vmap(noisy.reset, in_axes=(0, None))(keys, p)
+    obs, st = jax.jit(jax.vmap(noisy.reset, in_axes=(0, None)))(keys, p)
     err = np.asarray(obs) - np.asarray(E.features(st.state))
     np.testing.assert_allclose(err.std(axis=0), np.sqrt(var), rtol=0.05, atol=1e-7)
     np.testing.assert_allclose(err.mean(axis=0), 0.0, atol=0.02)
@@ -285,7 +285,8 @@ def test_handover_weights_are_data_one_program_vmap_equals_loop(x64):
         # vmap over keys AND over the two balancers = the loop
         stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *ws)
         keys = jax.random.split(jax.random.key(5), 2)
-        vf, vh, _ = jax.vmap(run, in_axes=(0, E.HandoverParams(env=None, weights=0)))(
+        vf, vh, _ = jax.jit(jax.vmap(
+            run, in_axes=(0, E.HandoverParams(env=None, weights=0))))(
             keys, p.replace(weights=stacked))
         for i in range(2):
             lf, lh, _ = jrun(keys[i], p.replace(weights=ws[i]))
@@ -315,7 +316,7 @@ def test_hanging_starts_draw_the_hanging_rest_for_their_fraction(x64):
         chex.assert_trees_all_close(st.plant, st_c.plant, rtol=1e-6)
         # an episode that ends starts again from the rest in its fraction: step's
         # auto-reset goes through the wrapper
-        out = jax.vmap(env.step, in_axes=(0, 0, None, None))(
+        out = jax.jit(jax.vmap(env.step, in_axes=(0, 0, None, None)))(
             keys, st.replace(time=jnp.full_like(st.time, 499)), 0.0, p)
         s1 = np.asarray(out[1].state)
         again = np.all(s1 == np.array([0.0, 0.0, np.pi, 0.0], s1.dtype), axis=1)
@@ -358,7 +359,7 @@ def test_final_obs_is_the_step_env_observation_and_vmap_equals_loop(name):
     p = env.default_params
     keys = jax.random.split(jax.random.key(7), 3)
     actions = jnp.array([-1.0, 0.5, 2.0])
-    obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, p)
+    obs, st = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, p)
     assert obs.shape == (3, env.observation_size)
     def both(k, s, a):  # step and, from its first key, step_env: one program
         return env.step(k, s, a, p), env.step_env(jax.random.split(k)[0], s, a, p)

@@ -149,15 +149,19 @@ def test_sample_params_respects_table3_and_uniform_inertia():
     np.testing.assert_allclose(ps.force_limit, 6.0)
 
 
-def test_sample_params_same_key_same_bits_and_jittable():
-    a = sample_params(jax.random.key(3), n=16)
-    b = jax.jit(lambda k: sample_params(k, n=16))(jax.random.key(3))
-    c = sample_params(jax.random.key(4), n=16)
-    for name in FIELD_NAMES:
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-    assert not np.array_equal(a.cart_mass, c.cart_mass)
-    one = sample_params(jax.random.key(0))
-    assert one.batch_shape == ()
+@pytest.mark.default_compile
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_sample_params_same_key_same_bits_and_jittable(dtype):
+    with jax.enable_x64(dtype == "float64"):
+        a = sample_params(jax.random.key(3), n=16)
+        b = jax.jit(lambda k: sample_params(k, n=16))(jax.random.key(3))
+        c = sample_params(jax.random.key(4), n=16)
+        for name in FIELD_NAMES:
+            assert getattr(a, name).dtype == dtype
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        assert not np.array_equal(a.cart_mass, c.cart_mass)
+        one = sample_params(jax.random.key(0))
+        assert one.batch_shape == ()
 
 
 def test_ranges_validation():
@@ -221,9 +225,11 @@ def test_sample_params_under_jit_with_inverted_bounds_gives_nan_plants(dtype):
         f = jax.jit(sample)
         good = f(jnp.asarray(1.0, dtype), jnp.asarray(1.2, dtype))
         assert np.all(jax.vmap(is_valid)(good))
-        # same bits as the eager (validated) sampler for a valid range
+        # the eager (validated) sampler's plants for a valid range (the same bits
+        # under the default compilation: test_sample_params_same_key_same_bits...)
         eager = sample(1.0, 1.2)
-        np.testing.assert_array_equal(good.cart_mass, eager.cart_mass)
+        np.testing.assert_allclose(good.cart_mass, eager.cart_mass,
+                                   rtol=4 * np.finfo(dtype).eps)
         # inverted: NaN, flagged, not every plant at the lower bound
         bad = f(jnp.asarray(1.2, dtype), jnp.asarray(1.0, dtype))
         assert np.all(np.isnan(bad.cart_mass))

@@ -132,7 +132,7 @@ def test_sensor_noise_std_is_noise_on_the_measured_state_under_the_papers():
     env, p = make_env("balance", EnvConfig(noise_variance=0.0, sensor_noise_std=std))
     assert isinstance(env, E.ObservationNoise) and env.space == "state"
     keys = jax.random.split(jax.random.key(0), 4000)
-    obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, p)
+    obs, st = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, p)
     err = np.asarray(obs) - np.asarray(E.features(jax.vmap(env.true_state)(st)))
     # noise where the sensors make it: on x_dot and theta_dot, none on x and theta
     np.testing.assert_allclose(err[:, [1, 4]].std(axis=0), [0.01, 0.05], rtol=0.05)
@@ -166,8 +166,8 @@ def test_filtered_episodes_put_the_filter_over_the_starts_under_the_history():
     assert isinstance(filt._env, E.HangingStarts)
     # every episode observes the estimate: the paper's noise, filtered
     keys = jax.random.split(jax.random.key(0), 2000)
-    obs, st = jax.vmap(env.reset, in_axes=(0, None))(keys, p)
-    truth = jax.vmap(env.true_state)(st)
+    obs, st = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, p)
+    truth = jax.jit(jax.vmap(env.true_state))(st)
     err = np.asarray(st.env_state.estimate - truth)
     np.testing.assert_allclose(err.std(axis=0), 0.1, rtol=0.1)  # x^ = y at reset
     np.testing.assert_allclose(obs[:, :5], jax.vmap(E.features)(
