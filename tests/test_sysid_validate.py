@@ -121,8 +121,9 @@ def test_validate_is_zero_at_the_truth_and_hold_error_by_hand():
     force = np.repeat(rng.uniform(-4, 4, 40), 10)  # 4 s, piecewise constant
     s = jnp.array([0.0, 0.0, np.pi - 0.5, 0.0])
     states = [s]
+    one = jax.jit(lambda s, f: step(plant, s, f, 0.01))
     for f in force[:-1]:
-        s = step(plant, s, f, 0.01)
+        s = one(s, f)
         states.append(s)
     states = np.asarray(jnp.stack(states))
     t = 0.01 * np.arange(force.size)
