@@ -181,28 +181,6 @@ def test_soft_targets_follow_eq_37_and_the_actor_moves_every_delay_updates():
     del online
 
 
-def test_the_actor_ascends_the_q_its_config_names():
-    # critics frozen (rate 0): the actor's loss is -mean_b Q(s_b, mu(s_b)) of the
-    # first critic, or of the mean of the two (TrainConfig.actor_q), by hand
-    o = _fixed_batch(None).obs
-    losses = {}
-    for actor_q in ("first", "mean"):
-        cfg = TrainConfig(hidden=(8, 8), batch_size=8, twin_critic=True,
-                          actor_q=actor_q)
-        agent = make_agent(cfg, 5)
-        h = hyper_of(cfg).replace(critic_lr=jnp.float32(0.0))
-        s0 = agent.init(jax.random.key(0), h)
-        _, m = agent.update(s0, _fixed_batch, jax.random.key(1), h)
-        a = agent.actor.apply(s0.actor, o)
-        q = np.stack([agent.critic.apply(
-            jax.tree_util.tree_map(lambda x, k=k: x[k], s0.critic), o, a)
-            for k in (0, 1)])
-        want = -q[0].mean() if actor_q == "first" else -q.mean()
-        assert float(m["actor_loss"]) == pytest.approx(float(want), rel=1e-5)
-        losses[actor_q] = float(m["actor_loss"])
-    assert losses["first"] != pytest.approx(losses["mean"], rel=1e-3)
-
-
 def test_rates_are_traced_one_program_serves_any_rates():
     cfg = TrainConfig(hidden=(8, 8), batch_size=8)
     agent = make_agent(cfg, 5)

@@ -22,8 +22,6 @@ from jaxpole.rl.config import EnvConfig, TrainConfig, paper_config
     ("task", "walk", "TrainConfig.task"),
     ("twin_critic", 1, "TrainConfig.twin_critic"),
     ("mirror", "yes", "TrainConfig.mirror = 'yes' is invalid: must be true or false"),
-    ("actor_q", "min", "TrainConfig.actor_q = 'min' is invalid: must be one of "
-     "\\('first', 'mean'\\)"),
     ("policy_delay", 3, "must divide updates_per_step"),
     ("batch_size", 2_000_000, "must be <= buffer_size"),
     ("iterations", 150, "multiple of chunk_iterations"),

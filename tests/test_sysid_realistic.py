@@ -213,8 +213,8 @@ def _free_swing(held, x64):
 @pytest.mark.parametrize("held", [True, False], ids=["held", "free"])
 def test_free_swing_recovers_the_ratios(held, x64):
     t, x, theta, plant = _free_swing(held, x64)
-    M, m, l, J = (plant.cart_mass, plant.pole_mass, plant.pole_com,
-                  plant.pole_inertia)
+    M, m, l, J = (float(v) for v in (plant.cart_mass, plant.pole_mass,
+                                     plant.pole_com, plant.pole_inertia))
     with jax.enable_x64(x64):
         res = identify_free_swing(t, x, theta)
     assert int(res.pole_status) == status.OK

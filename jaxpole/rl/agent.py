@@ -3,8 +3,7 @@
 Critic target Eq. (36), critic loss Eq. (35), policy gradient Eq. (38), soft target
 updates Eq. (37) (`optax.incremental_update`). TD3's stabilisers: ``twin_critic``,
 ``target_noise`` (smoothed target action), ``policy_delay = d`` (actor and targets
-every d critic updates); ``actor_q``: the actor ascends the first critic (TD3) or the
-mean of the critics. ``mirror``: half of each critic batch replaced by its mirror
+every d critic updates). ``mirror``: half of each critic batch replaced by its mirror
 image (`jaxpole.rl.replay.mirror_half`); the actor's batch stays as drawn, so it may
 break the symmetry at the hanging rest.
 
@@ -178,15 +177,11 @@ def make_agent(config, obs_size: int, extra_size: int = 0) -> Agent:
         return agent, dict(critic_loss=cl, q_mean=jnp.mean(q))
 
     def actor_step(agent: AgentState, batch: Transition, hyper: Hyper):
-        s = seen(batch.obs, batch.privileged)
-        if config.actor_q == "mean":
-            q_of = lambda a: jnp.mean(q_all(agent.critic, s, a), axis=0)  # noqa: E731
-        else:
-            first = jax.tree_util.tree_map(lambda x: x[0], agent.critic)
-            q_of = lambda a: critic.apply(first, s, a)  # noqa: E731
+        first = jax.tree_util.tree_map(lambda x: x[0], agent.critic)
 
-        def loss(ap):  # Eq. (38): ascend Q(s, mu(s))
-            return -jnp.mean(q_of(actor.apply(ap, batch.obs)))
+        def loss(ap):  # Eq. (38): ascend Q(s, mu(s)) of the first critic
+            a = actor.apply(ap, batch.obs)
+            return -jnp.mean(critic.apply(first, seen(batch.obs, batch.privileged), a))
 
         al, grads = jax.value_and_grad(loss)(agent.actor)
         updates, opt = tx.update(grads, _with_rate(agent.actor_opt, hyper.actor_lr),

@@ -41,7 +41,6 @@ from typing import Any
 
 TASKS = ("swingup", "balance")
 NOISES = ("ou", "gaussian")
-ACTOR_QS = ("first", "mean")
 START_FIELDS = ("x", "x_dot", "theta", "theta_dot")
 
 
@@ -179,9 +178,6 @@ class TrainConfig:
     hidden: tuple[int, ...] = (128, 200)
     # stabilisers
     twin_critic: bool = False  # clipped double Q (TD3)
-    # the Q the actor ascends (Eq. 38): the first critic's (TD3) or the mean over
-    # the critics (half the variance of the critic's error along the action)
-    actor_q: str = "first"
     layer_norm: bool = False  # LayerNorm before each hidden ReLU
     target_noise: float = 0.0  # std of target-policy smoothing (normalised action)
     n_step: int = 1  # n-step returns
@@ -213,8 +209,6 @@ class TrainConfig:
             bad("task", f"must be one of {TASKS}")
         if self.noise not in NOISES:
             bad("noise", f"must be one of {NOISES}")
-        if self.actor_q not in ACTOR_QS:
-            bad("actor_q", f"must be one of {ACTOR_QS}")
         for name in ("num_envs", "iterations", "chunk_iterations", "updates_per_step",
                      "buffer_size", "batch_size", "n_step", "policy_delay"):
             v = getattr(self, name)
