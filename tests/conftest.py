@@ -5,9 +5,10 @@ import os
 # two host devices (tests/test_distributed.py); XLA:CPU's fusion emitters off: the
 # older emitters compile the tests' programs in about two thirds of the time (an
 # MPC step 7.8 -> 5.0 s, a tiny pair 38 -> 28 s). Results agree to rounding, but
-# two programs that fuse differently may differ in the last bit: the claims of
-# bit-equal programs (``@pytest.mark.default_compile``) run with XLA's default
-# emitters in a fresh process (tests/test_default_compile.py).
+# two programs that fuse differently may differ in the last bit: the claims about
+# XLA's default compilation (``@pytest.mark.default_compile``: bit-equal programs,
+# fused accuracy) run with its defaults in a fresh process
+# (tests/test_default_compile.py).
 FAST_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
 os.environ.setdefault("XLA_FLAGS",
                       f"--xla_force_host_platform_device_count=2 {FAST_EMITTERS}")
@@ -16,9 +17,9 @@ os.environ.setdefault("XLA_FLAGS",
 os.environ["JAXPOLE_CACHE_DIR"] = "off"
 # the tests' programs are small and run briefly: XLA's optimisation passes cost more
 # than they save (a third of a compile-bound test's time). What the tests check
-# holds either way; the few claims about XLA's default compilation run in a fresh,
-# fully optimised process (test_dynamics). JAX_DISABLE_MOST_OPTIMIZATIONS=0 runs the
-# whole suite optimised; CLI sub-processes inherit the setting.
+# holds either way, but for the claims about XLA's default compilation
+# (``default_compile``, as above). JAX_DISABLE_MOST_OPTIMIZATIONS=0 runs the whole
+# suite optimised; CLI sub-processes inherit the setting.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import jax  # noqa: E402
@@ -27,13 +28,15 @@ import pytest  # noqa: E402
 SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared")
 
 
-def fast_emitters() -> bool:
-    """Whether this process compiles with the fast emitters (module comment)."""
-    return FAST_EMITTERS in os.environ.get("XLA_FLAGS", "")
+def suite_compile() -> bool:
+    """Whether this process compiles with the suite's settings, not XLA's defaults:
+    the fast emitters or most optimisations off (module comments)."""
+    return (FAST_EMITTERS in os.environ.get("XLA_FLAGS", "")
+            or os.environ.get("JAX_DISABLE_MOST_OPTIMIZATIONS") == "1")
 
 
 def pytest_collection_modifyitems(config, items):
-    if not fast_emitters():
+    if not suite_compile():
         return
     skip = pytest.mark.skip(reason="a claim about XLA's default compilation: run in "
                             "a fresh process by tests/test_default_compile.py")

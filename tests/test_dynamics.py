@@ -1,6 +1,3 @@
-import os
-import subprocess
-import sys
 
 import chex
 import jax
@@ -239,18 +236,13 @@ def test_sincos_within_a_few_ulp_of_numpy(dtype):
         assert np.all(np.isnan(np.asarray(dynamics.sincos(bad))))
 
 
-def test_sincos_within_a_few_ulp_to_1e5_rad_fully_optimised():
+@pytest.mark.default_compile
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+def test_sincos_within_a_few_ulp_to_1e5_rad_fully_optimised(dtype):
     """The docstring's 1e5 rad bound, under XLA's default optimisations (which fuse
-    the reduction's multiply-adds), in a fresh process as users run it."""
-    code = ("from tests.test_dynamics import _sincos_ulp; "
-            "print(*_sincos_ulp('float32', 1e5), *_sincos_ulp('float64', 1e5))")
-    env = dict(os.environ, JAX_DISABLE_MOST_OPTIMIZATIONS="0")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    out = subprocess.run([sys.executable, "-c", code], cwd=root, env=env,
-                         capture_output=True, text=True, check=True).stdout.split()
-    ulp32, abs32, ulp64, abs64 = map(float, out)
-    assert ulp32 <= 3.0 and abs32 <= np.finfo(np.float32).eps
-    assert ulp64 <= 3.0 and abs64 <= np.finfo(np.float64).eps
+    the reduction's multiply-adds)."""
+    ulp, absolute = _sincos_ulp(dtype, 1e5)
+    assert ulp <= 3.0 and absolute <= np.finfo(dtype).eps
 
 
 def test_sincos_vmap_and_exact_derivative(x64):

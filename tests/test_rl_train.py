@@ -307,11 +307,18 @@ def test_vmap_over_keys_and_balancers_equals_separate_runs(two_balancers):
         keys, both)[0]
     chunk = compile_once(tr_a.chunk, init(keys[0], None, tr_a.env_params))
     for i, (k, tr) in enumerate(((keys[0], tr_a), (keys[1], tr_b))):
-        alone = chunk(chunk(init(k, None, tr.env_params))[0])[0]
+        one = chunk(init(k, None, tr.env_params))[0]
+        alone = chunk(one)[0]
         at = functools.partial(jax.tree_util.tree_map, lambda x, i=i: x[i])
         assert _leaves_equal(at(whole.env_params.weights), tr.env_params.weights)
-        np.testing.assert_allclose(at(whole.buffer.data.next_obs),
-                                   alone.buffer.data.next_obs, rtol=1e-4, atol=1e-5)
+        # the first chunk's transitions (the buffer does not wrap), then all
+        first = int(one.buffer.size)
+        next_obs = at(whole.buffer.data.next_obs)
+        np.testing.assert_allclose(next_obs[:first],
+                                   one.buffer.data.next_obs[:first], rtol=1e-5,
+                                   atol=1e-6)
+        np.testing.assert_allclose(next_obs, alone.buffer.data.next_obs, rtol=1e-4,
+                                   atol=1e-5)
         np.testing.assert_allclose(
             jax.tree_util.tree_leaves(alone.agent.actor)[0],
             jax.tree_util.tree_leaves(whole.agent.actor)[0][i], rtol=1e-4,
