@@ -12,7 +12,13 @@ import scipy.linalg
 from jaxpole.controller import Controller
 from jaxpole.controllers import make_filtered, make_mpc
 from jaxpole.controllers.lqr import linearize, lqr_gain
-from jaxpole.controllers.mpc import MPCState, plan_cost, solve, valid_data
+from jaxpole.controllers.mpc import (
+    MPCState,
+    plan_cost,
+    select_cost,
+    solve,
+    valid_data,
+)
 from jaxpole.evaluate import evaluate
 from jaxpole.params import CartPoleParams, nominal, sample_params
 from jaxpole.params import xi as xi_of
@@ -73,6 +79,50 @@ def test_first_action_is_the_lqr_law_near_upright():
                                    atol=3e-4 * np.abs(k_d) @ np.abs(s))
         # the two laws differ by more than the tolerance: the plan moved
         assert abs(-k_c @ s + k_d @ s) > 0.01 * abs(k_d @ s)
+
+
+def test_near_upright_a_sample_plans_on_the_balance_cost():
+    """The default swing-up weights and energy terms, the paper's LQR weights as the
+    balance cost: within ``balance_angle`` the controller's command (warm-started as
+    in the test above) is the discrete LQR law of those weights (SciPy's DARE), with
+    ``balance_angle = 0`` it is not."""
+    q_bal = np.array([20.0, 5.0, 100.0, 50.0])
+    xi = np.asarray(xi_of(FRICTIONLESS))
+    k_d = _dlqr(xi, q_bal, 1.0, H, 9.81)
+    k_c = lqr_gain(xi, np.diag(q_bal), 1.0, 9.81)
+    ad, bd = _zoh(xi, H, 9.81)
+    kw = dict(horizon=HORIZON_LQ, balance_q=q_bal, rail_weight=0.0, force_limit=1e3,
+              init_amplitude=0.0, adapt=False)
+    on = make_mpc(FRICTIONLESS, balance_angle=0.2, **kw)
+    off = make_mpc(FRICTIONLESS, balance_angle=0.0, **kw)
+    act = jax.jit(chex.assert_max_traces(
+        lambda c, st, obs: c.act(st, obs, jax.random.PRNGKey(0)), n=1))
+    st0 = on.init(jax.random.PRNGKey(0))
+    for s in ([0.01, 0.0, 0.004, 0.0], [-0.005, 0.02, -0.003, 0.01]):
+        x, warm = np.asarray(s), []
+        for _ in range(HORIZON_LQ):
+            warm.append(-k_c @ x)
+            x = ad @ x + bd * warm[-1]
+        st = st0.replace(plan=jnp.asarray(warm, st0.plan.dtype))
+        s = jnp.asarray(s)
+        f_on, _ = act(on, st, s)
+        f_off, _ = act(off, st, s)
+        np.testing.assert_allclose(float(f_on), -k_d @ s, rtol=3e-3,
+                                   atol=3e-4 * np.abs(k_d) @ np.abs(s))
+        assert abs(float(f_off) + float(k_d @ s)) > 0.05 * abs(float(k_d @ s))
+
+
+def test_select_cost_reads_the_wrapped_angle_of_the_sample():
+    d = make_mpc(balance_angle=0.2).data
+    for theta, near in ((0.1, True), (2 * np.pi - 0.1, True), (-0.19, True),
+                        (0.25, False), (np.pi, False)):
+        c = select_cost(d, jnp.array([0.0, 0.0, theta, 0.0]))
+        q, p = (d.balance_q, d.balance_terminal) if near else (d.q, d.terminal)
+        np.testing.assert_array_equal(c.q, q)
+        np.testing.assert_array_equal(c.terminal, p)
+        assert (float(c.energy_weight) == 0.0) == near
+        assert (float(c.energy_rate) == 0.0) == near
+        np.testing.assert_array_equal(c.rail_weight, d.rail_weight)
 
 
 # one compiled act and one compiled solve for every controller of these settings
@@ -157,12 +207,14 @@ def test_new_weights_and_models_do_not_recompile(small):
     plans = []
     for kw in (dict(), dict(q=(10.0, 1.0, 5.0, 1.0), r=2.0, energy_weight=50.0),
                dict(model=CartPoleParams(pole_com=0.25), rail_margin=0.08,
-                    smoothing=0.1)):
+                    smoothing=0.1),
+               dict(balance_q=(10.0, 1.0, 50.0, 5.0), balance_angle=3.2)):
         c = make_mpc(**SMALL, **kw)
         plans.append(np.asarray(_act(c, c.init(key), obs, key)[1].plan))
     # (_act asserts that it is traced once)
-    # the new data were used: three different plans from one compilation
-    assert not np.allclose(plans[0], plans[1]) and not np.allclose(plans[0], plans[2])
+    # the new data were used: four different plans from one compilation (the last
+    # plans the hanging pole on the balance cost: balance_angle > pi)
+    assert not any(np.allclose(plans[0], p) for p in plans[1:])
 
 
 @pytest.mark.parametrize("kwargs, match", [
@@ -179,6 +231,9 @@ def test_new_weights_and_models_do_not_recompile(small):
     (dict(rail_margin=0.3), "rail_margin"),
     (dict(smoothing=0.0), "smoothing"),
     (dict(terminal=np.full((4, 4), np.nan)), "terminal"),
+    (dict(balance_q=(1.0, 1.0, -1.0, 1.0)), "balance_q"),
+    (dict(balance_terminal=np.full((4, 4), np.inf)), "balance_terminal"),
+    (dict(balance_angle=np.nan), "balance_angle"),
     (dict(period=0.02, plan_dt=0.015), "plan_dt"),
     (dict(period=-0.02), "period"),
     (dict(model=("cart_mass", -1.0)), "model"),

@@ -322,7 +322,7 @@ def test_tiny_study_reports_the_paper_pair(monkeypatch, tmp_path):
     from jaxpole.rl.policy import SHIPPED
 
     def train_pair(seed, out_dir, **kw):
-        assert kw["handover"] is False
+        assert kw["recipe"] == "paper"  # Table 2 as written, its hand-over off
         return {**{t: os.path.join(SHIPPED, t) for t in rl_stage.TASKS},
                 "wall_s": {t: 1.0 for t in rl_stage.TASKS},
                 "curves": {t: {"env_steps": [1.0], "mean_return": [-1.0]}

@@ -23,6 +23,16 @@ which makes a short horizon pump energy towards upright, ``T = horizon plan_dt``
 ``rail_half_length``). Forces are bounded to ``+- force_limit`` (the model's, by
 default) inside the plan; ``w_e`` is ``energy_rate``, ``w_E`` ``energy_weight``.
 
+That is the swing-up cost. A sample whose measured angle is within ``balance_angle``
+of upright plans on the balance cost instead (`select_cost`): running weights
+``balance_q`` (default the paper's LQR weights of Sec. 5.2, `PAPER_Q`), terminal
+weight ``balance_terminal`` (default the Riccati solution for them) and no energy
+terms, so near upright the plan is the paper's LQR problem with the force bound and
+the rail penalty added. The swing-up cost's light angle weight lets the pole wander
+more than the 0.1 rad the study's success allows once noise enters; the LQR weights
+on the whole swing forbid the swing-up (measured in ``docs/mpc.md``). The
+choice reads the sample's state, not the plan's, so one plan has one cost.
+
 The pole's length is the model error that matters most at the catch (a wrong length
 makes the pole arrive with the wrong energy), so by default (static ``adapt=True``) the
 controller estimates it online from its own measurements: the pole row of Eq. (4),
@@ -50,7 +60,7 @@ data-dependent loops, so a batch vectorises):
   less per iteration (no second-order information, no feedback in the rollout),
   and succeeds on far fewer plants; iLQR is the default for that reason.
 
-Near upright with a long horizon, no active constraint and no energy or rail term, the
+Near upright with a long horizon, no active constraint and no rail term, the
 converged iLQR plan's first force is the discrete-time LQR law of the linearised
 model, which tends to the continuous-time gain ``-K X`` of `jaxpole.controllers.lqr`
 as ``plan_dt -> 0``. The first sample's plan is a sine of ``init_amplitude`` at the
@@ -82,8 +92,8 @@ import numpy as np
 from flax import struct
 
 from jaxpole.controller import Controller
-from jaxpole.controllers.lqr import PAPER_R, linearize, solve_care
-from jaxpole.dynamics import sincos
+from jaxpole.controllers.lqr import PAPER_Q, PAPER_R, linearize, solve_care
+from jaxpole.dynamics import sincos, wrap_angle
 from jaxpole.integrate import advance
 from jaxpole.params import CartPoleParams, is_valid
 from jaxpole.params import xi as xi_of
@@ -94,13 +104,15 @@ DEFAULT_Q = (20.0, 5.0, 10.0, 1.0)  # running weights on z
 DEFAULT_HORIZON = 40  # plan steps (0.8 s at 0.02 s)
 DEFAULT_ITERATIONS = 3
 DEFAULT_PERIOD = 0.02  # [s]
-DEFAULT_SMOOTHING = 0.2  # [m/s], the plan model's Coulomb tanh scale
+DEFAULT_SMOOTHING = 0.05  # [m/s], the plan model's Coulomb tanh scale
 DEFAULT_ENERGY_WEIGHT = 400.0
-DEFAULT_ENERGY_RATE = 100.0  # [1/s]
+DEFAULT_ENERGY_RATE = 200.0  # [1/s]
 DEFAULT_RAIL_WEIGHT = 2.0e4  # [1/(m^2 s)]
 DEFAULT_RAIL_MARGIN = 0.15  # [m]: the penalty starts 5 cm from the centre
 DEFAULT_POLE_PRIOR = 5.0
 DEFAULT_INIT_AMPLITUDE = 2.0  # [N], first plan: a sine at the pole's frequency
+DEFAULT_BALANCE_Q = PAPER_Q  # the balance cost's running weights: the paper's LQR
+DEFAULT_BALANCE_ANGLE = 0.2  # [rad]
 _QUU_MIN = 1e-6
 _UNROLL = 1
 
@@ -125,6 +137,10 @@ class MPCData:
         frequency), which breaks the symmetry of the hanging rest state.
       pole_prior: weight (>= 0, in samples of unit regressor) of the model's own
         pole length in the online estimate (`pole_scale`; ``adapt=True`` only).
+      balance_q: ``(4,)`` running weights on ``z`` of the balance cost [per s].
+      balance_terminal: ``(4, 4)`` terminal weight of the balance cost.
+      balance_angle: [rad] the balance cost plans the samples whose measured angle
+        is within this of upright (`select_cost`); >= 0 (0: never).
     """
 
     model: CartPoleParams
@@ -139,6 +155,9 @@ class MPCData:
     force_limit: jax.Array
     init_amplitude: jax.Array
     pole_prior: jax.Array
+    balance_q: jax.Array
+    balance_terminal: jax.Array
+    balance_angle: jax.Array
 
 
 @struct.dataclass
@@ -192,15 +211,17 @@ def valid_data(data: MPCData) -> jax.Array:
     ok = ok & jnp.all(jnp.isfinite(d.q)) & jnp.all(d.q >= 0)
     for v in (d.r, d.smoothing, d.force_limit):
         ok = ok & jnp.isfinite(v) & (v > 0)
+    ok = ok & jnp.all(jnp.isfinite(d.balance_q)) & jnp.all(d.balance_q >= 0)
     for v in (d.pole_prior, d.energy_weight, d.energy_rate, d.rail_weight,
-              d.rail_margin, d.init_amplitude):
+              d.rail_margin, d.init_amplitude, d.balance_angle):
         ok = ok & jnp.isfinite(v) & (v >= 0)
     ok = ok & (d.rail_margin < d.model.rail_half_length)
-    p = d.terminal
-    finite = jnp.all(jnp.isfinite(p))
-    p0 = jnp.where(finite, p, 0.0)
-    tol = 1e-5 * jnp.maximum(1.0, jnp.max(jnp.abs(p0)))
-    return ok & finite & jnp.all(jnp.abs(p0 - p0.T) <= tol)
+    for p in (d.terminal, d.balance_terminal):
+        finite = jnp.all(jnp.isfinite(p))
+        p0 = jnp.where(finite, p, 0.0)
+        tol = 1e-5 * jnp.maximum(1.0, jnp.max(jnp.abs(p0)))
+        ok = ok & finite & jnp.all(jnp.abs(p0 - p0.T) <= tol)
+    return ok
 
 
 def _check_data(data: MPCData) -> None:
@@ -211,12 +232,14 @@ def _check_data(data: MPCData) -> None:
         data.model.validate()
     except ValueError as err:
         raise ValueError(f"make_mpc: model is invalid: {err}") from err
-    q = np.asarray(data.q, dtype=float) if _concrete(data.q) else None
-    if q is not None and (q.shape != (4,) or not np.all(np.isfinite(q))
-                          or np.any(q < 0)):
-        raise ValueError(
-            f"make_mpc: q = {q.tolist()} must be 4 finite weights >= 0 on "
-            "[x, x_dot, 2 sin(theta/2), theta_dot]")
+    for name in ("q", "balance_q"):
+        value = getattr(data, name)
+        q = np.asarray(value, dtype=float) if _concrete(value) else None
+        if q is not None and (q.shape != (4,) or not np.all(np.isfinite(q))
+                              or np.any(q < 0)):
+            raise ValueError(
+                f"make_mpc: {name} = {q.tolist()} must be 4 finite weights >= 0 on "
+                "[x, x_dot, 2 sin(theta/2), theta_dot]")
     _check_scalar("r", data.r, positive=True)
     _check_scalar("smoothing", data.smoothing, positive=True)
     _check_scalar("force_limit", data.force_limit, positive=True)
@@ -226,18 +249,23 @@ def _check_data(data: MPCData) -> None:
     _check_scalar("rail_margin", data.rail_margin)
     _check_scalar("init_amplitude", data.init_amplitude)
     _check_scalar("pole_prior", data.pole_prior)
+    _check_scalar("balance_angle", data.balance_angle)
     if _concrete((data.rail_margin, data.model)) and not (
             float(data.rail_margin) < float(data.model.rail_half_length)):
         raise ValueError(
             f"make_mpc: rail_margin = {float(data.rail_margin)!r} m must be below the "
             f"model's rail_half_length = {float(data.model.rail_half_length)!r} m")
-    if _concrete(data.terminal):
-        p = np.asarray(data.terminal, dtype=float)
+    for name in ("terminal", "balance_terminal"):
+        value = getattr(data, name)
+        if not _concrete(value):
+            continue
+        p = np.asarray(value, dtype=float)
         if (p.shape != (4, 4) or not np.all(np.isfinite(p))
                 or not np.allclose(p, p.T, rtol=1e-5, atol=1e-8)):
             raise ValueError(
-                f"make_mpc: terminal = {p.tolist()} must be a finite symmetric (4, 4) "
-                "matrix")
+                f"make_mpc: {name} = {p.tolist()} must be a finite symmetric (4, 4) "
+                "matrix (the default is the LQR cost-to-go: is the model "
+                "stabilisable?)")
 
 
 # ---------------------------------------------------------------------------------
@@ -516,6 +544,21 @@ def _solve(data, s0, plan, cfg):
 # ---------------------------------------------------------------------------------
 
 
+def select_cost(data: MPCData, state0) -> MPCData:
+    """The data one sample's plan uses: the balance cost (``balance_q``,
+    ``balance_terminal``, no energy terms) when the measured angle ``state0[2]``,
+    wrapped, is within ``balance_angle`` of upright, the swing-up cost otherwise.
+    Elementwise (``jnp.where``), so a batch vectorises."""
+    near = jnp.abs(wrap_angle(jnp.asarray(state0)[2])) < data.balance_angle
+    zero = jnp.zeros_like(data.energy_weight)
+    return data.replace(
+        q=jnp.where(near, data.balance_q, data.q),
+        terminal=jnp.where(near, data.balance_terminal, data.terminal),
+        energy_weight=jnp.where(near, zero, data.energy_weight),
+        energy_rate=jnp.where(near, zero, data.energy_rate))
+
+
+
 def _pole_constant(model: CartPoleParams):
     """``c = ml / (J + ml^2)`` [1/m]: ``th_dd = c (g sin th - cos th x_dd)`` (the
     pole row of Eq. 4)."""
@@ -590,6 +633,7 @@ class _MPCAct:
                                       new, 0.0)
             plan_data = data.replace(
                 model=scaled_model(data.model, pole_scale(data.model, stats)))
+        plan_data = select_cost(plan_data, s0)
         plan, _ = _solve(plan_data, _as_tuple(s0), state.plan, self.cfg)
         n = self.cfg.shift
         warm = jnp.concatenate([plan[n:], jnp.broadcast_to(plan[-1], (n,))])
@@ -647,6 +691,9 @@ def make_mpc(
     init_amplitude=DEFAULT_INIT_AMPLITUDE,
     adapt: bool = True,
     pole_prior=DEFAULT_POLE_PRIOR,
+    balance_q=DEFAULT_BALANCE_Q,
+    balance_terminal=None,
+    balance_angle=DEFAULT_BALANCE_ANGLE,
 ) -> Controller:
     """An MPC controller (swing-up and balance) planning on ``model``.
 
@@ -669,6 +716,11 @@ def make_mpc(
         the model's).
       adapt: static; estimate the pole's length online (`pole_regression`) and plan
         on the model with the estimated pole (`scaled_model`).
+      balance_q: ``(4,)`` running weights of the balance cost (default the paper's
+        LQR weights, `jaxpole.controllers.lqr.PAPER_Q`); balance_terminal: its
+        ``(4, 4)`` terminal weight (default ``terminal_scale`` times
+        `terminal_weight` for ``balance_q``, ``r``); balance_angle: [rad] the
+        balance cost plans within this of upright (`select_cost`; 0 never).
     Returns:
       A `Controller` named ``"mpc"`` (data `MPCData`, state `MPCState`) with
       ``period``. A batch of controllers (one model per plant): build inside
@@ -722,6 +774,16 @@ def make_mpc(
     if terminal.shape != (4, 4):
         raise ValueError(f"make_mpc: terminal must have shape (4, 4), got "
                          f"{terminal.shape}")
+    balance_q = jnp.asarray(balance_q, float)
+    if balance_q.shape != (4,):
+        raise ValueError(f"make_mpc: balance_q must have shape (4,), got "
+                         f"{balance_q.shape}")
+    if balance_terminal is None:
+        balance_terminal = terminal_scale * terminal_weight(model, balance_q, r)
+    balance_terminal = jnp.asarray(balance_terminal, float)
+    if balance_terminal.shape != (4, 4):
+        raise ValueError(f"make_mpc: balance_terminal must have shape (4, 4), got "
+                         f"{balance_terminal.shape}")
     # one dtype for every leaf (no weak types): a default model and a sampled one
     # then share the compiled program
     model = jax.tree_util.tree_map(lambda v: jnp.asarray(v, float), model)
@@ -736,6 +798,9 @@ def make_mpc(
                                 else force_limit, float),
         init_amplitude=jnp.asarray(init_amplitude, float),
         pole_prior=jnp.asarray(pole_prior, float),
+        balance_q=balance_q,
+        balance_terminal=0.5 * (balance_terminal + balance_terminal.T),
+        balance_angle=jnp.asarray(balance_angle, float),
     )
     if _concrete(terminal) and not np.all(np.isfinite(np.asarray(terminal))):
         raise ValueError(
