@@ -382,7 +382,9 @@ def test_the_mpc_column_plans_on_the_identified_model():
     ident = {"kp": [1.18, 2.04, 4.26], "xi": [1.18, 0.0264, 0.007744]}
     columns = study.model_controllers(ident)
     assert list(columns) == ["model_based", "mpc"]
-    ctrl, model = columns["mpc"]
+    ctrl, model, own = columns["mpc"]
+    # the paper's controller's filter trusts the identified model; the MPC's does not
+    assert columns["model_based"][2] is True and own is False
     plant = study._identified_plant(ident)
     assert ctrl.period == pytest.approx(0.02)
     for name, value in plant.asdict().items():

@@ -347,7 +347,9 @@ def write_report(results: dict, out_dir: str) -> str:
         "state (Sec. 4.3); "
         "*+ EKF* = the same noise, seen through an extended Kalman filter on the "
         "controller's model (`jaxpole.controllers.make_filtered`: the identified "
-        "plant for the model-based controller, the nominal plant for the DDPG pair).",
+        "plant for the model-based controller, trusted as the plant's own, and for "
+        "the MPC, with the filter's allowance for model error; the nominal plant for "
+        "the DDPG pair).",
         "",
         _scoring_sentence(results),
         "",

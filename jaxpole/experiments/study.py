@@ -265,15 +265,19 @@ def mpc_controller(model: CartPoleParams) -> Controller:
 
 
 def model_controllers(ident: dict, *, mpc: bool = True
-                      ) -> dict[str, tuple[Controller, CartPoleParams]]:
+                      ) -> dict[str, tuple[Controller, CartPoleParams, bool]]:
     """The controllers built from one identification (``ident``: `identify_rig`'s
     ``kp`` and ``xi``), by column: ``"model_based"`` (Sec. 3) and ``"mpc"``
-    (`mpc_controller`, when ``mpc``), each with the model it was
-    built from (the EKF's model in front of it)."""
+    (`mpc_controller`, when ``mpc``), each with the model it was built from (the
+    EKF's model in front of it) and whether the EKF treats that model as the plant's
+    own (`score_conditions`' ``own_model``). The paper's controller does (its
+    Table 4 setting); the MPC's filter allows for model error (`NOMINAL_MODEL`), with
+    which it succeeds behind the filter on 93 % of 200 week-1 trials against 78.5 %
+    (and 83 % of week-2 trials against 0 %, the week-1 model in both; docs/mpc.md)."""
     plant = _identified_plant(ident)
-    out = {"model_based": (_model_based(ident), plant)}
+    out = {"model_based": (_model_based(ident), plant, True)}
     if mpc:
-        out["mpc"] = (mpc_controller(plant), plant)
+        out["mpc"] = (mpc_controller(plant), plant, False)
     return out
 
 
@@ -282,9 +286,9 @@ def _score_columns(ident: dict, trials: scenario.Trials, cfg: StudyConfig
     """Every `model_controllers` column on ``trials`` under every sensing condition
     (the model-based controller with its 10 ms figures)."""
     return {
-        name: score_conditions(ctrl, trials, model, own_model=True,
+        name: score_conditions(ctrl, trials, model, own_model=own,
                                coarse=name == "model_based")
-        for name, (ctrl, model) in model_controllers(ident, mpc=cfg.mpc).items()
+        for name, (ctrl, model, own) in model_controllers(ident, mpc=cfg.mpc).items()
     }
 
 
