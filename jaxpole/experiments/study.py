@@ -270,10 +270,9 @@ def model_controllers(ident: dict, *, mpc: bool = True
     ``kp`` and ``xi``), by column: ``"model_based"`` (Sec. 3) and ``"mpc"``
     (`mpc_controller`, when ``mpc``), each with the model it was built from (the
     EKF's model in front of it) and whether the EKF treats that model as the plant's
-    own (`score_conditions`' ``own_model``). The paper's controller does (its
-    Table 4 setting); the MPC's filter allows for model error (`NOMINAL_MODEL`), with
-    which it succeeds behind the filter on 93 % of 200 week-1 trials against 78.5 %
-    (and 83 % of week-2 trials against 0 %, the week-1 model in both; docs/mpc.md)."""
+    own (`score_conditions`' ``own_model``): the paper's controller's does (its
+    Table 4 setting), the MPC's allows for model error (`NOMINAL_MODEL`; the
+    measurement behind it: ``docs/mpc.md``)."""
     plant = _identified_plant(ident)
     out = {"model_based": (_model_based(ident), plant, True)}
     if mpc:
