@@ -669,6 +669,17 @@ def terminal_weight(model: CartPoleParams, q, r):
                       jnp.asarray(r, float).reshape(1, 1))
 
 
+def _terminal(name, p, model, q, r, terminal_scale):
+    """A terminal weight ``(4, 4)``, symmetrised: ``p``, or by default
+    ``terminal_scale`` times `terminal_weight` of ``model`` for ``q``, ``r``."""
+    if p is None:
+        p = terminal_scale * terminal_weight(model, q, r)
+    p = jnp.asarray(p, float)
+    if p.shape != (4, 4):
+        raise ValueError(f"make_mpc: {name} must have shape (4, 4), got {p.shape}")
+    return 0.5 * (p + p.T)
+
+
 def make_mpc(
     model: CartPoleParams | None = None,
     *,
@@ -768,27 +779,18 @@ def make_mpc(
             model.validate()
         except ValueError as err:
             raise ValueError(f"make_mpc: model is invalid: {err}") from err
-    if terminal is None:
-        terminal = terminal_scale * terminal_weight(model, q, r)
-    terminal = jnp.asarray(terminal, float)
-    if terminal.shape != (4, 4):
-        raise ValueError(f"make_mpc: terminal must have shape (4, 4), got "
-                         f"{terminal.shape}")
+    terminal = _terminal("terminal", terminal, model, q, r, terminal_scale)
     balance_q = jnp.asarray(balance_q, float)
     if balance_q.shape != (4,):
         raise ValueError(f"make_mpc: balance_q must have shape (4,), got "
                          f"{balance_q.shape}")
-    if balance_terminal is None:
-        balance_terminal = terminal_scale * terminal_weight(model, balance_q, r)
-    balance_terminal = jnp.asarray(balance_terminal, float)
-    if balance_terminal.shape != (4, 4):
-        raise ValueError(f"make_mpc: balance_terminal must have shape (4, 4), got "
-                         f"{balance_terminal.shape}")
+    balance_terminal = _terminal("balance_terminal", balance_terminal, model,
+                                 balance_q, r, terminal_scale)
     # one dtype for every leaf (no weak types): a default model and a sampled one
     # then share the compiled program
     model = jax.tree_util.tree_map(lambda v: jnp.asarray(v, float), model)
     data = MPCData(
-        model=model, q=q, r=r, terminal=0.5 * (terminal + terminal.T),
+        model=model, q=q, r=r, terminal=terminal,
         energy_weight=jnp.asarray(energy_weight, float),
         energy_rate=jnp.asarray(energy_rate, float),
         rail_weight=jnp.asarray(rail_weight, float),
@@ -799,13 +801,9 @@ def make_mpc(
         init_amplitude=jnp.asarray(init_amplitude, float),
         pole_prior=jnp.asarray(pole_prior, float),
         balance_q=balance_q,
-        balance_terminal=0.5 * (balance_terminal + balance_terminal.T),
+        balance_terminal=balance_terminal,
         balance_angle=jnp.asarray(balance_angle, float),
     )
-    if _concrete(terminal) and not np.all(np.isfinite(np.asarray(terminal))):
-        raise ValueError(
-            f"make_mpc: terminal = {np.asarray(terminal).tolist()} must be finite (the "
-            "default is the LQR cost-to-go: is the model stabilisable?)")
     _check_data(data)
     cfg = _Settings(horizon=horizon, iterations=iterations, method=method,
                     plan_dt=plan_dt, substeps=substeps, shift=shift,
