@@ -1,5 +1,6 @@
 import inspect
 import os
+import shutil
 
 import jax
 import numpy as np
@@ -52,6 +53,8 @@ def test_study_config_validation():
         StudyConfig(paper_ddpg="yes")
     with pytest.raises(ValueError, match="train = 1 must be True or False"):
         StudyConfig(train=1)
+    with pytest.raises(ValueError, match="raw_noise_plants = 3 must be an even int"):
+        StudyConfig(raw_noise_plants=3)
 
 
 def test_the_flags_set_the_papers_ddpg_and_the_recipe():
@@ -98,6 +101,47 @@ def test_real_pushes_identify_when_the_data_is_there(shared_data_dir):
     assert out is not None and len(out["files"]) == 4
     total, fc, k = out["kp"]
     assert 0.2 < total < 2.0 and 0.0 < fc < 3.0 and 0.0 < k < 10.0
+
+
+def test_raw_noise_is_scored_on_the_head_of_the_trials_the_rest_on_all(monkeypatch):
+    from jaxpole.controllers import model_based_from_params
+    from jaxpole.experiments import scoring
+    from jaxpole.params import sample_params, table3_ranges
+
+    plants = sample_params(jax.random.key(1), table3_ranges(), n=6)
+    trials = scenario.trials(CartPoleParams(), 6, jax.random.key(2)).replace(
+        params=plants)
+    ctrl = model_based_from_params(plants)  # one controller per plant
+    seen = []  # lab, the raw paper noise, behind the filter: in this order
+
+    def score(controller, cut, realism, *, batched, coarse):
+        seen.append((controller, cut))
+        return {"n": cut.states0.shape[0]}
+
+    monkeypatch.setattr(scoring, "score", score)
+    out = scoring.score_conditions(ctrl, trials, plants, own_model=True,
+                                   batched=True, raw_noise_trials=2)
+    assert out["lab"]["n"] == 6 and out[scenario.FILTERED]["n"] == 6
+    assert out["paper_noise"]["n"] == 2
+    _lab, (raw_ctrl, raw), _filtered = seen
+    np.testing.assert_array_equal(raw.states0, trials.states0[:2])
+    np.testing.assert_array_equal(raw.params.pole_com, plants.pole_com[:2])
+    for cut, full in zip(jax.tree.leaves(raw_ctrl), jax.tree.leaves(ctrl),
+                         strict=True):
+        np.testing.assert_array_equal(cut, full[:2])  # plant i keeps controller i
+    with pytest.raises(ValueError, match=r"n = 7 must be in \[1, 6\]"):
+        scenario.head(trials, 7)
+
+
+def test_the_report_says_when_the_raw_noise_cells_score_fewer_plants():
+    from jaxpole.experiments.report import _raw_noise_sentence
+
+    def population(raw):
+        return {"rl_composite": {"lab": {"n": 1000}, "paper_noise": {"n": raw},
+                                 scenario.FILTERED: {"n": 1000}}}
+
+    assert "first 100 of the 1000 plants" in _raw_noise_sentence(population(100))
+    assert _raw_noise_sentence(population(1000)) == ""
 
 
 def test_real_pushes_absent_is_none(tmp_path):
@@ -147,19 +191,21 @@ def test_tiny_study_writes_a_report(tmp_path):
         assert os.path.getsize(tmp_path / fig) > 0
 
 
-def _fake_pair_training(monkeypatch):
+def _fake_pair_training(monkeypatch, actors=None):
     """`train_pair` and `score_everywhere` replaced by recorders (no training: the
-    "trained" actors are the shipped files); returns the lists of their calls."""
+    "trained" actors are the file prefixes ``actors[task]``, default the shipped
+    files); returns the lists of their calls."""
     from jaxpole.experiments import rl_stage, scoring
     from jaxpole.rl.policy import SHIPPED
 
     calls = {"train": [], "score": []}
     real = inspect.signature(rl_stage.train_pair)
+    actors = actors or {t: os.path.join(SHIPPED, t) for t in rl_stage.TASKS}
 
     def train_pair(seed, out_dir, **kw):
         real.bind(seed, out_dir, **kw)  # called as the real one can be
         calls["train"].append(dict(seed=seed, out_dir=out_dir, **kw))
-        return {**{t: os.path.join(SHIPPED, t) for t in rl_stage.TASKS},
+        return {**actors,
                 "wall_s": {"swingup": 12.0, "balance": 3.0}, "total_s": 13.0,
                 "curves": {t: {"env_steps": [1.0, 2.0], "mean_return": [-9.0, -8.0]}
                            for t in rl_stage.TASKS}}
@@ -219,39 +265,60 @@ def test_study_trains_the_paper_pair_apart_and_scores_it_like_the_other(
     assert list(_rl_controllers(out)) == ["rl_composite"]
 
 
-def test_study_scores_the_shipped_pair_on_the_trained_pairs_trials(
+def test_study_scores_the_shipped_pair_only_where_the_trained_pair_differs(
         monkeypatch, tmp_path):
     from jaxpole.experiments import rl_stage
+    from jaxpole.experiments.study import _rl_controllers
 
+    # the fake's "trained" actors are the shipped files: one pair, scored once
     calls = _fake_pair_training(monkeypatch)
     cfg = StudyConfig(trials=2, population=2, train=True, seed=0)
     out = rl_stage.run(cfg, str(tmp_path), jax.random.key(3), log=lambda s: None)
     (train,) = calls["train"]
     assert train["recipe"] == cfg.recipe and train["seed"] == 0
-    (_, k_shipped), (_, k_trained) = calls["score"]
-    assert np.array_equal(jax.random.key_data(k_shipped),
-                          jax.random.key_data(k_trained))
-    # the fake's "trained" actors are the shipped files
     same = out["same_as_shipped"]
     assert same["swingup"] and same["balance"]
     assert "train_pair(0" in same["shipped_command"]
+    assert len(calls["score"]) == 1 and "shipped_scores" not in out
+    assert list(_rl_controllers(out)) == ["rl_composite"]
+
+    # one weight changed: the shipped pair is scored beside it on the same trials
+    changed = _changed_copy(tmp_path / "changed", "swingup")
+    calls = _fake_pair_training(monkeypatch, actors=changed)
+    out = rl_stage.run(cfg, str(tmp_path), jax.random.key(3), log=lambda s: None)
+    assert not out["same_as_shipped"]["swingup"] and out["same_as_shipped"]["balance"]
+    (_, k_shipped), (_, k_trained) = calls["score"]
+    assert np.array_equal(jax.random.key_data(k_shipped),
+                          jax.random.key_data(k_trained))
+    assert out["shipped_scores"] == {"n_calls": 1}
+    assert list(_rl_controllers(out)) == ["rl_trained_now", "rl_shipped"]
 
 
-def test_same_as_shipped_tells_one_changed_weight(tmp_path):
-    from jaxpole.experiments.rl_stage import TASKS, same_as_shipped
+def _changed_copy(folder, task):
+    """The shipped actors copied into ``folder``, ``task``'s first weight moved by
+    one ulp; returns ``{task: file prefix}``."""
+    from jaxpole.experiments.rl_stage import TASKS
     from jaxpole.rl.policy import SHIPPED
 
-    info = {}
-    for task in TASKS:
-        with np.load(os.path.join(SHIPPED, task + ".npz")) as f:
+    folder.mkdir(exist_ok=True)
+    out = {}
+    for t in TASKS:
+        with np.load(os.path.join(SHIPPED, t + ".npz")) as f:
             arrays = {k: f[k] for k in f.files}
-        if task == "balance":
+        if t == task:
             k = sorted(arrays)[0]
             arrays[k] = arrays[k].copy()
             arrays[k].flat[0] = np.nextafter(arrays[k].flat[0], np.inf)  # one ulp
-        np.savez(tmp_path / f"{task}.npz", **arrays)
-        info[task] = str(tmp_path / task)
-    same = same_as_shipped(info)
+        np.savez(folder / f"{t}.npz", **arrays)
+        shutil.copy(os.path.join(SHIPPED, t + ".json"), folder / f"{t}.json")
+        out[t] = str(folder / t)
+    return out
+
+
+def test_same_as_shipped_tells_one_changed_weight(tmp_path):
+    from jaxpole.experiments.rl_stage import same_as_shipped
+
+    same = same_as_shipped(_changed_copy(tmp_path, "balance"))
     assert same["swingup"] is True and same["balance"] is False
 
 
@@ -294,7 +361,12 @@ def test_report_shows_the_paper_pair_beside_the_trained_and_shipped():
     fig = {"10": "a/fig10.png", "10_paper": "a/p.png"}
     text = "\n".join(_rl_lines(rl, fig))
     assert "is the shipped pair bit for bit" in text
-    assert "| shipped pair (last actors of `jaxpole.rl.train_pair(0)`) |" in text
+    assert "| shipped pair (trained by `jaxpole.rl.train_pair(0)`) |" in text
+    # equal bits: the shipped pair is not scored again, its row is this run's
+    alone = {k: v for k, v in rl.items() if k != "shipped_scores"}
+    text = "\n".join(_rl_lines(alone, fig))
+    assert f"| trained in this run (the shipped pair) | {half} |" in text
+    assert "| shipped pair" not in text and "its scores are the shipped" in text
     rl["same_as_shipped"]["balance"] = False
     text = "\n".join(_rl_lines(rl, fig))
     assert "This run's balance actor differs from the shipped one" in text
@@ -366,7 +438,7 @@ def test_study_config_refuses_bad_map_settings():
         StudyConfig(map_trials=0)
 
 
-def test_the_mpc_column_is_opt_in():
+def test_the_mpc_column_can_be_left_out():
     from jaxpole.experiments import study
 
     ident = {"kp": [1.18, 2.04, 4.26], "xi": [1.18, 0.0264, 0.007744]}
@@ -431,8 +503,9 @@ def test_study_flags_set_the_mpc_column_and_the_maps():
         return _config(build_parser().parse_args(["study", *argv]))
 
     default = cfg()
-    assert not default.mpc and (default.map_size, default.map_trials) == (6, 4)
-    changed = cfg("--mpc", "--map-size", "3", "--map-trials", "2")
-    assert changed.mpc and (changed.map_size, changed.map_trials) == (3, 2)
+    assert default.mpc and (default.map_size, default.map_trials) == (6, 4)
+    changed = cfg("--no-mpc", "--map-size", "3", "--map-trials", "2")
+    assert not changed.mpc and (changed.map_size, changed.map_trials) == (3, 2)
+    assert cfg("--mpc").mpc
     with pytest.raises(ValueError, match="map_size = 1"):
         cfg("--map-size", "1")

@@ -45,8 +45,8 @@ def _config(args):
     for name in ("map_size", "map_trials"):
         if getattr(args, name) is not None:
             changes[name] = getattr(args, name)
-    if args.mpc:
-        changes["mpc"] = True
+    if args.mpc is not None:
+        changes["mpc"] = args.mpc
     return dataclasses.replace(cfg, **changes)
 
 
@@ -142,10 +142,10 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=seed, help="root seed (default 0)")
     p.add_argument("--data-dir", help="folder holding complexpendulum/ (real pushes); "
                                       "default ../shared/data, skipped when absent")
-    p.add_argument("--mpc", action="store_true",
-                   help="score the MPC column too (jaxpole.controllers.mpc; off by "
-                   "default: about 0.25 s of CPU an episode, it would take the "
-                   "study past 10 minutes)")
+    p.add_argument("--mpc", action=argparse.BooleanOptionalAction, default=None,
+                   help="score the MPC column (jaxpole.controllers.mpc, planning on "
+                   "the identified model; default on; --no-mpc leaves it out: its "
+                   "episodes cost about 100x the others')")
     p.add_argument("--map-size", type=positive_int,
                    help="grid points per axis of the robustness maps (>= 2, "
                    "default 6)")

@@ -170,8 +170,7 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
                   "by side).", ""]
     if rl.get("training"):
         lines += [
-            "Both agents are the last actors of their runs (no selection; the "
-            f"recipe `{rl.get('recipe')}` of `jaxpole.rl.recipes`).",
+            _exported_sentence(rl.get("recipe")),
             "",
             f"![Fig. 10]({os.path.basename(fig['10'])})",
             "",
@@ -199,13 +198,15 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
             f"![Fig. 10, Table 2 as written]({os.path.basename(fig['10_paper'])})",
             "",
         ]
-    rows = [("trained in this run" if rl["trained"] else "shipped pair", rl["scores"])]
     same = rl.get("same_as_shipped") or {}
+    label = "trained in this run" if rl["trained"] else "shipped pair"
+    if rl["trained"] and not rl.get("shipped_scores"):
+        label += " (the shipped pair)"
+    rows = [(label, rl["scores"])]
     if rl.get("shipped_scores"):
         made_by = same.get("shipped_command")
-        rows.append(("shipped pair (last actors" + (f" of `{made_by}`" if made_by
-                                                     else "") + ")",
-                     rl["shipped_scores"]))
+        rows.append(("shipped pair" + (f" (trained by `{made_by}`)" if made_by
+                                       else ""), rl["shipped_scores"]))
     if paper:
         rows.append((PAPER_ROW, paper["scores"]))
     lines += [
@@ -218,7 +219,8 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
     if same:
         differ = [task for task in ("swingup", "balance") if not same[task]]
         lines += ["", "The pair trained in this run is the shipped pair bit for bit "
-                  "(both actors' weights equal)." if not differ else
+                  "(both actors' weights equal), so its scores are the shipped "
+                  "pair's." if not differ else
                   f"This run's {' and '.join(differ)} "
                   + ("actor differs from the shipped one" if len(differ) == 1
                      else "actors differ from the shipped ones")
@@ -226,6 +228,32 @@ def _rl_lines(rl: dict, fig: dict) -> list[str]:
                   f"`{same.get('shipped_command')}`, so another seed, budget or "
                   "kind of machine gives other bits."]
     return lines
+
+
+def _raw_noise_sentence(population: dict) -> str:
+    """Where the population's raw paper-noise cells score fewer plants than the
+    others (`StudyConfig.raw_noise_plants`), a sentence saying so."""
+    cell = next(iter(population.values()))
+    raw, full = cell["paper_noise"]["n"], cell["lab"]["n"]
+    return ("" if raw == full else
+            f" The raw paper noise is scored on the first {raw} of the {full} "
+            "plants (`StudyConfig.raw_noise_plants`).")
+
+
+def _exported_sentence(recipe: str | None) -> str:
+    """Which actor of each run the pair exports (`TrainConfig.actor_average`): the
+    last, or the mean of its weights over the run's tail; no selection either way."""
+    from jaxpole.rl import recipes
+    from jaxpole.rl.train import average_start
+
+    parts = []
+    for task, c in recipes.get(recipe or recipes.DEFAULT).configs().items():
+        tail = c.iterations - int(average_start(c.iterations, c.actor_average))
+        parts.append(f"{task}: its last actor" if not c.actor_average else
+                     f"{task}: the mean of its actor's weights over its last "
+                     f"{tail} iterations (`actor_average`)")
+    return (f"What each run exports, without selection (the recipe `{recipe}` of "
+            "`jaxpole.rl.recipes`): " + "; ".join(parts) + ".")
 
 
 def _scoring_sentence(results: dict) -> str:
@@ -455,7 +483,8 @@ def write_report(results: dict, out_dir: str) -> str:
            "episode counts." if "rl_paper_table2" in results["population"] else "")
         + (" mpc_identified: the MPC (`jaxpole.controllers.mpc`) planning on the "
            "week-1 identification, the EKF on the same model."
-           if "mpc_identified" in results["population"] else ""),
+           if "mpc_identified" in results["population"] else "")
+        + _raw_noise_sentence(results["population"]),
         "",
         f"![population]({os.path.basename(fig['pop'])})",
         "",

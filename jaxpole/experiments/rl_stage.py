@@ -35,7 +35,12 @@ TASKS = ("swingup", "balance")
 
 def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
     """Train (``cfg.train``) or load the agents; score the composite on both weeks;
-    with ``cfg.paper_ddpg`` also `train_paper_pair` (scored on the same trials)."""
+    with ``cfg.paper_ddpg`` also `train_paper_pair` (scored on the same trials).
+
+    A trained pair is compared with the shipped one (``same_as_shipped``); the
+    shipped pair is scored beside it (``shipped_scores``, ``shipped_controller``)
+    only where the two differ, since equal weights give equal scores on the same
+    trials."""
     out: dict = {"trained": bool(cfg.train), "training": {}}
     k_score, k_traj = jax.random.split(key)
     if cfg.train:
@@ -54,10 +59,13 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         out["total_s"] = info["total_s"]  # both agents, side by side or not
         controller = _composite(info)
         out["policy"] = rl_dir
-        # the shipped pair is scored beside it, on the same trials
-        shipped = load_policy()
-        out["shipped_scores"] = scoring.score_everywhere(shipped, cfg, k_score)
         out["same_as_shipped"] = same_as_shipped(info)
+        # the shipped pair is scored beside it on the same trials, unless it is this
+        # pair bit for bit (then its scores are these, bit for bit too)
+        shipped = None
+        if not all(out["same_as_shipped"][task] for task in TASKS):
+            shipped = load_policy()
+            out["shipped_scores"] = scoring.score_everywhere(shipped, cfg, k_score)
     else:
         controller = load_policy()
         out["policy"] = "shipped (jaxpole/policies)"
@@ -67,7 +75,7 @@ def run(cfg, out_dir: str, key, log: Callable[[str], None]) -> dict:
         k_traj
     )
     out["controller"] = controller
-    out["shipped_controller"] = shipped if cfg.train else None
+    out["shipped_controller"] = shipped if cfg.train else None  # None: not scored
     if cfg.paper_ddpg:
         out["paper"], out["paper_controller"] = train_paper_pair(
             cfg, out_dir, k_score, log

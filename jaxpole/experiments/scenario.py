@@ -57,6 +57,16 @@ class Trials:
     key: jax.Array
 
 
+def head(trials: Trials, n: int) -> Trials:
+    """The first ``n`` of ``trials``: their plants and initial states, and the same
+    run key. ``n`` in [1, number of trials]."""
+    total = trials.states0.shape[0]
+    if not 1 <= n <= total:
+        raise ValueError(f"head: n = {n} must be in [1, {total}] (the trials' count)")
+    return trials.replace(params=jax.tree.map(lambda a: a[:n], trials.params),
+                          states0=trials.states0[:n])
+
+
 def trials(plant: CartPoleParams, n: int, key: jax.Array) -> Trials:
     """``n`` trials from the hanging pole, cart position in (-0.03, 0.03) m and velocity
     in (-0.2, 0.2) m/s (Sec. 5.3.1)."""

@@ -84,14 +84,24 @@ def score_conditions(
     own_model: bool,
     batched: bool = False,
     coarse: bool = False,
+    raw_noise_trials: int | None = None,
 ) -> dict:
     """`score` under each of `scenario.sensing_conditions` and `scenario.FILTERED`:
     the paper noise with `make_filtered` on ``model`` in front of ``controller``
     (``own_model``: the model is the plant's own, so the filter's settings are
-    `OWN_MODEL`, else `NOMINAL_MODEL`); ``coarse`` as in `score`."""
+    `OWN_MODEL`, else `NOMINAL_MODEL`); ``coarse`` as in `score`.
+    ``raw_noise_trials``: score the unfiltered paper noise on the first that many
+    trials only (`scenario.head`; a ``batched`` controller's data cut alike),
+    None: on all."""
     conditions = scenario.sensing_conditions()
-    out = {name: score(controller, trials, realism, batched=batched, coarse=coarse)
-           for name, realism in conditions.items()}
+    out = {}
+    for name, realism in conditions.items():
+        ctrl, cut = controller, trials
+        if name == "paper_noise" and raw_noise_trials is not None:
+            cut = scenario.head(trials, raw_noise_trials)
+            if batched:
+                ctrl = jax.tree.map(lambda a: a[:raw_noise_trials], controller)
+        out[name] = score(ctrl, cut, realism, batched=batched, coarse=coarse)
     noise = conditions["paper_noise"]
     settings = OWN_MODEL if own_model else NOMINAL_MODEL
     filtered = make_filtered(controller, model, noise, **settings)

@@ -24,8 +24,8 @@ noise behind the extended Kalman filter on the controller's own model
 `jaxpole.experiments.scoring.SCORING_STEP`; the model-based controller and the DDPG
 pair also at 10 ms (``coarse``), for the report to show beside it. The controllers
 built from an identified model are `model_controllers`' columns: the paper's
-model-based controller and, with ``mpc`` (`jaxpole study --mpc`), the MPC
-(`mpc_controller`), on the same trials.
+model-based controller and, with ``mpc`` (the default; `jaxpole study --no-mpc`
+leaves it out), the MPC (`mpc_controller`), on the same trials.
 """
 
 from __future__ import annotations
@@ -87,8 +87,13 @@ class StudyConfig:
       map_size: grid points along each axis of the robustness maps
         (`robustness.default_maps`; int >= 2).
       map_trials: episodes per cell of the robustness maps (int >= 1).
-      mpc: score the MPC column too (`mpc_controller`); off by
-        default (`jaxpole study --mpc`): its episodes cost ~100x the others'.
+      mpc: score the MPC column (`mpc_controller`; `jaxpole study --no-mpc`
+        leaves it out): its episodes cost ~100x the others'.
+      raw_noise_plants: how many of the population's plants (the first) are
+        scored with the raw paper noise, where every controller fails
+        (``docs/cli.md``, `jaxpole study`); the other conditions score all
+        ``population``. An even int >= 2 (more than ``population``: all), or None:
+        ``trials``, whose batch shape Tables 4-5 have compiled already.
     """
 
     trials: int = 100
@@ -101,7 +106,8 @@ class StudyConfig:
     data_dir: str | None = None
     map_size: int = 6
     map_trials: int = 4
-    mpc: bool = False
+    mpc: bool = True
+    raw_noise_plants: int | None = None
 
     def __post_init__(self):
         for name, low in (("map_size", 2), ("map_trials", 1)):
@@ -110,8 +116,10 @@ class StudyConfig:
                 raise ValueError(
                     f"StudyConfig.{name} = {value!r} must be an int >= {low}"
                 )
-        for name in ("trials", "population"):
+        for name in ("trials", "population", "raw_noise_plants"):
             value = getattr(self, name)
+            if name == "raw_noise_plants" and value is None:
+                continue
             if not isinstance(value, int) or value < 2 or value % 2:
                 raise ValueError(
                     f"StudyConfig.{name} = {value!r} must be an even int >= 2 "
@@ -357,7 +365,9 @@ def population(
 ) -> dict:
     """Success over Table 3 plants: model-based with exact / nominal / identified
     parameters, the RL composite, and the MPC from the identified model
-    (`mpc_controller`, with ``cfg.mpc``); all but the MPC with their 10 ms figures."""
+    (`mpc_controller`, with ``cfg.mpc``); all but the MPC with their 10 ms figures;
+    the raw paper noise on the first ``cfg.raw_noise_plants`` (default
+    ``cfg.trials``) plants."""
     k_p, k_trial = jax.random.split(key)
     plants = sample_params(k_p, table3_ranges(), n=cfg.population)
     trials = scenario.trials(CartPoleParams(), cfg.population, k_trial)
@@ -375,9 +385,11 @@ def population(
     mpc = mpc_controller(_identified_plant(ident)) if cfg.mpc else None
     if mpc is not None:
         controllers["mpc_identified"] = (mpc, _identified_plant(ident), False, False)
+    raw = min(cfg.raw_noise_plants or cfg.trials, cfg.population)
     return {
         name: score_conditions(ctrl, trials, model, own_model=own, batched=batched,
-                               coarse=not name.startswith("mpc"))
+                               coarse=not name.startswith("mpc"),
+                               raw_noise_trials=raw)
         for name, (ctrl, model, own, batched) in controllers.items()
     }
 

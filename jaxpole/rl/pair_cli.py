@@ -27,6 +27,11 @@ def main(argv=None) -> int:
     import sys
 
     from jaxpole.cli import OneLineParser, debug_requested, run_reporting, seed
+    from jaxpole.parallel import use_all_cpu_cores
+
+    # every core a device, as in `jaxpole` (cli.main): the scores are those of
+    # the same batch split (the training's bits do not depend on it)
+    use_all_cpu_cores()
 
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = debug_requested(argv)

@@ -221,6 +221,10 @@ _SHIPPED = Recipe(
             Departure("actor_cooldown", 0.25, "the actor's rate falls to 0 over the "
                       "last quarter of the run, so the last actor settles instead of "
                       "oscillating"),
+            Departure("actor_average", 0.25, "the exported actor is the mean of "
+                      "its weights over the cool-down, where the last one drifts: "
+                      "the last actor reaches 95 % behind the filter on 2 of 5 "
+                      "seeds, the mean on 4 of 5"),
             Departure("privileged_critic", True, "the critic also sees the plant's "
                       "parameters (asymmetric): with observations only 71 %"),
             Departure("mirror", True, "the critic learns from mirrored batches too "
@@ -234,6 +238,9 @@ _SHIPPED = Recipe(
             Departure("env.hanging_starts", 0.2, "a fifth of the episodes from the "
                       "hanging rest: the critic learns that a push weaker than the "
                       "friction leaves the cart there"),
+            Departure("env.substeps", 20, "the training plant at 1 ms (RK4), the "
+                      "step the pair is scored at: trained at 10 ms, 4 of 5 seeds "
+                      "reach 97 % with lab sensing, at 1 ms 5 of 5"),
         ),
         "balance": (
             Departure("num_envs", 32, "32 environments of 8 updates each: the "
@@ -257,6 +264,8 @@ _SHIPPED = Recipe(
                       "a wider cart start: the swing-up agent delivers the pole "
                       "near the rail's ends, where a narrower balancer hit the "
                       "rail"),
+            Departure("env.substeps", 20, "the training plant at 1 ms (RK4), the "
+                      "step the pair is scored at, as for the swing-up agent"),
         ),
         "pair": (
             Departure("handover", True, "the swing-up agent trains with the balancer "
