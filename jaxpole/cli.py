@@ -314,8 +314,24 @@ def run_reporting(prog: str, call, *, debug: bool = False, args=None) -> int:
             raise
         if debug:
             traceback.print_exc()
+        else:
+            _close_unrun_coroutines()
         print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
         return 2
+
+
+def _close_unrun_coroutines() -> None:
+    """Close every coroutine that was created and never started: the writes a
+    failed orbax save leaves behind, which would each print ``RuntimeWarning:
+    coroutine ... was never awaited`` when the interpreter exits (no warning
+    filter reaches that late). jaxpole has no coroutines of its own."""
+    import gc
+    import inspect
+
+    for obj in gc.get_objects():
+        if (inspect.iscoroutine(obj)
+                and inspect.getcoroutinestate(obj) == inspect.CORO_CREATED):
+            obj.close()
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -220,3 +220,33 @@ def test_the_real_entry_point_refuses_a_huge_batch_at_once():
     lines = [ln for ln in proc.stderr.splitlines()
              if ln.strip() and not ln.startswith("WARNING")]
     assert len(lines) == 1 and "memory" in lines[0] and "--n 3000000000" in lines[0]
+
+
+_UNRUN_WRITE = """
+import sys
+from jaxpole.cli import run_reporting
+
+async def write_fragment():  # a storage write, as a failed orbax save leaves one
+    pass
+
+pending = []
+
+def call():
+    pending.append(write_fragment())  # created, never run
+    raise ValueError("the disk is full")
+
+sys.exit(run_reporting("prog", call, debug={debug}))
+"""
+
+
+@pytest.mark.parametrize("debug", [False, True])
+def test_a_write_left_unrun_by_a_failed_save_adds_no_line(debug):
+    r = subprocess.run([sys.executable, "-c", _UNRUN_WRITE.format(debug=debug)],
+                       capture_output=True, text=True)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2
+    assert "prog: error: the disk is full" in lines
+    if debug:  # --debug keeps everything: the traceback and the warning
+        assert "Traceback" in r.stderr and "never awaited" in r.stderr
+    else:
+        assert lines == ["prog: error: the disk is full"], r.stderr
