@@ -28,10 +28,10 @@ from jaxpole.controllers import make_filtered, model_based_from_params  # noqa: 
 from jaxpole.controllers.observer import NOMINAL_MODEL, OWN_MODEL  # noqa: E402
 from jaxpole.evaluate import evaluate, summarize  # noqa: E402
 from jaxpole.experiments import scenario  # noqa: E402
+from jaxpole.files import write_json  # noqa: E402
 from jaxpole.params import nominal, sample_params, table3_ranges  # noqa: E402
+from jaxpole.plant import SAMPLE_PERIOD as DT  # noqa: E402 - the study's sample [s]
 from jaxpole.rl import load_policy  # noqa: E402
-
-DT = 0.01  # [s] the controllers' and sensors' sample, as in the study
 
 
 def main(argv=None) -> int:
@@ -63,12 +63,12 @@ def main(argv=None) -> int:
         "model_based_exact": (model_based_from_params(plants), plants, OWN_MODEL,
                               True),
     }
-    noise = scenario.sensing_conditions()["paper_noise"]
+    lab, noise = (scenario.sensing_conditions()[c] for c in ("lab", "paper_noise"))
     conditions = ("lab", scenario.FILTERED)
     rows = []
     for name, (raw, model, settings, batched) in controllers.items():
         for cond in conditions:
-            realism = scenario.lab_sensing() if cond == "lab" else noise
+            realism = lab if cond == "lab" else noise
             ctrl = raw if cond == "lab" else make_filtered(raw, model, noise,
                                                            **settings)
             for sub in args.substeps:
@@ -89,8 +89,7 @@ def main(argv=None) -> int:
                       f"{100 * r['ci95'][1]:.1f}]  {r['seconds']:.1f} s", flush=True)
     _table(rows, list(controllers), conditions, args.substeps)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(dict(n=args.n, seed=args.seed, dt=DT, rows=rows), f, indent=1)
+        write_json(args.json, dict(n=args.n, seed=args.seed, dt=DT, rows=rows))
     return 0
 
 

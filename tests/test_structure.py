@@ -199,3 +199,73 @@ def test_no_library_module_imports_a_cli_module(graph):
     offenders = {m: sorted(graph[m] & clis) for m in graph
                  if not _is_cli(m) and graph[m] & clis}
     assert offenders == {}
+
+
+ROOT = os.path.dirname(PACKAGE_DIR)
+SCRIPT_DIRS = ("eval", "train", "benchmarks")
+
+
+def _scripts() -> list[str]:
+    return sorted(os.path.join(ROOT, d, name) for d in SCRIPT_DIRS
+                  for name in os.listdir(os.path.join(ROOT, d))
+                  if name.endswith(".py"))
+
+
+def _jaxpole_names(path: str) -> list[tuple[int, str, str]]:
+    """``(line, module, name)`` for every jaxpole name a script takes: each
+    ``from jaxpole.m import name`` and each ``alias.name`` where ``alias`` was
+    bound by ``import jaxpole.m as alias`` or ``from jaxpole[.p] import m``, a
+    module (read with `ast`; the script is not run)."""
+    import importlib
+
+    with open(path) as f:
+        tree = ast.parse(f.read())
+    modules: dict[str, str] = {}  # alias -> the jaxpole module it names
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("jaxpole") and a.asname:
+                    modules[a.asname] = a.name
+        elif (isinstance(node, ast.ImportFrom) and node.module
+              and node.module.split(".")[0] == "jaxpole" and not node.level):
+            for a in node.names:
+                out.append((node.lineno, node.module, a.name))
+                full = f"{node.module}.{a.name}"
+                try:
+                    importlib.import_module(full)
+                except ImportError:
+                    continue
+                modules[a.asname or a.name] = full
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and node.value.id in modules):
+            out.append((node.lineno, modules[node.value.id], node.attr))
+    return out
+
+
+@pytest.mark.parametrize("path", _scripts(), ids=lambda p: os.path.relpath(p, ROOT))
+def test_every_jaxpole_name_a_script_uses_exists(path):
+    import importlib
+
+    missing = []
+    for line, module, name in _jaxpole_names(path):
+        owner = importlib.import_module(module)
+        if not hasattr(owner, name):
+            try:
+                importlib.import_module(f"{module}.{name}")
+            except ImportError:
+                missing.append(f"line {line}: {module}.{name}")
+    assert not missing, f"{os.path.relpath(path, ROOT)} uses names jaxpole lacks: " \
+                        f"{missing}"
+
+
+def test_the_script_scan_finds_a_name_that_is_gone(tmp_path):
+    script = tmp_path / "s.py"
+    script.write_text("from jaxpole.experiments import scenario\n"
+                      "scenario.lab_sensing()\nscenario.trials\n")
+    names = _jaxpole_names(str(script))
+    assert (2, "jaxpole.experiments.scenario", "lab_sensing") in names
+    import jaxpole.experiments.scenario as scenario
+
+    assert not hasattr(scenario, "lab_sensing") and hasattr(scenario, "trials")
