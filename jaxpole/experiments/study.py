@@ -90,7 +90,7 @@ class StudyConfig:
       mpc: score the MPC column (`mpc_controller`; `jaxpole study --no-mpc`
         leaves it out): its episodes cost ~100x the others'.
       raw_noise_plants: how many of the population's plants (the first) are
-        scored with the raw paper noise, where every controller fails
+        scored with the raw paper noise, a condition every controller has failed
         (``docs/cli.md``, `jaxpole study`); the other conditions score all
         ``population``. An even int >= 2 (more than ``population``: all), or None:
         ``trials``, whose batch shape Tables 4-5 have compiled already.

@@ -704,7 +704,7 @@ class TrainingRun:
                 "start afresh with --overwrite")
 
     def finish(self):
-        """Export each seed's last actor (and the best-validated one, with
+        """Export each seed's actor (`exported_actor`; and the best-validated one, with
         ``keep_best``) and plot the curves; returns ``(train_state, rows)`` as
         `run_training`."""
         self._stop()

@@ -53,7 +53,7 @@ def train_pair(seed: int, out_dir: str, *, recipe: str | recipes.Recipe =
     """Train the ``recipe``'s balance agent and swing-up agent (a name in
     `jaxpole.rl.recipes.RECIPES`, or a `Recipe`), both with ``seed``, under
     ``out_dir/balance`` and ``out_dir/swingup`` (`jaxpole.rl.driver.TrainingRun`:
-    config log, curves, checkpoints, the exported last actor), the two runs side
+    config log, curves, checkpoints, the exported actor), the two runs side
     by side (`run_side_by_side`, a core each).
 
     ``configs`` replaces the recipe's two configs, ``handover`` and ``lag`` its

@@ -1,6 +1,6 @@
 """``python -m jaxpole.rl.pair_cli SEED OUT``: train a recipe's pair from the shell.
 
-Trains the pair (`jaxpole.rl.pair.train_pair`), copies both last actors to
+Trains the pair (`jaxpole.rl.pair.train_pair`), copies both exported actors to
 ``OUT/policy/`` and scores them into ``OUT/policy/evaluation.json``. Every argument
 is checked before training; a user error is one line on stderr, exit status 2.
 """
