@@ -315,16 +315,26 @@ def run_reporting(prog: str, call, *, debug: bool = False, args=None) -> int:
         if debug:
             traceback.print_exc()
         else:
-            _close_unrun_coroutines()
+            _close_unrun_coroutines_at_exit()
         print(f"{prog}: error: {message}", file=sys.stderr, flush=True)
         return 2
 
 
+def _close_unrun_coroutines_at_exit() -> None:
+    """At the interpreter's exit (`atexit`: after the command, before the final
+    teardown; once per process), close every coroutine that was created and
+    never started: the writes a failed orbax save leaves behind, which would
+    each print ``RuntimeWarning: coroutine ... was never awaited`` in the
+    teardown, where no warning filter reaches. Nothing still running in the
+    process is touched before then; jaxpole has no coroutines of its own."""
+    import atexit
+
+    if not getattr(_close_unrun_coroutines_at_exit, "registered", False):
+        atexit.register(_close_unrun_coroutines)
+        _close_unrun_coroutines_at_exit.registered = True
+
+
 def _close_unrun_coroutines() -> None:
-    """Close every coroutine that was created and never started: the writes a
-    failed orbax save leaves behind, which would each print ``RuntimeWarning:
-    coroutine ... was never awaited`` when the interpreter exits (no warning
-    filter reaches that late). jaxpole has no coroutines of its own."""
     import gc
     import inspect
 
