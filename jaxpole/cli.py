@@ -30,6 +30,7 @@ created and removed, so permissions are tested as they are, root included);
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import json
 import math
@@ -320,18 +321,17 @@ def run_reporting(prog: str, call, *, debug: bool = False, args=None) -> int:
         return 2
 
 
+@functools.cache  # once per process
 def _close_unrun_coroutines_at_exit() -> None:
     """At the interpreter's exit (`atexit`: after the command, before the final
-    teardown; once per process), close every coroutine that was created and
-    never started: the writes a failed orbax save leaves behind, which would
-    each print ``RuntimeWarning: coroutine ... was never awaited`` in the
-    teardown, where no warning filter reaches. Nothing still running in the
-    process is touched before then; jaxpole has no coroutines of its own."""
+    teardown), close every coroutine that was created and never started: the
+    writes a failed orbax save leaves behind, which would each print
+    ``RuntimeWarning: coroutine ... was never awaited`` in the teardown, where no
+    warning filter reaches. Nothing still running in the process is touched
+    before then; jaxpole has no coroutines of its own."""
     import atexit
 
-    if not getattr(_close_unrun_coroutines_at_exit, "registered", False):
-        atexit.register(_close_unrun_coroutines)
-        _close_unrun_coroutines_at_exit.registered = True
+    atexit.register(_close_unrun_coroutines)
 
 
 def _close_unrun_coroutines() -> None:

@@ -558,7 +558,6 @@ def select_cost(data: MPCData, state0) -> MPCData:
         energy_rate=jnp.where(near, zero, data.energy_rate))
 
 
-
 def _pole_constant(model: CartPoleParams):
     """``c = ml / (J + ml^2)`` [1/m]: ``th_dd = c (g sin th - cos th x_dd)`` (the
     pole row of Eq. 4)."""
@@ -669,6 +668,19 @@ def terminal_weight(model: CartPoleParams, q, r):
                       jnp.asarray(r, float).reshape(1, 1))
 
 
+def _running_weights(name, value):
+    """``value`` as ``(4,)`` running weights on ``z``, its shape and (when concrete)
+    its entries checked before the Riccati solve of `_terminal` uses them."""
+    w = jnp.asarray(value, float)
+    if w.shape != (4,):
+        raise ValueError(f"make_mpc: {name} must have shape (4,), got {w.shape}")
+    if _concrete(w) and not (np.all(np.isfinite(np.asarray(w)))
+                             and np.all(np.asarray(w) >= 0)):
+        raise ValueError(f"make_mpc: {name} = {np.asarray(w).tolist()} must be "
+                         "finite >= 0")
+    return w
+
+
 def _terminal(name, p, model, q, r, terminal_scale):
     """A terminal weight ``(4, 4)``, symmetrised: ``p``, or by default
     ``terminal_scale`` times `terminal_weight` of ``model`` for ``q``, ``r``."""
@@ -765,25 +777,17 @@ def make_mpc(
         raise ValueError(
             f"make_mpc: horizon = {horizon} steps of {plan_dt} s is shorter than one "
             f"period ({period} s)")
-    q = jnp.asarray(q, float)
-    if q.shape != (4,):
-        raise ValueError(f"make_mpc: q must have shape (4,), got {q.shape}")
+    q = _running_weights("q", q)
+    balance_q = _running_weights("balance_q", balance_q)
     r = jnp.asarray(r, float)
     _check_scalar("r", r, positive=True)
     _check_scalar("terminal_scale", terminal_scale)
-    if _concrete(q) and not (np.all(np.isfinite(np.asarray(q)))
-                             and np.all(np.asarray(q) >= 0)):
-        raise ValueError(f"make_mpc: q = {np.asarray(q).tolist()} must be finite >= 0")
     if _concrete(model):
         try:
             model.validate()
         except ValueError as err:
             raise ValueError(f"make_mpc: model is invalid: {err}") from err
     terminal = _terminal("terminal", terminal, model, q, r, terminal_scale)
-    balance_q = jnp.asarray(balance_q, float)
-    if balance_q.shape != (4,):
-        raise ValueError(f"make_mpc: balance_q must have shape (4,), got "
-                         f"{balance_q.shape}")
     balance_terminal = _terminal("balance_terminal", balance_terminal, model,
                                  balance_q, r, terminal_scale)
     # one dtype for every leaf (no weak types): a default model and a sampled one

@@ -118,12 +118,14 @@ class StudyConfig:
                 )
         for name in ("trials", "population", "raw_noise_plants"):
             value = getattr(self, name)
-            if name == "raw_noise_plants" and value is None:
+            none_ok = name == "raw_noise_plants"
+            if value is None and none_ok:
                 continue
             if not isinstance(value, int) or value < 2 or value % 2:
                 raise ValueError(
                     f"StudyConfig.{name} = {value!r} must be an even int >= 2 "
-                    "(batches are split over the CPU devices)"
+                    + ("or None (as many as trials) " if none_ok else "")
+                    + "(batches are split over the CPU devices)"
                 )
         for name in ("train", "paper_ddpg", "mpc"):
             value = getattr(self, name)
